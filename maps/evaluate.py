@@ -9,8 +9,13 @@ Protocol (paper Sec. V-C and VI-A), per DR yaw-noise level and seed:
    same beams with their horizontal covariance Σ_xy (same training seed, so the two runs see the
    same minibatch sequence);
 4. evaluate with the gridded consistency error of ``maps.metrics.consistency_error`` (Roman &
-   Singh 2006) between the ground-truth (GT) point cloud and the posterior mean sampled on a
-   100 × 100 grid over the survey area (``maps.metrics.posterior_point_cloud``).
+   Singh 2006) between the ground-truth (GT) point cloud and the posterior mean. Main columns:
+   the posterior mean sampled at the horizontal positions of the GT soundings themselves
+   (``maps.metrics.matched_consistency_error``: no sampling floor, the true seabed scores ~0).
+   The paper's literal form, the posterior mean sampled on a 100 × 100 grid over the survey
+   area (``maps.metrics.posterior_point_cloud``), is kept in the supplementary columns
+   (``*_grid_*``): against the dense GT cloud its nearest-neighbour distances carry the 10 m
+   grid spacing, so the true seabed itself scores ~4 m there.
 
 Columns (see docs/results.md for the full definitions):
 
@@ -19,7 +24,8 @@ Columns (see docs/results.md for the full definitions):
 - Prediction RMSE: the paper's definition, consistency error vs the *full* GT point cloud minus
   the reconstruction error. The direct error vs the GT point cloud of the unseen centre is
   reported alongside (``centre_*``), as is the RMSE of the posterior mean against the true
-  seabed on the grid cells of each area (``gt_*``), which only a simulation can give.
+  seabed on the grid cells of each area (``gt_*``), which only a simulation can give, and the
+  score of the true seabed itself used as the map (``truth_*``: the metric's floor).
 - Learning steps until the ExpMA stopping criterion (or the step cap).
 - Tr(K_ss): ``maps.metrics.trace_kss`` (prior kernel trace over the inducing points, m²).
 
@@ -43,7 +49,14 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from maps.metrics import consistency_error, evaluate_on_grid, mean_ci95, rmse, trace_kss
+from maps.metrics import (
+    consistency_error,
+    evaluate_on_grid,
+    mean_ci95,
+    posterior_point_cloud_at,
+    rmse,
+    trace_kss,
+)
 
 __all__ = [
     "SurveyOptions",
@@ -230,9 +243,14 @@ def evaluate_pair(
 ) -> tuple[dict[str, float], dict[str, NDArray[np.float64]]]:
     """All Table I figures of one survey → ``(row, grids)``.
 
-    ``row`` holds the metrics (m, m², steps); ``grids`` the 100 × 100 posterior means/variances,
-    the true seabed and the consistency-error maps, for the figures.
+    ``row`` holds the metrics (m, m², steps): ``recon_*``, ``full_*``, ``pred_*``, ``centre_*``
+    with the posterior sampled at the GT soundings (matched), ``*_grid_*`` the same with the
+    paper's grid sampling, ``truth_*`` the true seabed scored as a map in both forms. ``grids``
+    holds the grid posterior means/variances, the true seabed and the consistency-error maps
+    (``error_*`` matched, ``error_grid_*`` paper sampling), for the figures.
     """
+    from maps.predict import GroundTruthPredictor
+
     shape = (int(grid), int(grid))
     ext = data.extent
     gt_all = data.ui.gt_points
@@ -242,29 +260,51 @@ def evaluate_pair(
     dr_tr = data.ui.dr_points[data.train]
     row: dict[str, float] = {}
     grids: dict[str, NDArray[np.float64]] = {}
-    # One generator per comparison so every number is reproducible on its own.
+    # One generator per comparison so every number is reproducible on its own. The paper-sampling
+    # comparisons keep the stream they had before the matched form existed (same numbers for the
+    # same maps); the matched and true-seabed ones draw from a stream of their own.
     rngs = iter(np.random.default_rng(np.random.SeedSequence([int(seed), 7])).spawn(8))
+    rngs_m = iter(np.random.default_rng(np.random.SeedSequence([int(seed), 8])).spawn(10))
     row["recon_dr_pcl"] = consistency_error([gt_tr, dr_tr], ext, shape, rng=next(rngs)).rms
+
+    def score(cloud_all: NDArray[np.float64], cloud_grid: NDArray[np.float64], prefix: str,
+              gens: Any, grid_gens: Any) -> tuple[Any, Any]:
+        """Reconstruction/full/centre errors of one map in both samplings; returns the full-area results."""
+        matched = [consistency_error([g, cloud_all[sel]], ext, shape, rng=next(gens))
+                   for g, sel in ((gt_tr, data.train), (gt_all, slice(None)), (gt_c, ~data.train))]
+        paper = [consistency_error([g, cloud_grid], ext, shape, rng=next(grid_gens)) for g in (gt_tr, gt_all, gt_c)]
+        for form, (rec, full, cen) in (("", matched), ("_grid", paper)):
+            row[f"recon{form}_{prefix}"] = rec.rms
+            row[f"full{form}_{prefix}"] = full.rms
+            row[f"pred{form}_{prefix}"] = full.rms - rec.rms  # the paper's definition (Sec. V-C)
+            row[f"centre{form}_{prefix}"] = cen.rms
+        return matched[1], paper[1]
+
     xy = None
     for name, m in (("di", di_map), ("ui", ui_map)):
-        xy, mean, var = evaluate_on_grid(m.compiled(), ext, shape)
-        post = np.concatenate([xy.reshape(-1, 2), mean.reshape(-1, 1)], axis=1)
-        rec = consistency_error([gt_tr, post], ext, shape, rng=next(rngs))
-        full = consistency_error([gt_all, post], ext, shape, rng=next(rngs))
-        cen = consistency_error([gt_c, post], ext, shape, rng=next(rngs))
-        row[f"recon_{name}"] = rec.rms
-        row[f"full_{name}"] = full.rms
-        row[f"pred_{name}"] = full.rms - rec.rms  # the paper's definition (Sec. V-C)
-        row[f"centre_{name}"] = cen.rms
+        comp = m.compiled()
+        xy, mean, var = evaluate_on_grid(comp, ext, shape)
+        post_grid = np.concatenate([xy.reshape(-1, 2), mean.reshape(-1, 1)], axis=1)
+        post_at_gt = posterior_point_cloud_at(comp, gt_all)  # row k ↔ GT sounding k
+        full_m, full_g = score(post_at_gt, post_grid, name, rngs_m, rngs)
         row[f"steps_{name}"] = float(m.metadata.get("steps", float("nan")))
         row[f"trkss_{name}"] = trace_kss(m)
         row[f"train_s_{name}"] = float(m.metadata.get("wall_s", float("nan")))
         row[f"fallback_{name}"] = float(bool(m.metadata.get("precision_fallback")))
         grids[f"mean_{name}"] = mean
         grids[f"var_{name}"] = var
-        grids[f"error_{name}"] = full.error_map
+        grids[f"error_{name}"] = full_m.error_map
+        grids[f"error_grid_{name}"] = full_g.error_map
     assert xy is not None
     truth = terrain.height(xy[..., 0], xy[..., 1])
+    # The true seabed as a map, scored like the SVGP maps: the floor of each form (reconstruction
+    # and full area; its matched score is the sonar range noise of the GT soundings, not sampling).
+    oracle = GroundTruthPredictor(terrain)
+    truth_at_gt = posterior_point_cloud_at(oracle, gt_all)
+    truth_grid = np.concatenate([xy.reshape(-1, 2), np.asarray(truth, dtype=np.float64).reshape(-1, 1)], axis=1)
+    for part, g, sel in (("recon", gt_tr, data.train), ("full", gt_all, slice(None))):
+        row[f"truth_{part}"] = consistency_error([g, truth_at_gt[sel]], ext, shape, rng=next(rngs_m)).rms
+        row[f"truth_{part}_grid"] = consistency_error([g, truth_grid], ext, shape, rng=next(rngs_m)).rms
     train_cells = _cells_with_points(gt_tr, ext, shape)
     cx0, cx1, cy0, cy1 = data.centre_extent
     centre_cells = (xy[..., 0] >= cx0) & (xy[..., 0] <= cx1) & (xy[..., 1] >= cy0) & (xy[..., 1] <= cy1)
@@ -286,7 +326,8 @@ def map_filename(kind: str, yaw_noise: float, seed: int) -> str:
 
 
 # ---------------------------------------------------------------------------------------------- result
-# (csv key, markdown header group, markdown sub-header)
+# (csv key, markdown header group, markdown sub-header). The main columns use the matched
+# consistency error (posterior sampled at the GT soundings); see the module docstring.
 TABLE1_COLUMNS: list[tuple[str, str, str]] = [
     ("recon_dr_pcl", "Reconstruction RMSE (m)", "DR PCL"),
     ("recon_di", "Reconstruction RMSE (m)", "SVGP DI"),
@@ -298,10 +339,21 @@ TABLE1_COLUMNS: list[tuple[str, str, str]] = [
     ("trkss_di", "Tr(K_ss) (m²)", "SVGP DI"),
     ("trkss_ui", "Tr(K_ss) (m²)", "SVGP UI"),
 ]
-# Supplementary columns (not in the paper's table; only a simulation can compute the gt_* ones).
+# Supplementary columns (not in the paper's table): the direct centre error (matched), the
+# paper-literal grid-sampled versions of the consistency columns, the true seabed scored as a map
+# (each form's floor), and the ones only a simulation can compute (gt_*).
+_GRID = "paper sampling (grid)"
 EXTRA_COLUMNS: list[tuple[str, str, str]] = [
-    ("centre_di", "Centre consistency RMSE (m)", "SVGP DI"),
-    ("centre_ui", "Centre consistency RMSE (m)", "SVGP UI"),
+    ("centre_di", "Centre consistency RMSE, matched (m)", "SVGP DI"),
+    ("centre_ui", "Centre consistency RMSE, matched (m)", "SVGP UI"),
+    ("recon_grid_di", f"Reconstruction RMSE, {_GRID} (m)", "SVGP DI"),
+    ("recon_grid_ui", f"Reconstruction RMSE, {_GRID} (m)", "SVGP UI"),
+    ("pred_grid_di", f"Prediction RMSE, {_GRID} (m)", "SVGP DI"),
+    ("pred_grid_ui", f"Prediction RMSE, {_GRID} (m)", "SVGP UI"),
+    ("centre_grid_di", f"Centre consistency RMSE, {_GRID} (m)", "SVGP DI"),
+    ("centre_grid_ui", f"Centre consistency RMSE, {_GRID} (m)", "SVGP UI"),
+    ("truth_recon", "True seabed as the map, reconstruction RMSE (m)", "matched"),
+    ("truth_recon_grid", "True seabed as the map, reconstruction RMSE (m)", _GRID),
     ("gt_train_di", "RMSE vs true seabed, training area (m)", "SVGP DI"),
     ("gt_train_ui", "RMSE vs true seabed, training area (m)", "SVGP UI"),
     ("gt_centre_di", "RMSE vs true seabed, centre (m)", "SVGP DI"),
@@ -310,9 +362,15 @@ EXTRA_COLUMNS: list[tuple[str, str, str]] = [
     ("var_centre_ui", "Mean posterior variance, centre (m²)", "SVGP UI"),
 ]
 _ROW_KEYS = ["yaw_noise", "seed"] + [c[0] for c in TABLE1_COLUMNS + EXTRA_COLUMNS] + [
-    "full_di", "full_ui", "train_s_di", "train_s_ui", "fallback_di", "fallback_ui", "dr_drift_max_m",
-    "n_train_beams", "n_centre_beams",
+    "full_di", "full_ui", "full_grid_di", "full_grid_ui", "truth_full", "truth_full_grid",
+    "train_s_di", "train_s_ui", "fallback_di", "fallback_ui", "dr_drift_max_m", "n_train_beams", "n_centre_beams",
 ]
+# Rows saved before the matched form existed held the grid-sampled numbers under the names the
+# matched ones have now. ``Table1Result.load`` renames them (so no number is read under the
+# wrong definition) and marks the row for re-evaluation (``table1(resume=True)`` does it from
+# the saved maps, without retraining).
+_PRE_MATCHED_RENAMES = {f"{m}_{k}": f"{m}_grid_{k}" for m in ("recon", "full", "pred", "centre") for k in ("di", "ui")}
+_NEEDS_REEVAL = "needs_reevaluation"
 
 
 def _fmt(mean: float, half: float, digits: int) -> str:
@@ -385,28 +443,42 @@ class Table1Result:
             out.append(mean_ci95(d))
         return out
 
+    def outdated(self) -> list[tuple[float, int]]:
+        """``(yaw noise, seed)`` of the rows saved before the matched consistency error (see ``load``)."""
+        return [(r["yaw_noise"], int(r["seed"])) for r in self.rows if r.get(_NEEDS_REEVAL)]
+
     def to_markdown(self) -> str:
         """Table I in the paper's layout (mean ± 95 % CI over seeds), the supplementary table and paired UI − DI."""
         n = sorted({int(r["seed"]) for r in self.rows})
-        metrics = [("recon", "Reconstruction RMSE"), ("pred", "Prediction RMSE (paper)"),
-                   ("centre", "Centre consistency RMSE"), ("gt_train", "RMSE vs true seabed, training area"),
+        metrics = [("recon", "Reconstruction RMSE, matched"), ("pred", "Prediction RMSE, matched"),
+                   ("centre", "Centre consistency RMSE, matched"), ("pred_grid", f"Prediction RMSE, {_GRID}"),
+                   ("gt_train", "RMSE vs true seabed, training area"),
                    ("gt_centre", "RMSE vs true seabed, centre"), ("var_centre", "Mean posterior variance, centre (m²)")]
         head = "| DR iid yaw noise (rad/s) | " + " | ".join(f"{t}: UI − DI" for _, t in metrics) + " |"
         lines = [head, "|---|" + "---:|" * len(metrics)]
         stats = {k: self.paired(k) for k, _ in metrics}
         for i, nz in enumerate(self.yaw_noises):
             lines.append(f"| {nz:g} | " + " | ".join(_fmt(*stats[k][i], 3) for k, _ in metrics) + " |")
+        g = self.config.get("grid")
+        grid_txt = f"{int(g)} × {int(g)}" if g is not None else "a regular"
+        old = self.outdated()
+        note = (f"**{len(old)} run(s) were saved before the matched consistency error and have no matched numbers "
+                "(nan); `auvgp table1 --resume --out <this folder>` re-evaluates them from the saved maps.**\n\n"
+                if old else "")
         return (
-            f"Table I: SVGP maps with deterministic (DI) vs uncertain (UI) inputs; mean ± 95 % CI over "
-            f"{len(n)} seed(s).\n\n" + self._markdown(TABLE1_COLUMNS)
-            + "\n\nSupplementary (same runs):\n\n" + self._markdown(EXTRA_COLUMNS)
+            note + f"Table I: SVGP maps with deterministic (DI) vs uncertain (UI) inputs; mean ± 95 % CI over "
+            f"{len(n)} seed(s). Consistency errors with the posterior mean sampled at the GT soundings "
+            "(matched, no sampling floor).\n\n" + self._markdown(TABLE1_COLUMNS)
+            + f"\n\nSupplementary (same runs; \"{_GRID}\" = the paper's literal form, posterior mean on the "
+              f"{grid_txt} grid of cell centres):\n\n" + self._markdown(EXTRA_COLUMNS)
             + "\n\nPaired differences UI − DI (same survey and training seed; m unless stated; negative = UI "
               "lower):\n\n" + "\n".join(lines) + "\n"
         )
 
     def to_csv(self) -> str:
         """One line per noise level: ``<key>_mean`` and ``<key>_ci95`` for every column."""
-        keys = [c[0] for c in TABLE1_COLUMNS + EXTRA_COLUMNS] + ["full_di", "full_ui"]
+        keys = [c[0] for c in TABLE1_COLUMNS + EXTRA_COLUMNS] + [
+            "full_di", "full_ui", "full_grid_di", "full_grid_ui", "truth_full", "truth_full_grid"]
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(["yaw_noise_rad_s", "n_seeds"] + [f"{k}_{s}" for k in keys for s in ("mean", "ci95")])
@@ -441,16 +513,28 @@ class Table1Result:
 
     @classmethod
     def load(cls, out_dir: str | Path) -> "Table1Result":
-        """Read ``<out_dir>/table1.json`` written by :meth:`save`."""
+        """Read ``<out_dir>/table1.json`` written by :meth:`save`.
+
+        Rows saved before the matched consistency error (no ``recon_grid_di``) have their
+        grid-sampled numbers renamed to the ``*_grid_*`` keys and are listed by :meth:`outdated`;
+        their matched columns read NaN until ``table1(..., resume=True)`` re-evaluates them.
+        """
         p = Path(out_dir) / "table1.json"
         if not p.exists():
             raise FileNotFoundError(f"{p} not found; run `auvgp table1 --out {out_dir}` first")
         try:
             d = json.loads(p.read_text())
-            return cls(rows=d["rows"], yaw_noises=[float(v) for v in d["yaw_noises"]], config=d["config"],
-                       map_files=d.get("map_files", {}), seconds=float(d.get("seconds", 0.0)))
+            res = cls(rows=d["rows"], yaw_noises=[float(v) for v in d["yaw_noises"]], config=d["config"],
+                      map_files=d.get("map_files", {}), seconds=float(d.get("seconds", 0.0)))
         except (json.JSONDecodeError, KeyError, TypeError) as exc:
             raise ValueError(f"{p} is not a table1 result file ({exc}); rerun `auvgp table1`") from None
+        for r in res.rows:
+            if "recon_grid_di" not in r and "recon_di" in r:
+                for old, new in _PRE_MATCHED_RENAMES.items():
+                    if old in r:
+                        r[new] = r.pop(old)
+                r[_NEEDS_REEVAL] = 1.0
+        return res
 
 
 # ---------------------------------------------------------------------------------------------- driver
@@ -523,12 +607,36 @@ def table1(
             raise ValueError(f"cannot resume: {out / 'table1.json'} was made with other survey/training/grid "
                              "settings; use another --out or the same options")
         rows = [r for r in prev.rows if r["yaw_noise"] in noises and int(r["seed"]) in seed_list]
+        # Runs saved before the matched consistency error: re-evaluated below from their saved
+        # maps (same maps, no retraining), or recomputed from scratch where no map was saved.
+        stale = [r for r in rows if r.get(_NEEDS_REEVAL)]
+        rows = [r for r in rows if not r.get(_NEEDS_REEVAL)]
         done = {(r["yaw_noise"], int(r["seed"])) for r in rows}
         map_files = prev.map_files or map_files
         fig_files = list(prev.config.get("figures", []))
         geometry = {k: prev.config[k] for k in ("extent", "centre_extent") if k in prev.config}
         if progress and done:
             print(f"[table1] resuming: {len(done)} (noise, seed) runs already in {out / 'table1.json'}", flush=True)
+        for old in stale:
+            nz, s = old["yaw_noise"], int(old["seed"])
+            rel = [map_files.get(k, {}).get(f"{nz:g}", {}).get(str(s)) for k in ("di", "ui")]
+            if not all(rel) or not all((out / str(r)).exists() for r in rel):
+                continue  # no saved maps: the loop below retrains this run
+            from maps.svgp_map import SVGPMap
+
+            t0 = time.perf_counter()
+            data = simulate_survey_data(ter, nz, s, opts)
+            di, ui = (SVGPMap.load(out / str(r)) for r in rel)
+            row, grids = evaluate_pair(data, ter, di, ui, grid=grid, seed=s)
+            rows.append({"yaw_noise": nz, "seed": float(s), **row})
+            done.add((nz, s))
+            if figures and s == seed_list[0]:
+                from maps.figures import table1_figures
+
+                table1_figures(data, grids, out, tag=f"yaw{nz:g}_seed{s}")
+            if progress:
+                print(f"[table1] yaw {nz:g} rad/s seed {s}: re-evaluated from the saved maps (saved before the "
+                      f"matched consistency error) in {time.perf_counter() - t0:.1f} s", flush=True)
 
     def result(complete: bool) -> Table1Result:
         cfg_out = {**config, **geometry, "figures": fig_files, "complete": complete,
@@ -566,7 +674,8 @@ def table1(
                 fb = " (float64 fallback)" if row["fallback_di"] or row["fallback_ui"] else ""
                 print(
                     f"[table1] yaw {nz:g} rad/s seed {s}: recon DR {row['recon_dr_pcl']:.3f} DI {row['recon_di']:.3f} "
-                    f"UI {row['recon_ui']:.3f} m | pred DI {row['pred_di']:.3f} UI {row['pred_ui']:.3f} m | "
+                    f"UI {row['recon_ui']:.3f} m | pred DI {row['pred_di']:.3f} UI {row['pred_ui']:.3f} m (matched; "
+                    f"grid: {row['pred_grid_di']:.3f}/{row['pred_grid_ui']:.3f}) | "
                     f"steps {row['steps_di']:.0f}/{row['steps_ui']:.0f} | sim {t_sim:.1f} s, train "
                     f"{row['train_s_di']:.1f}+{row['train_s_ui']:.1f} s{fb}, total {time.perf_counter() - t0:.1f} s",
                     flush=True,

@@ -101,7 +101,8 @@ def figure_maps(
         gt_points: ``(N, 3)`` ground-truth point cloud, all beams (m, map frame).
         dr_points: ``(M, 3)`` dead-reckoned training point cloud (m).
         ui_mean: ``(ny, nx)`` UI posterior mean on the evaluation grid over ``extent`` (m).
-        error_map: ``(ny', nx')`` consistency error per cell (m), NaN where undefined.
+        error_map: ``(ny', nx')`` consistency error per cell (m), NaN where undefined (Table I
+            passes the matched form: UI mean sampled at the GT soundings vs all GT soundings).
         extent: ``(xmin, xmax, ymin, ymax)`` (m).
     a)–c) share one depth colour scale.
     """
@@ -113,7 +114,7 @@ def figure_maps(
     _panel(fig, axes[1], dr_img, extent, "b) DR point cloud (training beams)", DEPTH_CMAP, vmin, vmax, "depth z (m)")
     _panel(fig, axes[2], np.asarray(ui_mean), extent, "c) UI SVGP posterior mean", DEPTH_CMAP, vmin, vmax, "depth z (m)")
     elo, ehi = _range(error_map)
-    _panel(fig, axes[3], np.asarray(error_map), extent, "d) consistency error, UI mean vs GT", ERROR_CMAP, 0.0,
+    _panel(fig, axes[3], np.asarray(error_map), extent, "d) consistency error (matched), UI mean vs GT", ERROR_CMAP, 0.0,
            max(ehi, 1e-6), "error (m)")
     if title:
         fig.suptitle(title, fontsize=10)
@@ -158,7 +159,8 @@ def table1_figures(data: Any, grids: dict[str, NDArray[np.float64]], out_dir: st
 
     Args:
         data: a ``maps.evaluate.SurveyData``.
-        grids: the ``grids`` of ``maps.evaluate.evaluate_pair`` (``mean_ui``, ``var_di``, ``var_ui``, ``error_ui``).
+        grids: the ``grids`` of ``maps.evaluate.evaluate_pair`` (``mean_ui``, ``var_di``, ``var_ui``, ``error_ui``:
+            the matched consistency-error map vs the full GT cloud).
         out_dir: folder of the figures.
         tag: file-name suffix (e.g. ``yaw0.001_seed0``).
     """

@@ -3,14 +3,24 @@
 ``consistency_error`` is the consistency-based error evaluation of Roman & Singh (2006) in the
 gridded form used by Bore et al. (2018) and by the paper (Table I): see docs/maps-prediction.md
 for the exact definition implemented here.
+
+Two ways to turn a map into the point set it is compared with:
+
+- ``posterior_point_cloud``: the paper's, the posterior mean at the cell centres of a grid
+  (100 × 100). Against a dense ground-truth (GT) cloud the nearest-neighbour distances then
+  carry the grid's horizontal spacing: even the true seabed scores metres (a sampling floor).
+- ``posterior_point_cloud_at`` / ``matched_consistency_error``: the posterior mean at the
+  horizontal positions of the GT soundings themselves (a cloud as dense as, and co-located
+  with, the GT cloud). A map equal to the surface the GT points lie on scores exactly 0; a
+  map offset by c metres scores ≤ |c|.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -28,6 +38,8 @@ __all__ = [
     "grid_points",
     "evaluate_on_grid",
     "posterior_point_cloud",
+    "posterior_point_cloud_at",
+    "matched_consistency_error",
 ]
 
 
@@ -87,7 +99,8 @@ def consistency_error(
     Args:
         point_sets: ≥ 2 arrays ``(N_k, 3)`` of x, y, z (m, map frame); non-finite rows ignored.
             For the paper's metric: the ground-truth point cloud and the SVGP posterior-mean
-            point cloud sampled on a 100 × 100 grid (``posterior_point_cloud``).
+            point cloud sampled on a 100 × 100 grid (``posterior_point_cloud``); for the
+            refined one without a sampling floor see ``matched_consistency_error``.
         extent: ``(xmin, xmax, ymin, ymax)`` of the grid (m); default the union bounding box.
         shape: ``(ny, nx)`` number of cells.
         n_samples: random draws per set and cell (auvlib uses 10).
@@ -291,6 +304,93 @@ def evaluate_on_grid(
 def posterior_point_cloud(
     predictor: "MapPredictor", extent: Sequence[float] | None = None, shape: tuple[int, int] = (100, 100)
 ) -> NDArray[np.float64]:
-    """``(ny·nx, 3)`` points (x, y, posterior mean z) sampled on a grid (paper: 100 × 100)."""
+    """``(ny·nx, 3)`` points (x, y, posterior mean z) sampled on a grid (paper: 100 × 100).
+
+    Compared with a dense GT cloud this carries the grid's horizontal spacing into every
+    nearest-neighbour distance (a sampling floor); ``posterior_point_cloud_at`` has none.
+    """
     xy, mean, _ = evaluate_on_grid(predictor, extent, shape)
     return np.concatenate([xy.reshape(-1, 2), mean.reshape(-1, 1)], axis=1)
+
+
+def _mean_function(predictor_or_map: Any) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
+    """Posterior-mean callable ``(n, 2) → (n,)`` of a map or predictor.
+
+    An ``SVGPMap`` (anything with ``compiled()``) goes through its exact compiled predictor; a
+    predictor's ``predict_mean`` is used where it exists (it skips the O(S²) variance term),
+    else ``predict(xy)[0]``.
+    """
+    p = predictor_or_map.compiled() if callable(getattr(predictor_or_map, "compiled", None)) else predictor_or_map
+    if callable(getattr(p, "predict_mean", None)):
+        return lambda q: np.asarray(p.predict_mean(q), dtype=np.float64)
+    if callable(getattr(p, "predict", None)):
+        return lambda q: np.asarray(p.predict(q)[0], dtype=np.float64)
+    raise ValueError(
+        f"expected a map predictor (with predict/predict_mean) or an SVGPMap (with compiled()), got {type(p).__name__}"
+    )
+
+
+def posterior_point_cloud_at(
+    predictor_or_map: Any, points: ArrayLike, chunk_size: int = 65536
+) -> NDArray[np.float64]:
+    """``(N, 3)`` points (x, y, posterior mean z) at the horizontal positions of ``points`` (matched sampling).
+
+    Row k is ``(x_k, y_k, mean(x_k, y_k))`` for row k of ``points``: the map evaluated where
+    each GT sounding lies, so the cloud is as dense as, and co-located with, the GT cloud
+    (unlike the paper's grid sampling, ``posterior_point_cloud``). Rows with non-finite x or y
+    get z = NaN (``consistency_error`` ignores them).
+
+    Args:
+        predictor_or_map: an ``SVGPMap`` (evaluated through its exact ``compiled()`` predictor)
+            or any ``MapPredictor`` (``predict_mean`` used if present).
+        points: ``(N, 2)`` x, y or ``(N, 3)`` x, y, z soundings (m, map frame); z is ignored.
+        chunk_size: queries per call, bounding the memory of predictors that do not chunk.
+    """
+    a = np.asarray(points)
+    if a.dtype.kind not in "iuf":
+        raise ValueError(
+            f"points must be a real numeric (N, 2) or (N, 3) array of x, y[, z] in metres, got dtype {a.dtype}; "
+            "convert with np.asarray(points, dtype=float)"
+        )
+    if a.ndim != 2 or a.shape[1] not in (2, 3):
+        raise ValueError(f"points must have shape (N, 2) = (x, y) or (N, 3) = (x, y, z) in metres, got {a.shape}")
+    if int(chunk_size) < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+    xy = np.ascontiguousarray(a[:, :2], dtype=np.float64)
+    mean_of = _mean_function(predictor_or_map)
+    z = np.full(xy.shape[0], np.nan)
+    ok = np.flatnonzero(np.isfinite(xy).all(axis=1))
+    step = int(chunk_size)
+    for s in range(0, ok.size, step):
+        sel = ok[s : s + step]
+        m = mean_of(xy[sel]).reshape(-1)
+        if m.shape[0] != sel.size:
+            raise ValueError(f"the predictor returned {m.shape[0]} means for {sel.size} queries")
+        z[sel] = m
+    return np.concatenate([xy, z[:, None]], axis=1)
+
+
+def matched_consistency_error(
+    predictor_or_map: Any,
+    gt_points: ArrayLike,
+    extent: Sequence[float] | None = None,
+    shape: tuple[int, int] = (100, 100),
+    n_samples: int = 10,
+    rng: np.random.Generator | int | None = 0,
+) -> ConsistencyResult:
+    """Consistency error of a map against ``gt_points`` with the map sampled at the GT soundings.
+
+    ``consistency_error([gt, posterior_point_cloud_at(map, gt)], extent, shape, n_samples, rng)``:
+    the same cells, draws and 3 × 3 nearest-neighbour search as the paper's metric, but without
+    its sampling floor. For every GT sounding p the map contributes the point straight above or
+    below it, so each nearest-neighbour distance is at most |z_map(p) − z_p|: the surface the
+    GT points lie on scores exactly 0, and a constant offset c scores between |c|·cos(slope) and
+    |c| (a neighbour at another x, y can be nearer on a slope).
+
+    Args:
+        predictor_or_map: an ``SVGPMap`` or a ``MapPredictor`` (see ``posterior_point_cloud_at``).
+        gt_points: ``(N, 3)`` ground-truth soundings x, y, z (m, map frame).
+        extent, shape, n_samples, rng: as in ``consistency_error``.
+    """
+    gt = _as_points(gt_points, "gt_points")
+    return consistency_error([gt, posterior_point_cloud_at(predictor_or_map, gt)], extent, shape, n_samples, rng)

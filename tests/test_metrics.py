@@ -14,8 +14,10 @@ from maps.metrics import (
     consistency_error,
     evaluate_on_grid,
     grid_points,
+    matched_consistency_error,
     mean_ci95,
     posterior_point_cloud,
+    posterior_point_cloud_at,
     rmse,
     trace_kss,
 )
@@ -184,3 +186,85 @@ def test_grid_points_and_evaluate() -> None:
     assert r.rms == 0.0
     with pytest.raises(ValueError, match="extent"):
         grid_points((0, 0, 0, 1))
+
+
+# ----------------------------------------------------------------------------- matched sampling
+def _seabed(slope_x: float = 0.0, bumps: bool = True) -> Terrain:
+    """A 200 m × 200 m seabed on a 1 m grid: tilted plane (+ smooth bumps)."""
+    x = np.arange(0.0, 201.0)
+    X, Y = np.meshgrid(x, x)
+    z = -40.0 + slope_x * X + (3.0 * np.sin(X / 25.0) * np.cos(Y / 30.0) if bumps else 0.0)
+    return Terrain(z, x, x)
+
+
+def _soundings(t: Terrain, n: int = 40000, seed: int = 0) -> np.ndarray:
+    """Dense GT soundings lying exactly on the seabed ``t`` (no range noise)."""
+    xy = np.random.default_rng(seed).uniform(0.0, 200.0, (n, 2))
+    return np.c_[xy, t.height(xy[:, 0], xy[:, 1])]
+
+
+def test_matched_true_seabed_scores_zero_while_grid_sampling_has_a_floor() -> None:
+    t = _seabed()
+    gt = _soundings(t)
+    oracle = GroundTruthPredictor(t)
+    pc = posterior_point_cloud_at(oracle, gt)
+    assert pc.shape == gt.shape
+    np.testing.assert_array_equal(pc[:, :2], gt[:, :2])  # co-located with the soundings, row by row
+    m = matched_consistency_error(oracle, gt, extent=(0, 200, 0, 200), shape=(20, 20))
+    # Every sounding has its own twin in the map cloud: each nearest-neighbour distance is 0 exactly.
+    assert m.rms == 0.0 and m.n_valid == 400
+    # The paper's grid sampling of the *same* perfect map: one point per 10 m cell, so the
+    # distances carry the horizontal spacing (≈ half a cell and more on the bumps): a floor > 1 m.
+    grid = consistency_error([gt, posterior_point_cloud(oracle, (0, 200, 0, 200), (20, 20))],
+                             extent=(0, 200, 0, 200), shape=(20, 20))
+    assert grid.rms > 1.0
+
+
+@pytest.mark.parametrize("c", [0.05, -0.2, 0.5])
+def test_matched_constant_offset_scores_about_c(c: float) -> None:
+    slope = 0.1
+    t = _seabed(slope_x=slope, bumps=False)
+    gt = _soundings(t, seed=1)
+    x = np.arange(0.0, 201.0)
+    shifted = GroundTruthPredictor(Terrain(t.z + c, x, x))
+    r = matched_consistency_error(shifted, gt, extent=(0, 200, 0, 200), shape=(20, 20))
+    # Upper bound: each sounding's twin is |c| away. Lower bound: on a plane of slope s every point
+    # of the shifted plane is at least |c| cos(atan s) = |c| / √(1 + s²) away (0.995 |c| here).
+    lo = abs(c) / np.sqrt(1 + slope**2)
+    assert lo - 1e-9 <= r.rms <= abs(c) + 1e-9
+    assert np.nanmin(r.error_map) >= lo - 1e-9 and np.nanmax(r.error_map) <= abs(c) + 1e-9
+
+
+def test_matched_uses_an_svgp_maps_compiled_predictor() -> None:
+    Z = torch.tensor(np.random.default_rng(0).uniform(0, 10, (9, 2)))
+    model, lik = make_model(Z, nu=0.5)
+    m = SVGPMap(model, lik, {"extent": [0.0, 10.0, 0.0, 10.0]})
+    pts = np.random.default_rng(1).uniform(0, 10, (50, 3))
+    pc = posterior_point_cloud_at(m, pts, chunk_size=7)  # several chunks
+    want = m.compiled().predict(pts[:, :2])[0]
+    # Same exact predictor, chunking does not change the arithmetic per query.
+    np.testing.assert_allclose(pc[:, 2], want, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(posterior_point_cloud_at(m, pts[:, :2]), pc)  # (N, 2) input too
+
+
+def test_matched_bad_input_is_a_clear_error() -> None:
+    gt = _soundings(_seabed(), n=100)
+    oracle = GroundTruthPredictor(_seabed())
+    with pytest.raises(ValueError, match=r"\(N, 2\).*\(N, 3\)"):
+        posterior_point_cloud_at(oracle, gt[:, :1])
+    with pytest.raises(ValueError, match="shape"):
+        posterior_point_cloud_at(oracle, gt.reshape(-1))
+    with pytest.raises(ValueError, match="dtype"):
+        posterior_point_cloud_at(oracle, gt.astype(str))
+    with pytest.raises(ValueError, match="chunk_size"):
+        posterior_point_cloud_at(oracle, gt, chunk_size=0)
+    with pytest.raises(ValueError, match="predictor"):
+        posterior_point_cloud_at(object(), gt)
+    with pytest.raises(ValueError, match=r"gt_points.*\(N, 3\)"):
+        matched_consistency_error(oracle, gt[:, :2])
+    # Non-finite soundings keep their row (z = NaN) and are ignored by the metric.
+    bad = gt.copy()
+    bad[3, 0] = np.nan
+    pc = posterior_point_cloud_at(oracle, bad)
+    assert pc.shape == bad.shape and np.isnan(pc[3, 2]) and np.isfinite(np.delete(pc, 3, axis=0)).all()
+    assert matched_consistency_error(oracle, bad, extent=(0, 200, 0, 200), shape=(5, 5)).rms == 0.0
