@@ -78,6 +78,12 @@ class TrainConfig:
             datum (defaults: the paper code's ``n_window=100``, ``rtol=1e-4``; BoTorch ``eta=1``).
         use_stopping: False runs exactly ``max_steps`` steps.
         trace_every: record the ELBO every this many steps in ``metadata["elbo_trace"]``.
+        full_elbo_every: 0 (default) off; k > 0 also evaluates the exact full-data ELBO per datum
+            (all N points, no minibatch noise, no moving-average lag; on the input means, i.e.
+            the DI objective) every k steps and at the end, in ``metadata["elbo_trace"]``
+            (``full_step``, ``full_elbo``, ``full_wall_s``; its evaluation time is excluded from
+            ``full_wall_s`` and ``wall_s``) and ``metadata["final_full_elbo"]`` (of the returned
+            map). Costs about N / m training steps' worth of forward passes per evaluation.
         standardize_inputs: train on (xy − mean)/σ with one σ for both axes, as the paper's code
             (StandardScaler) does, so that lr 0.1 means what it meant there; the returned map is
             converted exactly back to metres.
@@ -106,6 +112,7 @@ class TrainConfig:
     stop_rel_tol: float = 1e-4
     use_stopping: bool = True
     trace_every: int = 10
+    full_elbo_every: int = 0
     standardize_inputs: bool = True
     seed: int = 0
     dtype: Literal["float64", "float32"] = "float32"
@@ -135,6 +142,8 @@ class TrainConfig:
             v = float(self.ngd_decay_steps)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"ngd_decay_steps must be None or a positive number of steps, got {v}")
+        if int(self.full_elbo_every) < 0:
+            raise ValueError(f"full_elbo_every must be 0 (off) or a positive number of steps, got {self.full_elbo_every}")
 
 
 # ---------------------------------------------------------------------------- data checks
@@ -411,6 +420,10 @@ def _train_map(
         trace_elbo: list[float] = []
         trace_smooth: list[float] = []
         trace_wall: list[float] = []
+        full_step: list[int] = []
+        full_elbo: list[float] = []
+        full_wall: list[float] = []
+        eval_spent = 0.0  # seconds spent on full-ELBO evaluations, kept out of the wall traces
         best_loss = math.inf
         best_step = 0
         best_state: tuple[dict, dict] | None = None
@@ -458,9 +471,15 @@ def _train_map(
                     trace_step.append(step)
                     trace_elbo.append(-lval)
                     trace_smooth.append(-sm)
-                    trace_wall.append(time.perf_counter() - t_loop)
+                    trace_wall.append(time.perf_counter() - t_loop - eval_spent)
                     if bar is not None:
                         bar.set_postfix(elbo=f"{-lval:.4f}", smoothed=f"{-sm:.4f}", refresh=False)
+                if cfg.full_elbo_every and (step % cfg.full_elbo_every == 0 or stop):
+                    te = time.perf_counter()
+                    full_step.append(step)
+                    full_wall.append(te - t_loop - eval_spent)
+                    full_elbo.append(_full_elbo(model, lik, xy_t, z_t))
+                    eval_spent += time.perf_counter() - te
                 if bar is not None:
                     bar.update(1)
                 if stop and cfg.use_stopping:
@@ -472,7 +491,7 @@ def _train_map(
                         trace_step.append(step)
                         trace_elbo.append(-lval)
                         trace_smooth.append(-sm)
-                        trace_wall.append(time.perf_counter() - t_loop)
+                        trace_wall.append(time.perf_counter() - t_loop - eval_spent)
                     break
         except KeyboardInterrupt:
             stopped_by = "interrupted"
@@ -484,6 +503,7 @@ def _train_map(
         if best_state is not None:
             model.load_state_dict(best_state[0])
             lik.load_state_dict(best_state[1])
+        final_full = _full_elbo(model, lik, xy_t, z_t) if cfg.full_elbo_every else None
         # The map is always float64: float32 is a training-speed choice only, and map-frame
         # coordinates (possibly large, e.g. UTM) need float64 resolution once back in metres.
         model, lik = model.double(), lik.double()
@@ -516,6 +536,7 @@ def _train_map(
         "steps": int(step),
         "final_elbo": float(final_sm),
         "final_minibatch_elbo": float(last_elbo),
+        "final_full_elbo": final_full,
         "best_elbo": float(-best_loss) if math.isfinite(best_loss) else float("nan"),
         "best_step": int(best_step),
         "wall_s": float(wall),
@@ -545,10 +566,31 @@ def _train_map(
             "elbo": trace_elbo,
             "smoothed": trace_smooth,
             "wall_s": trace_wall,
+            "full_every": int(cfg.full_elbo_every),
+            "full_step": full_step,
+            "full_elbo": full_elbo,
+            "full_wall_s": full_wall,
         },
         "messages": messages,
     }
     return SVGPMap(model, lik, md)
+
+
+def _full_elbo(model: Any, lik: Any, x: torch.Tensor, y: torch.Tensor, chunk: int = 8192) -> float:
+    """Exact ELBO per datum over all N training points: (Σ_i E_q[log p(y_i | f_i)] − KL(q(u) ‖ p(u))) / N.
+
+    The same objective that ``VariationalELBO`` estimates on a minibatch (GPyTorch scales the
+    minibatch term by N / m); here every point enters once, in chunks, with no autograd. The
+    model's train/eval mode is left as it was (train mode: the training-time predictive).
+    """
+    n = x.shape[0]
+    with torch.no_grad():
+        ell = torch.zeros((), dtype=torch.float64)
+        for s0 in range(0, n, chunk):
+            f = model(x[s0 : s0 + chunk])
+            ell += lik.expected_log_prob(y[s0 : s0 + chunk], f).sum().double()
+        kl = model.variational_strategy.kl_divergence().sum().double()
+    return float((ell - kl) / n)
 
 
 def _input_scaling(xy: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:

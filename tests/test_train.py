@@ -307,3 +307,37 @@ def test_ngd_decay_schedule_is_applied_recorded_and_validated():
     assert np.all(np.isfinite(m_d))
     with pytest.raises(ValueError, match="ngd_decay_steps"):
         TrainConfig(optimizer="ngd", ngd_decay_steps=0.0).validate()
+
+
+def test_full_data_elbo_monitor_matches_gpytorch_full_batch_elbo(data):
+    import gpytorch
+
+    xy, z = data
+    # float64 training: float32 runs put GPyTorch's float32 jitter (1e-4) on K_ZZ, a slightly
+    # different model from the float64 map (jitter 1e-6) that is returned.
+    cfg = TrainConfig(**{**FAST, "max_steps": 30, "full_elbo_every": 10}, use_stopping=False, dtype="float64")
+    smap = train_map(xy, z, config=cfg, progress=False)
+    tr = smap.metadata["elbo_trace"]
+    assert tr["full_step"] == [10, 20, 30] and len(tr["full_elbo"]) == 3 == len(tr["full_wall_s"])
+    assert all(np.isfinite(tr["full_elbo"])) and tr["full_elbo"][-1] > tr["full_elbo"][0]
+    # The monitor is GPyTorch's VariationalELBO on the whole data set in one batch (no minibatch
+    # scaling): evaluated on the returned map (converted to metres, which leaves the ELBO
+    # unchanged: the same GP with Z and ℓ rescaled), they agree to float64 round-off of a
+    # 400-term sum (1e-9 is generous; a wrong KL scaling would be off by ≥ KL/N ~ 1e-2).
+    model, lik = smap.model, smap.likelihood
+    model.train()
+    lik.train()
+    X, Y = torch.as_tensor(xy, dtype=torch.float64), torch.as_tensor(z, dtype=torch.float64)
+    with torch.no_grad():
+        ref = float(gpytorch.mlls.VariationalELBO(lik, model, num_data=len(z))(model(X), Y))
+        ours = train_mod._full_elbo(model, lik, X, Y, chunk=64)  # chunked: 7 uneven chunks
+    model.eval()
+    lik.eval()
+    assert abs(ours - ref) < 1e-9 * max(1.0, abs(ref)), (ours, ref)
+    # The recorded value comes from the training model in standardised units: the same ELBO up
+    # to round-off of the unit conversion (1e-8 relative; a units mistake would be O(1)).
+    assert abs(smap.metadata["final_full_elbo"] - ref) < 1e-8 * max(1.0, abs(ref))
+    # Off by default, and validated.
+    assert train_map(xy, z, config=TrainConfig(**{**FAST, "max_steps": 5}), progress=False).metadata["final_full_elbo"] is None
+    with pytest.raises(ValueError, match="full_elbo_every"):
+        TrainConfig(full_elbo_every=-1).validate()
