@@ -209,11 +209,33 @@ def run_one(a: argparse.Namespace) -> dict:
                                              round(float(np.max(per_round)), 2)]
     # Share of the compiled float64 time spent on the kernel rows (+ the O(S) mean).
     figures["kernel_share_f64"] = best["compiled_f64_mean_only"] / best["compiled_f64"]
+    # The exact-variance floor, measured: any exact dense method needs >= n·S² flops for the
+    # quadratic forms k M kᵀ (a triangular factor of the S × S middle term, half a dense GEMM).
+    # At this CPU's own dense float64 GEMM rate (same threads), and with the kernel rows for
+    # free, that bounds the exact speed-up over GPyTorch from above.
+    S_ = m.num_inducing
+    A = torch.randn(n, S_, dtype=torch.float64)
+    B = torch.randn(S_, S_, dtype=torch.float64)
+    gemm_t = []
+    for _ in range(a.repeats + 1):
+        t0 = time.perf_counter()
+        A @ B
+        gemm_t.append(time.perf_counter() - t0)
+    gemm_gflops = 2.0 * n * S_ * S_ / min(gemm_t[1:]) / 1e9
+    figures["gemm_f64_gflops"] = gemm_gflops
+    staircase_flops = 2.0 * sum(n * tb.shape[0] * tb.shape[1] for _, tb, _ in c64._parts["blocks"]) \
+        if c64.variance_form == "ldl" else 4.0 * n * S_ * S_
+    figures["compiled_f64_products_gflops"] = staircase_flops / max(best["compiled_f64"] - best["compiled_f64_mean_only"], 1e-12) / 1e9
+    floor_s = n * S_ * S_ / (gemm_gflops * 1e9)
+    ratios["exact_f64_ceiling_vs_gpytorch"] = (n / ref_qps) / floor_s
     for k, v in figures.items():
         print(f"{k:34s} {v:14.1f}" if k.endswith("qps") else f"{k:34s} {v:14.3f}")
     print(f"reference: {ref_name} ({ref_qps:.1f} q/s)")
     for k, v in ratios.items():
-        print(f"{k:34s} {v:14.2f}x   rounds min/median/max {spread[k + '_rounds']}")
+        if k + "_rounds" in spread:
+            print(f"{k:34s} {v:14.2f}x   rounds min/median/max {spread[k + '_rounds']}")
+        else:
+            print(f"{k:34s} {v:14.2f}x   (n·S² flops at the dense GEMM rate, kernel rows free)")
     for k, v in errors.items():
         print(f"{k:34s} {v:14.3e}")
     goals = {"compiled_f64_ge_10x": ratios["compiled_f64_vs_gpytorch"] >= 10,
@@ -274,6 +296,7 @@ def main(argv: list[str] | None = None) -> int:
            "S": a.inducing, "queries": a.grid * a.grid, "nu": a.nu, "raster_resolution_m": a.resolution,
            "compiled_f64_vs_gpytorch": {t: r["compiled_f64_vs_gpytorch"] for t, r in results.items()},
            "compiled_f32_vs_gpytorch": {t: r["compiled_f32_vs_gpytorch"] for t, r in results.items()},
+           "exact_f64_ceiling_vs_gpytorch": {t: r["exact_f64_ceiling_vs_gpytorch"] for t, r in results.items()},
            "goals": {t: r["goals"] for t, r in results.items()},
            "by_threads": results}
     if table is not None:
