@@ -601,9 +601,15 @@ def table1(
     done: set[tuple[float, int]] = set()
     if resume and out is not None and (out / "table1.json").exists():
         prev = Table1Result.load(out)
-        same = {k: prev.config.get(k) for k in ("survey", "train", "grid")} == json.loads(json.dumps(
-            {k: config[k] for k in ("survey", "train", "grid")}))
-        if not same:
+        want = json.loads(json.dumps({k: config[k] for k in ("survey", "train", "grid")}))
+        saved = {k: prev.config.get(k) for k in ("survey", "train", "grid")}
+        if isinstance(saved["train"], dict):
+            # TrainConfig options added after that run did not exist for it: they match if the
+            # current run leaves them at their defaults (the behaviour the old run had).
+            defaults = json.loads(json.dumps(asdict(TrainConfig())))
+            saved["train"] = {**{k: defaults[k] for k in want["train"] if k not in saved["train"] and k in defaults},
+                              **saved["train"]}
+        if saved != want:
             raise ValueError(f"cannot resume: {out / 'table1.json'} was made with other survey/training/grid "
                              "settings; use another --out or the same options")
         rows = [r for r in prev.rows if r["yaw_noise"] in noises and int(r["seed"]) in seed_list]

@@ -73,6 +73,8 @@ def test_old_results_are_renamed_on_load_and_reevaluated_on_resume(run, tmp_path
         (tmp_path / sub).mkdir()
         for p in (out / sub).iterdir():
             (tmp_path / sub / p.name).write_bytes(p.read_bytes())
+    # An option TrainConfig gained later (here: trace_every) is absent from an old run's settings.
+    old["config"]["train"].pop("trace_every")
     (tmp_path / "table1.json").write_text(json.dumps(old))
     loaded = Table1Result.load(tmp_path)
     assert loaded.outdated() == [(0.0, 0), (2e-3, 0)]
@@ -95,3 +97,9 @@ def test_old_results_are_renamed_on_load_and_reevaluated_on_resume(run, tmp_path
         for key in MATCHED + ["recon_grid_di", "pred_grid_ui", "truth_recon", "steps_di", "trkss_ui"]:
             assert a[key] == b[key], key
     assert Table1Result.load(tmp_path).outdated() == []
+    # A missing option only matches its default: num_inducing 16 is not the default 1000.
+    old["config"]["train"].pop("num_inducing")
+    (tmp_path / "table1.json").write_text(json.dumps(old))
+    with pytest.raises(ValueError, match="cannot resume"):
+        table1(yaw_noises=(0.0, 2e-3), seeds=1, train_config=CFG, survey=TINY, grid=30, out_dir=tmp_path,
+               figures=False, progress=False, resume=True)
