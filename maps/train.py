@@ -35,6 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from linear_operator.utils.errors import NotPSDError
 
+from maps.hyper_init import fit_collapsed_hyperparameters
 from maps.inducing import INDUCING_INITS, init_inducing
 from maps.points_io import PointSet, load_points
 from maps.stopping import ExpMAStoppingCriterion
@@ -74,6 +75,12 @@ class TrainConfig:
             ``bench_map_train`` problem: ``ngd_lr=1, τ=30`` reaches Adam's converged ELBO in
             404 of Adam's 732 steps, a fixed 0.5 never does).
         inducing_init: ``"random"`` (paper), ``"kmeans"`` or ``"greedy"``.
+        hyper_init: ``"scaled"`` (default; data-scaled start, ``maps.svgp.init_hyperparameters``)
+            or ``"collapsed"``: start the mean, kernel and noise at the optimum of the collapsed
+            SGPR bound on ``hyper_init_points`` random points with Z at its initial value
+            (``maps.hyper_init``; L-BFGS, ``hyper_init_iters`` iterations). Training then no
+            longer spends its first hundreds of steps walking the lengthscale; recorded in
+            ``metadata["hyper_init"]`` with its wall time (included in ``wall_s``).
         stop_n_window, stop_eta, stop_rel_tol: the ExpMA criterion on the negative ELBO per
             datum (defaults: the paper code's ``n_window=100``, ``rtol=1e-4``; BoTorch ``eta=1``).
         use_stopping: False runs exactly ``max_steps`` steps.
@@ -84,6 +91,8 @@ class TrainConfig:
             (``full_step``, ``full_elbo``, ``full_wall_s``; its evaluation time is excluded from
             ``full_wall_s`` and ``wall_s``) and ``metadata["final_full_elbo"]`` (of the returned
             map). Costs about N / m training steps' worth of forward passes per evaluation.
+        full_elbo_target: with ``full_elbo_every``, stop as soon as a monitored full-data ELBO
+            per datum reaches this value (``stopped_by="target"``), e.g. another run's final ELBO.
         standardize_inputs: train on (xy − mean)/σ with one σ for both axes, as the paper's code
             (StandardScaler) does, so that lr 0.1 means what it meant there; the returned map is
             converted exactly back to metres.
@@ -107,12 +116,16 @@ class TrainConfig:
     ngd_lr: float = 0.5
     ngd_decay_steps: float | None = None
     inducing_init: Literal["random", "kmeans", "greedy"] = "random"
+    hyper_init: Literal["scaled", "collapsed"] = "scaled"
+    hyper_init_points: int = 2000
+    hyper_init_iters: int = 50
     stop_n_window: int = 100
     stop_eta: float = 1.0
     stop_rel_tol: float = 1e-4
     use_stopping: bool = True
     trace_every: int = 10
     full_elbo_every: int = 0
+    full_elbo_target: float | None = None
     standardize_inputs: bool = True
     seed: int = 0
     dtype: Literal["float64", "float32"] = "float32"
@@ -127,11 +140,14 @@ class TrainConfig:
             raise ValueError(f"optimizer must be 'adam' or 'ngd', got {self.optimizer!r}")
         if self.inducing_init not in INDUCING_INITS:
             raise ValueError(f"inducing_init must be one of {INDUCING_INITS}, got {self.inducing_init!r}")
+        if self.hyper_init not in ("scaled", "collapsed"):
+            raise ValueError(f"hyper_init must be 'scaled' or 'collapsed', got {self.hyper_init!r}")
         if self.dtype not in ("float64", "float32"):
             raise ValueError(f"dtype must be 'float64' or 'float32', got {self.dtype!r}")
         if self.nu not in (0.5, 1.5, 2.5):
             raise ValueError(f"nu must be 0.5, 1.5 or 2.5, got {self.nu}")
-        for name in ("num_inducing", "batch_size", "max_steps", "stop_n_window", "trace_every"):
+        for name in ("num_inducing", "batch_size", "max_steps", "stop_n_window", "trace_every",
+                     "hyper_init_points", "hyper_init_iters"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("lr", "ngd_lr"):
@@ -144,6 +160,11 @@ class TrainConfig:
                 raise ValueError(f"ngd_decay_steps must be None or a positive number of steps, got {v}")
         if int(self.full_elbo_every) < 0:
             raise ValueError(f"full_elbo_every must be 0 (off) or a positive number of steps, got {self.full_elbo_every}")
+        if self.full_elbo_target is not None:
+            if not math.isfinite(float(self.full_elbo_target)):
+                raise ValueError(f"full_elbo_target must be a finite ELBO per datum or None, got {self.full_elbo_target}")
+            if not self.full_elbo_every:
+                raise ValueError("full_elbo_target needs full_elbo_every > 0 (the full ELBO is only evaluated then)")
 
 
 # ---------------------------------------------------------------------------- data checks
@@ -385,6 +406,12 @@ def _train_map(
         xy_t = torch.as_tensor(xs, dtype=dtype, device=device)
         z_t = torch.as_tensor(data.z, dtype=dtype, device=device)
         init_hyperparameters(model, lik, xy_t, z_t)
+        hyper_info: dict[str, Any] = {"method": "scaled"}
+        if cfg.hyper_init == "collapsed":
+            hyper_info = fit_collapsed_hyperparameters(model, lik, xy_t, z_t, n_points=cfg.hyper_init_points,
+                                                       max_iter=cfg.hyper_init_iters, seed=rng)
+            if hyper_info["fallback"]:
+                _say(hyper_info["fallback"], messages)
         L_t = torch.as_tensor(data.chol_xy / sc_xy, dtype=dtype, device=device) if ui else None
 
         batch_gen = torch.Generator().manual_seed(cfg.seed)
@@ -480,6 +507,14 @@ def _train_map(
                     full_wall.append(te - t_loop - eval_spent)
                     full_elbo.append(_full_elbo(model, lik, xy_t, z_t))
                     eval_spent += time.perf_counter() - te
+                    if cfg.full_elbo_target is not None and full_elbo[-1] >= cfg.full_elbo_target:
+                        stopped_by = "target"
+                        # The returned map is this step's, not the best smoothed one.
+                        best_state = (_copy_state(model), _copy_state(lik))
+                        best_step = step
+                        if bar is not None:
+                            bar.update(1)
+                        break
                 if bar is not None:
                     bar.update(1)
                 if stop and cfg.use_stopping:
@@ -499,7 +534,7 @@ def _train_map(
         finally:
             if bar is not None:
                 bar.close()
-        wall = time.perf_counter() - t0
+        wall = time.perf_counter() - t0 - eval_spent
         if best_state is not None:
             model.load_state_dict(best_state[0])
             lik.load_state_dict(best_state[1])
@@ -544,6 +579,7 @@ def _train_map(
         "ngd_lr": float(cfg.ngd_lr) if natural else None,
         "ngd_decay_steps": (float(cfg.ngd_decay_steps) if cfg.ngd_decay_steps is not None else None) if natural else None,
         "inducing_init": cfg.inducing_init,
+        "hyper_init": hyper_info,
         "seed": int(cfg.seed),
         "dtype": cfg.dtype,
         "precision_fallback": None,
@@ -679,6 +715,10 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
                         help="decay the NGD step as ngd_lr / (1 + step / N) (steps; default: a fixed step)")
     parser.add_argument("--inducing-init", choices=INDUCING_INITS, default=d.inducing_init,
                         help="inducing-point initialisation: random inputs, k-means centroids or greedy variance")
+    parser.add_argument("--hyper-init", choices=("scaled", "collapsed"), default=d.hyper_init,
+                        help="hyperparameter start: data-scaled (paper-like) or the collapsed SGPR bound's optimum on a subset")
+    parser.add_argument("--hyper-init-points", type=int, default=d.hyper_init_points,
+                        help="random points for --hyper-init collapsed")
     parser.add_argument("--seed", type=int, default=d.seed, help="random seed (inducing init, minibatches, UI samples)")
     parser.add_argument("--dtype", choices=("float64", "float32"), default=d.dtype, help="floating-point precision of training")
     parser.add_argument("--rel-tol", type=float, default=d.stop_rel_tol,
@@ -727,6 +767,8 @@ def cli_main(args: argparse.Namespace) -> int:
         ngd_lr=args.ngd_lr,
         ngd_decay_steps=args.ngd_decay_steps,
         inducing_init=args.inducing_init,
+        hyper_init=args.hyper_init,
+        hyper_init_points=args.hyper_init_points,
         stop_n_window=args.window,
         stop_rel_tol=args.rel_tol,
         use_stopping=not args.no_stopping,

@@ -341,3 +341,43 @@ def test_full_data_elbo_monitor_matches_gpytorch_full_batch_elbo(data):
     assert train_map(xy, z, config=TrainConfig(**{**FAST, "max_steps": 5}), progress=False).metadata["final_full_elbo"] is None
     with pytest.raises(ValueError, match="full_elbo_every"):
         TrainConfig(full_elbo_every=-1).validate()
+
+
+def test_full_elbo_target_stops_at_the_first_evaluation_that_reaches_it(data):
+    xy, z = data
+    cfg = TrainConfig(**{**FAST, "max_steps": 60, "full_elbo_every": 5}, use_stopping=False, dtype="float64")
+    ref = train_map(xy, z, config=cfg, progress=False).metadata["elbo_trace"]
+    # A target between two monitored values: training must stop exactly at the later one and
+    # return that step's map (its full ELBO is the recorded one, to round-off).
+    k = 4
+    target = 0.5 * (ref["full_elbo"][k - 1] + ref["full_elbo"][k])
+    assert ref["full_elbo"][k] > ref["full_elbo"][k - 1]  # still improving at step 25 → a real test
+    m = train_map(xy, z, config=TrainConfig(**{**cfg.__dict__, "full_elbo_target": target}), progress=False)
+    md = m.metadata
+    assert md["stopped_by"] == "target" and md["steps"] == ref["full_step"][k] == 25
+    assert md["final_full_elbo"] == pytest.approx(ref["full_elbo"][k], abs=1e-9)
+    with pytest.raises(ValueError, match="full_elbo_every"):
+        TrainConfig(full_elbo_target=-1.0).validate()
+    with pytest.raises(ValueError, match="finite"):
+        TrainConfig(full_elbo_every=5, full_elbo_target=float("nan")).validate()
+
+
+def test_collapsed_hyper_init_starts_near_the_optimum_and_is_recorded(data):
+    xy, z = data
+    base = TrainConfig(**{**FAST, "max_steps": 10, "full_elbo_every": 10}, use_stopping=False, dtype="float64")
+    scaled = train_map(xy, z, config=base, progress=False)
+    col = train_map(xy, z, config=TrainConfig(**{**base.__dict__, "hyper_init": "collapsed", "hyper_init_points": 300}),
+                    progress=False)
+    hi = col.metadata["hyper_init"]
+    assert scaled.metadata["hyper_init"] == {"method": "scaled"}
+    assert hi["method"] == "collapsed" and hi["n_points"] == 300 and hi["fallback"] is None and hi["evaluations"] > 1
+    # After the same 10 Adam steps the collapsed start is far ahead (measured: full ELBO -3.9
+    # vs -9.7 per datum; Adam's q(u) still starts at the prior in both). A margin of 2 per
+    # datum leaves room for platform round-off while a no-op fit (equal values) fails.
+    assert col.metadata["final_full_elbo"] > scaled.metadata["final_full_elbo"] + 2.0
+    # Same seed → same subset and fit → same map.
+    again = train_map(xy, z, config=TrainConfig(**{**base.__dict__, "hyper_init": "collapsed", "hyper_init_points": 300}),
+                      progress=False)
+    assert again.metadata["final_full_elbo"] == col.metadata["final_full_elbo"]
+    with pytest.raises(ValueError, match="hyper_init"):
+        TrainConfig(hyper_init="exact").validate()
