@@ -9,9 +9,10 @@ Figures (all in one run, same data, same seed, one torch thread each):
 1. ``train_map`` (Adam, paper settings) vs a plain GPyTorch Adam loop (same model, init and
    minibatch indices) for K steps: identical parameters? wall-time ratio (bookkeeping overhead).
 2. Adam (paper: lr 0.1, ExpMA stopping) vs NGD (natural gradients for q(u), Adam for the rest):
-   Adam runs to its stopping criterion (or ``--adam-steps``); NGD runs until its smoothed ELBO
-   reaches Adam's final smoothed ELBO. Steps, wall time, ratios (goal: NGD ≤ ¼ of Adam's steps),
-   test RMSE of both.
+   Adam runs to its stopping criterion (or ``--adam-steps``); NGD runs until its exact full-data
+   ELBO reaches Adam's final one (goal: NGD ≤ ¼ of Adam's steps). Three setups: both from the
+   data-scaled start; NGD from the collapsed-bound start (``hyper_init="collapsed"``) against
+   the paper's Adam; both from the collapsed start. Steps, wall time (fit included), ratios.
 3. Inducing inits (random, k-means, greedy variance) with Adam for a fixed budget: final smoothed
    ELBO, test RMSE, wall (including the init itself).
 4. float32 vs float64: Adam to convergence in both; steps, time per step, ELBO, test RMSE.
@@ -163,39 +164,58 @@ def main() -> int:
                        "ratio": loop_wall / ref_wall, "identical_parameters": bool(same), "max_rel_param_diff": maxrel}
 
     # 2. Adam vs NGD ----------------------------------------------------------------------------
-    cfg_a = TrainConfig(**{**base.__dict__, "max_steps": adam_steps, "dtype": dtype})
+    # "The same ELBO" is the exact full-data ELBO per datum of the parameters (train_map's
+    # monitor), not the criterion's moving average of minibatch ELBOs: that average lags a fast
+    # optimiser by tens of steps and carries the minibatch noise. Adam's final ELBO is its
+    # returned map's; each NGD run stops at the first monitored step that reaches it. Three
+    # setups separate what NGD itself gives from what the hyperparameter start gives.
+    every = 5
+    cfg_a = TrainConfig(**{**base.__dict__, "max_steps": adam_steps, "dtype": dtype, "full_elbo_every": 50})
     adam = train_map(xy, z, config=cfg_a, progress=False)
     ma = adam.metadata
-    target = ma["final_elbo"]
-    a_wall = ma["elbo_trace"]["wall_s"][-1]
-    cfg_n = TrainConfig(**{**base.__dict__, "max_steps": adam_steps, "optimizer": "ngd", "ngd_lr": ngd_lr, "dtype": dtype})
-    ngd = train_map(xy, z, config=cfg_n, progress=False, callback=lambda s, e, sm: sm >= target)
-    mn = ngd.metadata
-    n_steps, n_wall = steps_to_reach(mn["elbo_trace"], target)
-    r_a, r_n = rmse(adam, xt, zt), rmse(ngd, xt, zt)
-    print(f"[2] Adam: {ma['steps']} steps ({ma['stopped_by']}), {a_wall:.1f} s, smoothed ELBO {target:.4f}, test RMSE {r_a:.3f} m")
-    print(f"    NGD (lr {ngd_lr}): reached it after {n_steps} steps, {n_wall} s; test RMSE {r_n:.3f} m")
-    out["adam_vs_ngd"] = {
-        "adam_steps": ma["steps"], "adam_stopped_by": ma["stopped_by"], "adam_wall_s": a_wall, "adam_elbo": target,
-        "adam_rmse_m": r_a, "ngd_lr": ngd_lr, "ngd_steps_to_adam_elbo": n_steps, "ngd_wall_s_to_adam_elbo": n_wall,
-        "ngd_elbo": mn["final_elbo"], "ngd_rmse_m": r_n,
-        "steps_ratio_ngd_over_adam": (n_steps / ma["steps"]) if n_steps else None,
-        "wall_ratio_ngd_over_adam": (n_wall / a_wall) if n_wall else None,
-        "goal_quarter_steps_met": bool(n_steps is not None and n_steps <= ma["steps"] / 4),
+    target = ma["final_full_elbo"]
+    a_wall = ma["wall_s"]
+    cfg_ac = TrainConfig(**{**cfg_a.__dict__, "hyper_init": "collapsed"})
+    adam_c = train_map(xy, z, config=cfg_ac, progress=False)
+    mac = adam_c.metadata
+    r_a, r_ac = rmse(adam, xt, zt), rmse(adam_c, xt, zt)
+    print(f"[2] Adam (paper: data-scaled start, lr 0.1, ExpMA stop): {ma['steps']} steps ({ma['stopped_by']}), "
+          f"{a_wall:.1f} s, full-data ELBO {target:.4f}/datum, test RMSE {r_a:.3f} m")
+    print(f"    Adam, collapsed-bound start: {mac['steps']} steps ({mac['stopped_by']}), {mac['wall_s']:.1f} s "
+          f"(fit {mac['hyper_init']['wall_s']:.1f} s), full-data ELBO {mac['final_full_elbo']:.4f}, test RMSE {r_ac:.3f} m")
+    ngd_kw = {"optimizer": "ngd", "ngd_lr": 1.0, "ngd_decay_steps": 30.0, "use_stopping": False, "dtype": dtype,
+              "full_elbo_every": every, "max_steps": adam_steps}
+    setups = {
+        "scaled_start_both": ("data-scaled", target, ma, {}),
+        "ngd_collapsed_vs_paper_adam": ("collapsed", target, ma, {"hyper_init": "collapsed"}),
+        "collapsed_start_both": ("collapsed", mac["final_full_elbo"], mac, {"hyper_init": "collapsed"}),
     }
-    # The same with a decaying NGD step (ngd_lr / (1 + t / tau)): the minibatch noise in q(u) dies out.
-    cfg_d = TrainConfig(**{**cfg_n.__dict__, "ngd_lr": 1.0, "ngd_decay_steps": 30.0})
-    ngd_d = train_map(xy, z, config=cfg_d, progress=False, callback=lambda s, e, sm: sm >= target)
-    d_steps, d_wall = steps_to_reach(ngd_d.metadata["elbo_trace"], target)
-    r_d = rmse(ngd_d, xt, zt)
-    print(f"    NGD (lr 1.0 decaying, tau 30 steps): reached it after {d_steps} steps, {d_wall} s; test RMSE {r_d:.3f} m")
-    out["adam_vs_ngd_decay"] = {
-        "ngd_lr": 1.0, "ngd_decay_steps": 30.0, "ngd_steps_to_adam_elbo": d_steps, "ngd_wall_s_to_adam_elbo": d_wall,
-        "ngd_elbo": ngd_d.metadata["final_elbo"], "ngd_rmse_m": r_d,
-        "steps_ratio_ngd_over_adam": (d_steps / ma["steps"]) if d_steps else None,
-        "wall_ratio_ngd_over_adam": (d_wall / a_wall) if d_wall else None,
-        "goal_quarter_steps_met": bool(d_steps is not None and d_steps <= ma["steps"] / 4),
-    }
+    out["adam_vs_ngd"] = {"elbo": "exact full-data ELBO per datum (train_map full_elbo_every)", "ngd_lr": 1.0,
+                          "ngd_decay_steps": 30.0, "monitor_every": every,
+                          "paper_adam": {"steps": ma["steps"], "stopped_by": ma["stopped_by"], "wall_s": a_wall,
+                                         "full_elbo": target, "smoothed_elbo": ma["final_elbo"], "rmse_m": r_a},
+                          "collapsed_adam": {"steps": mac["steps"], "stopped_by": mac["stopped_by"], "wall_s": mac["wall_s"],
+                                             "full_elbo": mac["final_full_elbo"], "rmse_m": r_ac,
+                                             "fit_s": mac["hyper_init"]["wall_s"]}}
+    for key, (start, tgt, ref_md, kw) in setups.items():
+        # Capped at Adam's own step count: past it the goal is lost anyway.
+        mapn = train_map(xy, z, config=TrainConfig(**{**base.__dict__, **ngd_kw, **kw, "full_elbo_target": tgt,
+                                                      "max_steps": ref_md["steps"]}), progress=False)
+        mn = mapn.metadata
+        r_n = rmse(mapn, xt, zt)
+        reached = mn["stopped_by"] == "target"
+        ns = mn["steps"] if reached else None
+        ratio = ns / ref_md["steps"] if reached else None
+        wall_ratio = mn["wall_s"] / ref_md["wall_s"] if reached else None
+        print(f"    NGD (lr 1 decaying, tau 30; {start} start) to {tgt:.4f}: "
+              + (f"{ns} steps ({ratio:.2f}x Adam's {ref_md['steps']}), {mn['wall_s']:.1f} s ({wall_ratio:.2f}x)"
+                 if reached else f"not reached in {mn['steps']} steps") + f", test RMSE {r_n:.3f} m")
+        out["adam_vs_ngd"][key] = {
+            "ngd_start": start, "target_full_elbo": tgt, "adam_steps": ref_md["steps"], "ngd_steps": ns,
+            "ngd_wall_s": mn["wall_s"] if reached else None, "adam_wall_s": ref_md["wall_s"], "ngd_rmse_m": r_n,
+            "steps_ratio_ngd_over_adam": ratio, "wall_ratio_ngd_over_adam": wall_ratio,
+            "goal_quarter_steps_met": bool(reached and ns <= ref_md["steps"] / 4),
+        }
 
     # 3. inducing inits ---------------------------------------------------------------------------
     out["inducing_init"] = {}
