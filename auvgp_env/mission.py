@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import zipfile
 from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
@@ -14,6 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from auvgp_env.dead_reckoning import DRNoise
+from auvgp_env.npz_archive import read_archive, write_archive
 from auvgp_env.sonar import SonarConfig, mbes_model
 
 __all__ = ["MISSION_SCHEMA_VERSION", "Mission", "SECTION_OUTER", "SECTION_CENTRE"]
@@ -38,10 +38,6 @@ _ARRAYS: dict[str, tuple[str, Any]] = {
     "valid": ("TB", np.bool_),
     "section": ("T", np.int8),
 }
-
-
-class _FormatError(ValueError):
-    """A mission file problem already described for the user."""
 
 
 def _shape(code: str, T: int, B: int) -> tuple[int, ...]:
@@ -236,9 +232,7 @@ class Mission:
             "n_pings": self.n_pings,
             "n_beams": self.n_beams,
         }
-        arrays = {name: getattr(self, name) for name in _ARRAYS}
-        with open(path, "wb") as f:
-            np.savez(f, **arrays, **{_HEADER_KEY: np.array(json.dumps(header))})
+        write_archive(path, header, {name: getattr(self, name) for name in _ARRAYS}, _HEADER_KEY)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Mission":
@@ -248,40 +242,13 @@ class Mission:
             FileNotFoundError: no such file.
             ValueError: not a mission file, another schema version, or a truncated/corrupted file.
         """
+        header, arrays = read_archive(
+            path, what="mission", header_key=_HEADER_KEY, schema_version=MISSION_SCHEMA_VERSION,
+            required=lambda _h: _ARRAYS,
+            make_hint="write missions with Mission.save or `auvgp simulate`",
+            regen_hint="re-simulate it with this version (`auvgp simulate`)",
+        )
         path = os.fspath(path)
-        if not os.path.exists(path):
-            raise FileNotFoundError(f"mission file {path!r} does not exist")
-        if not zipfile.is_zipfile(path):
-            raise ValueError(
-                f"mission file {path!r} is corrupted or truncated, or not a readable .npz (zip) archive at all"
-            )
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                keys = set(z.files)
-                if _HEADER_KEY not in keys:
-                    raise _FormatError(
-                        f"{path!r} is an npz file but not a mission (no {_HEADER_KEY!r} entry); "
-                        "write missions with Mission.save or `auvgp simulate`"
-                    )
-                header = json.loads(str(z[_HEADER_KEY][()]))
-                if not isinstance(header, dict):
-                    raise _FormatError(f"mission file {path!r} has a malformed {_HEADER_KEY!r} header (not a JSON object)")
-                version = header.get("schema_version")
-                if version != MISSION_SCHEMA_VERSION:
-                    raise _FormatError(
-                        f"mission file {path!r} has schema version {version!r}, this auvgp-env reads version "
-                        f"{MISSION_SCHEMA_VERSION}; re-simulate it with this version"
-                    )
-                missing = sorted(set(_ARRAYS) - keys)
-                if missing:
-                    raise _FormatError(f"mission file {path!r} lacks arrays {missing} (truncated or corrupted)")
-                arrays = {name: z[name] for name in _ARRAYS}
-        except _FormatError:
-            raise
-        except ValueError as exc:
-            raise ValueError(f"mission file {path!r} is corrupted or truncated: {exc}") from None
-        except (zipfile.BadZipFile, EOFError, OSError, KeyError, json.JSONDecodeError) as exc:
-            raise ValueError(f"mission file {path!r} is corrupted or truncated: {exc}") from None
         try:
             sonar = SonarConfig.from_dict(header["sonar"])
             return cls(**arrays, sonar=sonar, metadata=header.get("metadata", {}))

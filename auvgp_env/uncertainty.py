@@ -39,10 +39,8 @@ Python loop is over chunks.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
-import zipfile
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -56,6 +54,7 @@ from auvgp_env.ekf import (
     odometry_noise_covariance,
 )
 from auvgp_env.geometry import georeference, rotation_matrix
+from auvgp_env.npz_archive import read_archive, write_archive
 from auvgp_env.se3 import se3_exp_parts
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -168,8 +167,7 @@ class UncertainInputs:
         }
         if self.gt_points is not None:
             arrays["gt_points"] = self.gt_points
-        with open(path, "wb") as f:
-            np.savez(f, **arrays, **{_HEADER_KEY: np.array(json.dumps(header))})
+        write_archive(path, header, arrays, _HEADER_KEY)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "UncertainInputs":
@@ -180,39 +178,13 @@ class UncertainInputs:
             ValueError: not a UI file, another schema version, truncated/corrupted, or arrays whose
                 shapes do not match each other.
         """
+        header, arrays = read_archive(
+            path, what="UI dataset", header_key=_HEADER_KEY, schema_version=UI_SCHEMA_VERSION,
+            required=lambda h: list(_ARRAY_KEYS) + (["gt_points"] if h.get("has_gt_points") else []),
+            make_hint="create it with `auvgp propagate` or UncertainInputs.save",
+            regen_hint="regenerate it with `auvgp propagate`",
+        )
         path = os.fspath(path)
-        if not os.path.exists(path):
-            raise FileNotFoundError(f"UI dataset file {path!r} does not exist; create it with `auvgp propagate`")
-        try:
-            # Our own file handle: np.load leaks its handle when a truncated zip fails to open.
-            with open(path, "rb") as fh:
-                z = np.load(fh, allow_pickle=False)
-                if not isinstance(z, np.lib.npyio.NpzFile):
-                    raise _FormatError(f"{path!r} is a plain .npy array, not a UI dataset .npz")
-                with z:
-                    if _HEADER_KEY not in z.files:
-                        raise _FormatError(
-                            f"{path!r} is an npz file but not a UI dataset (no {_HEADER_KEY!r} entry); "
-                            "write it with UncertainInputs.save or `auvgp propagate`"
-                        )
-                    header = json.loads(str(z[_HEADER_KEY][()]))
-                    version = header.get("schema_version")
-                    if version != UI_SCHEMA_VERSION:
-                        raise _FormatError(
-                            f"{path!r} has UI schema version {version!r}, this code reads version {UI_SCHEMA_VERSION}; "
-                            "regenerate it with `auvgp propagate`"
-                        )
-                    keys = list(_ARRAY_KEYS) + (["gt_points"] if header.get("has_gt_points") else [])
-                    missing = [k for k in keys if k not in z.files]
-                    if missing:
-                        raise _FormatError(f"{path!r} lacks arrays {missing}; the file is incomplete")
-                    arrays = {k: z[k] for k in keys}
-        except _FormatError:
-            raise
-        except (zipfile.BadZipFile, EOFError, OSError, KeyError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{path!r} is truncated or corrupted ({type(exc).__name__}: {exc}); regenerate it") from None
-        except ValueError as exc:
-            raise ValueError(f"{path!r} is truncated or corrupted ({exc}); regenerate it") from None
         n = header.get("n_beams")
         if arrays["mean"].shape != (n, 3):
             raise ValueError(f"{path!r}: mean has shape {arrays['mean'].shape}, header says {n} beams")
@@ -232,10 +204,6 @@ class UncertainInputs:
         if not np.array_equal(cov_xy, out.cov_xy):
             raise ValueError(f"{path!r}: cov_xy disagrees with the xy block of cov; the file is corrupted")
         return out
-
-
-class _FormatError(ValueError):
-    """A file that is readable but not a valid UI dataset."""
 
 
 def _jsonable(obj: Any) -> Any:

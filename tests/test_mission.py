@@ -118,7 +118,7 @@ def test_load_errors(mission, tmp_path):
     # A plain .npy array.
     npy = tmp_path / "a.npy"
     np.save(npy, np.arange(3))
-    with pytest.raises(ValueError, match="not a readable .npz"):
+    with pytest.raises(ValueError, match="plain .npy"):
         Mission.load(npy)
     # A non-mission npz.
     other = tmp_path / "other.npz"

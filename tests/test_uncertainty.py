@@ -389,7 +389,7 @@ def test_ui_dataset_roundtrip_and_bad_files(tmp_path):
         U.UncertainInputs.load(tmp_path / "missing.npz")
     trunc = tmp_path / "trunc.npz"
     trunc.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
-    with pytest.raises(ValueError, match="truncated or corrupted"):
+    with pytest.raises(ValueError, match="corrupted or truncated"):
         U.UncertainInputs.load(trunc)
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
