@@ -16,7 +16,8 @@ Figures (all in one run, same data, same seed, one torch thread each):
 3. Inducing inits (random, k-means, greedy variance) with Adam for a fixed budget: final smoothed
    ELBO, test RMSE, wall (including the init itself).
 4. float32 vs float64: Adam to convergence in both; steps, time per step, ELBO, test RMSE.
-5. The paper's size (S=1000, m=4000) on a fixed Adam budget: NGD steps to Adam's ELBO, s/step per dtype.
+5. The paper's size (S=1000, m=4000) to convergence: Adam vs NGD (data-scaled and collapsed starts)
+   to Adam's final full-data ELBO; s/step per dtype.
 
 The last line is one JSON object with the figures and ratios.
 
@@ -100,13 +101,6 @@ def plain_gpytorch_loop(xy, z, cfg: TrainConfig, steps: int):
     return model, lik, wall
 
 
-def steps_to_reach(trace: dict, target: float) -> tuple[int | None, float | None]:
-    for s, e, w in zip(trace["step"], trace["smoothed"], trace["wall_s"]):
-        if e >= target:
-            return int(s), float(w)
-    return None, None
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="small run (S=64, N=6000)")
@@ -117,12 +111,17 @@ def main() -> int:
     ap.add_argument("--adam-steps", type=int, default=None, help="cap on Adam steps (stopping criterion may end it earlier)")
     ap.add_argument("--init-steps", type=int, default=None, help="fixed Adam budget for the inducing-init comparison")
     ap.add_argument("--overhead-steps", type=int, default=None, help="steps for the train_map vs plain-loop check")
-    ap.add_argument("--ngd-lr", type=float, default=None, help="NGD step size")
+    ap.add_argument("--ngd-lr", type=float, default=1.0, help="NGD step size at step 0 (sections 2 and 5)")
+    ap.add_argument("--ngd-decay-steps", type=float, default=100.0,
+                    help="NGD step decays as lr / (1 + t / this) (sections 2 and 5)")
     ap.add_argument("--dtype", choices=("float32", "float64"), default=None, help="dtype of sections 1-3")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    ap.add_argument("--paper-steps", type=int, default=None,
-                    help="section 5 (S=1000, m=4000): fixed Adam step budget (0 skips; default 20, 0 with --quick)")
+    ap.add_argument("--paper", action=argparse.BooleanOptionalAction, default=None,
+                    help="section 5: Adam vs NGD to convergence at the paper's S=1000, m=4000 (~8 min; "
+                         "default on, off with --quick)")
     args = ap.parse_args()
+    if args.paper is None:
+        args.paper = not args.quick
     torch.set_num_threads(args.threads)
     if args.quick:
         d = dict(area=200.0, n=6000, inducing=64, batch=1000, adam_steps=3000, init_steps=300, overhead_steps=100)
@@ -138,7 +137,6 @@ def main() -> int:
     ov_steps = args.overhead_steps or d["overhead_steps"]
     base = TrainConfig(num_inducing=S, batch_size=m, trace_every=1, seed=0)
     dtype = args.dtype or base.dtype
-    ngd_lr = args.ngd_lr if args.ngd_lr is not None else base.ngd_lr
     area = args.area or d["area"]
     xy, z, xt, zt = make_data(n, area)
     print(f"data: {area:.0f} m square, N={n} train, 5000 test, S={S}, m={m}, dtype={dtype}, threads={args.threads}")
@@ -183,15 +181,16 @@ def main() -> int:
           f"{a_wall:.1f} s, full-data ELBO {target:.4f}/datum, test RMSE {r_a:.3f} m")
     print(f"    Adam, collapsed-bound start: {mac['steps']} steps ({mac['stopped_by']}), {mac['wall_s']:.1f} s "
           f"(fit {mac['hyper_init']['wall_s']:.1f} s), full-data ELBO {mac['final_full_elbo']:.4f}, test RMSE {r_ac:.3f} m")
-    ngd_kw = {"optimizer": "ngd", "ngd_lr": 1.0, "ngd_decay_steps": 30.0, "use_stopping": False, "dtype": dtype,
+    ngd_kw = {"optimizer": "ngd", "ngd_lr": args.ngd_lr, "ngd_decay_steps": args.ngd_decay_steps, "use_stopping": False,
+              "dtype": dtype,
               "full_elbo_every": every, "max_steps": adam_steps}
     setups = {
         "scaled_start_both": ("data-scaled", target, ma, {}),
         "ngd_collapsed_vs_paper_adam": ("collapsed", target, ma, {"hyper_init": "collapsed"}),
         "collapsed_start_both": ("collapsed", mac["final_full_elbo"], mac, {"hyper_init": "collapsed"}),
     }
-    out["adam_vs_ngd"] = {"elbo": "exact full-data ELBO per datum (train_map full_elbo_every)", "ngd_lr": 1.0,
-                          "ngd_decay_steps": 30.0, "monitor_every": every,
+    out["adam_vs_ngd"] = {"elbo": "exact full-data ELBO per datum (train_map full_elbo_every)", "ngd_lr": args.ngd_lr,
+                          "ngd_decay_steps": args.ngd_decay_steps, "monitor_every": every,
                           "paper_adam": {"steps": ma["steps"], "stopped_by": ma["stopped_by"], "wall_s": a_wall,
                                          "full_elbo": target, "smoothed_elbo": ma["final_elbo"], "rmse_m": r_a},
                           "collapsed_adam": {"steps": mac["steps"], "stopped_by": mac["stopped_by"], "wall_s": mac["wall_s"],
@@ -207,7 +206,7 @@ def main() -> int:
         ns = mn["steps"] if reached else None
         ratio = ns / ref_md["steps"] if reached else None
         wall_ratio = mn["wall_s"] / ref_md["wall_s"] if reached else None
-        print(f"    NGD (lr 1 decaying, tau 30; {start} start) to {tgt:.4f}: "
+        print(f"    NGD (lr {args.ngd_lr:g} decaying, tau {args.ngd_decay_steps:g}; {start} start) to {tgt:.4f}: "
               + (f"{ns} steps ({ratio:.2f}x Adam's {ref_md['steps']}), {mn['wall_s']:.1f} s ({wall_ratio:.2f}x)"
                  if reached else f"not reached in {mn['steps']} steps") + f", test RMSE {r_n:.3f} m")
         out["adam_vs_ngd"][key] = {
@@ -248,30 +247,49 @@ def main() -> int:
     out["dtype"] = {**res, "speedup_float32": speed,
                     "elbo_abs_diff": abs(res["float64"]["elbo"] - res["float32"]["elbo"])}
 
-    # 5. the paper's size, fixed budget -------------------------------------------------------------
-    paper_steps = args.paper_steps if args.paper_steps is not None else (0 if args.quick else 20)
-    if paper_steps > 0:
-        pb = TrainConfig(num_inducing=1000, batch_size=4000, trace_every=1, seed=0, dtype=dtype,
-                         max_steps=paper_steps, use_stopping=False)
-        pa = train_map(xy, z, config=pb, progress=False)
-        tgt = pa.metadata["final_elbo"]
-        pw = pa.metadata["elbo_trace"]["wall_s"]
-        pn = train_map(xy, z, config=TrainConfig(**{**pb.__dict__, "optimizer": "ngd", "ngd_lr": ngd_lr}),
-                       progress=False, callback=lambda s_, e, sm: sm >= tgt)
-        ns, nw = steps_to_reach(pn.metadata["elbo_trace"], tgt)
-        ra, rn = rmse(pa, xt, zt), rmse(pn, xt, zt)
+    # 5. the paper's size, to convergence -------------------------------------------------------
+    # S = 1000, m = 4000 (the paper's) on its own larger survey (an 800 m square, 60 000
+    # soundings: 60 per inducing point). Adam runs to its criterion; NGD from the same
+    # data-scaled start (and from the collapsed start) until it reaches Adam's final full-data
+    # ELBO. About 8 min on one core of the benchmark CPU.
+    if args.paper:
+        pxy, pz, pxt, pzt = make_data(60000, 800.0, seed=3)
+        pb = TrainConfig(num_inducing=1000, batch_size=4000, trace_every=1, seed=3, dtype=dtype, max_steps=3000)
+        pa = train_map(pxy, pz, config=TrainConfig(**{**pb.__dict__, "full_elbo_every": 200}), progress=False)
+        pam = pa.metadata
+        ptgt = pam["final_full_elbo"]
+        ra = rmse(pa, pxt, pzt)
+        print(f"[5] S=1000, m=4000, 800 m square, N=60000: Adam (paper) {pam['steps']} steps ({pam['stopped_by']}), "
+              f"{pam['wall_s']:.0f} s, full-data ELBO {ptgt:.4f}, test RMSE {ra:.3f} m")
+        out["paper_size"] = {"S": 1000, "m": 4000, "N": 60000, "area_m": 800.0, "adam_steps": pam["steps"],
+                             "adam_stopped_by": pam["stopped_by"], "adam_wall_s": pam["wall_s"], "adam_full_elbo": ptgt,
+                             "adam_rmse_m": ra}
+        for start in ("scaled", "collapsed"):
+            pn = train_map(pxy, pz, config=TrainConfig(**{**pb.__dict__, **ngd_kw, "full_elbo_every": 10, "hyper_init": start,
+                                                          "full_elbo_target": ptgt, "max_steps": pam["steps"]}),
+                           progress=False)
+            pnm = pn.metadata
+            reached = pnm["stopped_by"] == "target"
+            rn = rmse(pn, pxt, pzt)
+            ratio = pnm["steps"] / pam["steps"] if reached else None
+            print(f"    NGD (lr {args.ngd_lr:g} decaying, tau {args.ngd_decay_steps:g}; {start} start): "
+                  + (f"{pnm['steps']} steps ({ratio:.2f}x), {pnm['wall_s']:.0f} s ({pnm['wall_s'] / pam['wall_s']:.2f}x)"
+                     if reached else f"not reached in {pnm['steps']} steps") + f", test RMSE {rn:.3f} m")
+            out["paper_size"][f"ngd_{start}_start"] = {
+                "ngd_steps": pnm["steps"] if reached else None, "ngd_wall_s": pnm["wall_s"] if reached else None,
+                "steps_ratio_ngd_over_adam": ratio, "ngd_rmse_m": rn,
+                "wall_ratio_ngd_over_adam": pnm["wall_s"] / pam["wall_s"] if reached else None,
+                "goal_quarter_steps_met": bool(reached and pnm["steps"] <= pam["steps"] / 4)}
+        # Per-step cost at this size, float64 vs float32.
         per = {}
         for dt in ("float64", "float32"):
-            md = train_map(xy, z, config=TrainConfig(**{**pb.__dict__, "max_steps": 4, "dtype": dt}), progress=False).metadata
+            md = train_map(pxy, pz, config=TrainConfig(**{**pb.__dict__, "max_steps": 4, "dtype": dt,
+                                                          "use_stopping": False}), progress=False).metadata
             w = md["elbo_trace"]["wall_s"]
             per[dt] = (w[-1] - w[0]) / 3
-        print(f"[5] S=1000, m=4000: Adam {paper_steps} steps {pw[-1]:.1f} s, smoothed ELBO {tgt:.4f}, RMSE {ra:.3f} m; "
-              f"NGD reached it after {ns} steps ({nw} s), RMSE {rn:.3f} m; s/step float64 {per['float64']:.2f}, "
-              f"float32 {per['float32']:.2f}")
-        out["paper_size"] = {"S": 1000, "m": 4000, "adam_steps": paper_steps, "adam_wall_s": pw[-1], "adam_elbo": tgt,
-                             "adam_rmse_m": ra, "ngd_steps_to_adam_elbo": ns, "ngd_wall_s_to_adam_elbo": nw,
-                             "ngd_rmse_m": rn, "steps_ratio_ngd_over_adam": (ns / paper_steps) if ns else None,
-                             "s_per_step": per, "speedup_float32": per["float64"] / per["float32"]}
+        out["paper_size"]["s_per_step"] = per
+        out["paper_size"]["speedup_float32"] = per["float64"] / per["float32"]
+        print(f"    s/step float64 {per['float64']:.2f}, float32 {per['float32']:.2f}")
     print(json.dumps(out, default=lambda v: None if isinstance(v, float) and not math.isfinite(v) else v))
     return 0
 

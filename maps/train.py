@@ -78,7 +78,10 @@ class TrainConfig:
         hyper_init: ``"scaled"`` (default; data-scaled start, ``maps.svgp.init_hyperparameters``)
             or ``"collapsed"``: start the mean, kernel and noise at the optimum of the collapsed
             SGPR bound on ``hyper_init_points`` random points with Z at its initial value
-            (``maps.hyper_init``; L-BFGS, ``hyper_init_iters`` iterations). Training then no
+            (``maps.hyper_init``; L-BFGS, ``hyper_init_iters`` iterations). ``None`` (default)
+            takes max(2000, 8 S) points (all N if fewer): with fewer points per inducing point
+            the bound fits the subset rather than the survey (measured at S = 1000: 2000 points
+            slowed NGD to 260 steps, 8000 points gave 90; docs/maps-training.md). Training then no
             longer spends its first hundreds of steps walking the lengthscale; recorded in
             ``metadata["hyper_init"]`` with its wall time (included in ``wall_s``).
         stop_n_window, stop_eta, stop_rel_tol: the ExpMA criterion on the negative ELBO per
@@ -117,7 +120,7 @@ class TrainConfig:
     ngd_decay_steps: float | None = None
     inducing_init: Literal["random", "kmeans", "greedy"] = "random"
     hyper_init: Literal["scaled", "collapsed"] = "scaled"
-    hyper_init_points: int = 2000
+    hyper_init_points: int | None = None
     hyper_init_iters: int = 50
     stop_n_window: int = 100
     stop_eta: float = 1.0
@@ -140,6 +143,8 @@ class TrainConfig:
             raise ValueError(f"optimizer must be 'adam' or 'ngd', got {self.optimizer!r}")
         if self.inducing_init not in INDUCING_INITS:
             raise ValueError(f"inducing_init must be one of {INDUCING_INITS}, got {self.inducing_init!r}")
+        if self.hyper_init_points is not None and int(self.hyper_init_points) < 1:
+            raise ValueError(f"hyper_init_points must be None (max(2000, 8 S)) or >= 1, got {self.hyper_init_points}")
         if self.hyper_init not in ("scaled", "collapsed"):
             raise ValueError(f"hyper_init must be 'scaled' or 'collapsed', got {self.hyper_init!r}")
         if self.dtype not in ("float64", "float32"):
@@ -147,7 +152,7 @@ class TrainConfig:
         if self.nu not in (0.5, 1.5, 2.5):
             raise ValueError(f"nu must be 0.5, 1.5 or 2.5, got {self.nu}")
         for name in ("num_inducing", "batch_size", "max_steps", "stop_n_window", "trace_every",
-                     "hyper_init_points", "hyper_init_iters"):
+                     "hyper_init_iters"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("lr", "ngd_lr"):
@@ -408,7 +413,8 @@ def _train_map(
         init_hyperparameters(model, lik, xy_t, z_t)
         hyper_info: dict[str, Any] = {"method": "scaled"}
         if cfg.hyper_init == "collapsed":
-            hyper_info = fit_collapsed_hyperparameters(model, lik, xy_t, z_t, n_points=cfg.hyper_init_points,
+            n_hyper = cfg.hyper_init_points if cfg.hyper_init_points is not None else max(2000, 8 * S)
+            hyper_info = fit_collapsed_hyperparameters(model, lik, xy_t, z_t, n_points=n_hyper,
                                                        max_iter=cfg.hyper_init_iters, seed=rng)
             if hyper_info["fallback"]:
                 _say(hyper_info["fallback"], messages)
@@ -718,7 +724,7 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--hyper-init", choices=("scaled", "collapsed"), default=d.hyper_init,
                         help="hyperparameter start: data-scaled (paper-like) or the collapsed SGPR bound's optimum on a subset")
     parser.add_argument("--hyper-init-points", type=int, default=d.hyper_init_points,
-                        help="random points for --hyper-init collapsed")
+                        help="random points for --hyper-init collapsed (default: max(2000, 8 x inducing points))")
     parser.add_argument("--seed", type=int, default=d.seed, help="random seed (inducing init, minibatches, UI samples)")
     parser.add_argument("--dtype", choices=("float64", "float32"), default=d.dtype, help="floating-point precision of training")
     parser.add_argument("--rel-tol", type=float, default=d.stop_rel_tol,

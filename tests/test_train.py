@@ -381,3 +381,9 @@ def test_collapsed_hyper_init_starts_near_the_optimum_and_is_recorded(data):
     assert again.metadata["final_full_elbo"] == col.metadata["final_full_elbo"]
     with pytest.raises(ValueError, match="hyper_init"):
         TrainConfig(hyper_init="exact").validate()
+    with pytest.raises(ValueError, match="hyper_init_points"):
+        TrainConfig(hyper_init="collapsed", hyper_init_points=0).validate()
+    # Default subset: max(2000, 8 S) points, here more than N = 400, so all of them.
+    dflt = train_map(xy, z, config=TrainConfig(**{**base.__dict__, "hyper_init": "collapsed", "max_steps": 1}),
+                     progress=False)
+    assert dflt.metadata["hyper_init"]["n_points"] == len(z)
