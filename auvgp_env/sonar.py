@@ -8,6 +8,7 @@ the sensor frame; :func:`mbes_model` georeferences them into the map frame for a
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
@@ -126,6 +127,29 @@ class Pings:
     valid: NDArray[np.bool_]
 
 
+@functools.lru_cache(maxsize=16)
+def _cached_beam_geometry(config: SonarConfig) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    d_sensor = config.beam_directions()
+    d_body = d_sensor @ rotation_matrix(*config.mount_rpy).T
+    mount = np.asarray(config.mount_xyz, dtype=np.float64)
+    for a in (d_sensor, d_body, mount):
+        a.setflags(write=False)  # shared between calls: nobody may modify them
+    return d_sensor, d_body, mount
+
+
+def _beam_geometry(config: SonarConfig) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Beam directions in the sensor and body frames ``(B, 3)`` and the mount offset (m), per config.
+
+    Cached per (frozen, hashable) config: an environment step casts one ping, and rebuilding
+    these took about 25 µs of a 1.4 ms ActiveLocalization step. A config built with list
+    fields is not hashable and is simply recomputed.
+    """
+    try:
+        return _cached_beam_geometry(config)
+    except TypeError:
+        return _cached_beam_geometry.__wrapped__(config)
+
+
 def simulate_pings(
     terrain: "Terrain",
     poses: ArrayLike,
@@ -146,10 +170,7 @@ def simulate_pings(
     if not np.all(np.isfinite(P)):
         raise ValueError("poses must be finite (no NaN/inf)")
     T, B = P.shape[0], config.n_beams
-    d_sensor = config.beam_directions()
-    R_mount = rotation_matrix(*config.mount_rpy)
-    d_body = d_sensor @ R_mount.T
-    mount = np.asarray(config.mount_xyz)
+    d_sensor, d_body, mount = _beam_geometry(config)
     ranges = np.full((T, B), np.nan)
     chunk = max(1, _RAYS_PER_CHUNK // B)
     starts = range(0, T, chunk)

@@ -114,3 +114,18 @@ def test_config_json_round_trip():
 def test_bad_poses():
     with pytest.raises(ValueError, match=r"\(T, 6\)"):
         simulate_pings(_plane(), np.zeros((3, 5)), SonarConfig(), np.random.default_rng(0))
+
+
+def test_beam_geometry_cache_is_read_only_and_handles_unhashable_configs():
+    from auvgp_env.geometry import rotation_matrix
+    from auvgp_env.sonar import _beam_geometry
+
+    cfg = SonarConfig(n_beams=8, mount_rpy=(0.0, 0.1, 0.2), mount_xyz=(0.5, 0.0, -0.2))
+    d_s, d_b, mount = _beam_geometry(cfg)
+    assert _beam_geometry(cfg)[0] is d_s  # cached: the same arrays again
+    np.testing.assert_allclose(d_b, cfg.beam_directions() @ rotation_matrix(0.0, 0.1, 0.2).T, rtol=0, atol=1e-15)
+    with pytest.raises(ValueError):
+        d_s[0, 0] = 1.0  # shared between calls, so read-only
+    # A config with list fields (unhashable) is recomputed, not an error.
+    lst = SonarConfig(n_beams=8, mount_rpy=[0.0, 0.1, 0.2], mount_xyz=[0.5, 0.0, -0.2])
+    np.testing.assert_array_equal(_beam_geometry(lst)[1], d_b)
