@@ -68,12 +68,13 @@ class TrainConfig:
         optimizer: ``"adam"`` (paper) or ``"ngd"`` (natural gradients for the variational
             distribution with ``ngd_lr``, Adam for the rest).
         ngd_lr: NGD step size (1.0 is the exact full-batch update for a Gaussian likelihood;
-            measured: 0.5 fastest, 1.0 unstable with m=2000 minibatches, 0.1 no faster than Adam).
+            as a fixed step 0.5 is the fastest measured, 1.0 unstable with m=2000 minibatches,
+            0.1 no faster than Adam; 1.0 works with ``ngd_decay_steps``).
         ngd_decay_steps: None keeps ``ngd_lr`` fixed; a number τ decays it as
-            ``ngd_lr / (1 + t / τ)`` at step t, so the minibatch noise in q(u) dies out (a fixed
-            step leaves NGD's ELBO just below Adam's at convergence; measured on the
-            ``bench_map_train`` problem: ``ngd_lr=1, τ=30`` reaches Adam's converged ELBO in
-            404 of Adam's 732 steps, a fixed 0.5 never does).
+            ``ngd_lr / (1 + t / τ)`` at step t, so the minibatch noise in q(u) dies out. Measured
+            (``bench_map_train``, full-data ELBO): with ``ngd_lr=1, τ=100`` NGD reaches the
+            paper-Adam's final ELBO in 0.17× its steps at S = 1000 and, with
+            ``hyper_init="collapsed"``, 0.16× at S = 256 (docs/maps-training.md).
         inducing_init: ``"random"`` (paper), ``"kmeans"`` or ``"greedy"``.
         hyper_init: ``"scaled"`` (default; data-scaled start, ``maps.svgp.init_hyperparameters``)
             or ``"collapsed"``: start the mean, kernel and noise at the optimum of the collapsed
