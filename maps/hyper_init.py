@@ -107,7 +107,7 @@ def fit_collapsed_hyperparameters(
         with gpytorch.settings.max_cholesky_size(10**9):
             opt.step(closure)
             with torch.no_grad():
-                bound = -float(mll(gp(xs), ys))
+                bound = float(mll(gp(xs), ys))
     except Exception as exc:  # noqa: BLE001 - any numerical failure keeps the start values
         fallback = f"collapsed-bound fit failed ({type(exc).__name__}: {exc}); kept the data-scaled start"
     finite = all(bool(torch.isfinite(p).all()) for p in params) and math.isfinite(bound)
