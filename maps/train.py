@@ -458,6 +458,14 @@ def _train_map(
         full_elbo: list[float] = []
         full_wall: list[float] = []
         eval_spent = 0.0  # seconds spent on full-ELBO evaluations, kept out of the wall traces
+
+        def record(at: int, elbo: float, smoothed: float) -> None:
+            """Append step ``at`` to the ELBO trace (once, however many reasons ask for it)."""
+            if not trace_step or trace_step[-1] != at:
+                trace_step.append(at)
+                trace_elbo.append(elbo)
+                trace_smooth.append(smoothed)
+                trace_wall.append(time.perf_counter() - t_loop - eval_spent)
         best_loss = math.inf
         best_step = 0
         best_state: tuple[dict, dict] | None = None
@@ -502,10 +510,7 @@ def _train_map(
                     best_loss, best_step = sm, step
                     best_state = (_copy_state(model), _copy_state(lik))
                 if step % cfg.trace_every == 0 or stop:
-                    trace_step.append(step)
-                    trace_elbo.append(-lval)
-                    trace_smooth.append(-sm)
-                    trace_wall.append(time.perf_counter() - t_loop - eval_spent)
+                    record(step, -lval, -sm)
                     if bar is not None:
                         bar.set_postfix(elbo=f"{-lval:.4f}", smoothed=f"{-sm:.4f}", refresh=False)
                 if cfg.full_elbo_every and (step % cfg.full_elbo_every == 0 or stop):
@@ -516,6 +521,7 @@ def _train_map(
                     eval_spent += time.perf_counter() - te
                     if cfg.full_elbo_target is not None and full_elbo[-1] >= cfg.full_elbo_target:
                         stopped_by = "target"
+                        record(step, -lval, -sm)
                         # The returned map is this step's, not the best smoothed one.
                         best_state = (_copy_state(model), _copy_state(lik))
                         best_step = step
@@ -529,11 +535,7 @@ def _train_map(
                     break
                 if callback is not None and callback(step, -lval, -sm):
                     stopped_by = "callback"
-                    if not trace_step or trace_step[-1] != step:
-                        trace_step.append(step)
-                        trace_elbo.append(-lval)
-                        trace_smooth.append(-sm)
-                        trace_wall.append(time.perf_counter() - t_loop - eval_spent)
+                    record(step, -lval, -sm)
                     break
         except KeyboardInterrupt:
             stopped_by = "interrupted"
@@ -628,7 +630,7 @@ def _full_elbo(model: Any, lik: Any, x: torch.Tensor, y: torch.Tensor, chunk: in
     """
     n = x.shape[0]
     with torch.no_grad():
-        ell = torch.zeros((), dtype=torch.float64)
+        ell = torch.zeros((), dtype=torch.float64, device=x.device)
         for s0 in range(0, n, chunk):
             f = model(x[s0 : s0 + chunk])
             ell += lik.expected_log_prob(y[s0 : s0 + chunk], f).sum().double()

@@ -355,6 +355,8 @@ def test_full_elbo_target_stops_at_the_first_evaluation_that_reaches_it(data):
     m = train_map(xy, z, config=TrainConfig(**{**cfg.__dict__, "full_elbo_target": target}), progress=False)
     md = m.metadata
     assert md["stopped_by"] == "target" and md["steps"] == ref["full_step"][k] == 25
+    # The stop step is in the minibatch trace although 25 is not a multiple of trace_every = 10.
+    assert md["elbo_trace"]["step"][-2:] == [20, 25]
     assert md["final_full_elbo"] == pytest.approx(ref["full_elbo"][k], abs=1e-9)
     with pytest.raises(ValueError, match="full_elbo_every"):
         TrainConfig(full_elbo_target=-1.0).validate()
