@@ -12,7 +12,10 @@ bound — the ELBO with q(u) at its closed-form optimum — on ``n_points`` rand
 with the inducing locations held at their initial values, by L-BFGS. That bound is GPyTorch's
 own SGPR (``gpytorch.kernels.InducingPointKernel`` + ``ExactMarginalLogLikelihood``, whose
 added loss is the trace term). It costs O(n·S²) per evaluation, a few tens of evaluations:
-a few seconds at S = 256, about a minute at the paper's S = 1000 (hours of training).
+3 s at S = 256 on 2 048 points, about two minutes at the paper's S = 1000 on 8 000 points
+(one CPU thread; measured in ``benchmarks/bench_map_train.py``). Whether it pays off depends
+on the problem: it cut NGD's steps 3× at S = 256, changed nothing at S = 512, and at S = 1000
+saved 10 steps but cost more wall time than it saved (docs/maps-training.md).
 
 Inputs are the input *means* (the DI data), also for UI training: it is only a starting point.
 """
