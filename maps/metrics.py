@@ -643,7 +643,7 @@ def map_displacement(
     q = back(p_used, best_d[None, :], best_th)[0]
     offset = float(np.mean(m_used - t_of(q[:, 0], q[:, 1])))
     rms_before = float(rms_of(np.zeros((1, 2)), 0.0)[0])
-    edge = bool(np.any(np.abs(best_d) >= s - 0.5 * float(step_m))) or (
+    edge = bool(np.any(np.abs(best_d) >= s - 0.5 * float(step_m))) or bool(
         rot_max > 0 and abs(best_th) >= angles[-1] - 0.5 * math.radians(rotation_step_deg)
     )
     return DisplacementResult(
