@@ -74,6 +74,8 @@ class PFSettings:
         resampler: ``residual`` (paper), ``systematic``, ``stratified`` or ``multinomial``.
         predictor: ``raster`` (precomputed grid, default) or ``compiled`` (exact SVGP predictive).
         raster_resolution: raster grid spacing (m).
+        depth_bias_std: std (m) of a per-ping depth offset integrated out of the likelihood
+            (0: the paper's likelihood; beyond the paper, see ``agents.measurement_model``).
     """
 
     particles: int = 60
@@ -86,6 +88,7 @@ class PFSettings:
     resampler: str = "residual"
     predictor: str = "raster"
     raster_resolution: float = 1.0
+    depth_bias_std: float = 0.0
 
     def validate(self) -> None:
         """ValueError naming the first bad field."""
@@ -99,6 +102,9 @@ class PFSettings:
                 raise ValueError(f"{name} must be a positive number, got {v}")
         if int(self.beams_per_ping) < 1:
             raise ValueError(f"beams_per_ping must be >= 1, got {self.beams_per_ping}")
+        b = float(self.depth_bias_std)
+        if not (math.isfinite(b) and b >= 0):
+            raise ValueError(f"depth_bias_std must be a finite std >= 0 (m; 0 = off), got {b}")
 
 
 def make_pf_agent(svgp_map: Any, settings: PFSettings, sonar: Any, predictor: Any = None) -> Any:
@@ -116,6 +122,7 @@ def make_pf_agent(svgp_map: Any, settings: PFSettings, sonar: Any, predictor: An
         beams_per_ping=int(settings.beams_per_ping),
         process_noise_std=(settings.xy_noise, settings.xy_noise, 0.0, 0.0, 0.0, settings.yaw_noise),
         initial_std=(settings.init_std, settings.init_std, 0.1, 0.01, 0.01, float(np.radians(settings.init_yaw_std_deg))),
+        depth_bias_std=float(settings.depth_bias_std),
     )
     return SVGPPFAgent(predictor, cfg)
 
@@ -459,6 +466,8 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--yaw-process-noise", type=float, nargs="+", default=[d.yaw_noise],
                         help="yaw process noise std (rad/sqrt(s)); several values: tuned jointly with the others")
     parser.add_argument("--init-std", type=float, default=d.init_std, help="initial particle spread in x and y (m)")
+    parser.add_argument("--depth-bias-std", type=float, default=d.depth_bias_std,
+                        help="std of a per-ping depth offset integrated out of the likelihood (m; 0 = the paper's)")
     parser.add_argument("--predictor", choices=("raster", "compiled"), default=d.predictor, help="map query path")
     parser.add_argument("--raster-resolution", type=float, default=d.raster_resolution, help="raster grid spacing (m)")
     parser.add_argument("--no-figures", action="store_true", help="skip the trajectory figure")
@@ -477,7 +486,8 @@ def cli_main(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"--from folder not found: {args.from_dir}")
     st = PFSettings(particles=args.particles, measurement_noise_std=args.measurement_noise[0],
                     beams_per_ping=args.pf_beams, xy_noise=args.xy_noise[0], yaw_noise=args.yaw_process_noise[0],
-                    init_std=args.init_std, predictor=args.predictor, raster_resolution=args.raster_resolution)
+                    init_std=args.init_std, predictor=args.predictor, raster_resolution=args.raster_resolution,
+                    depth_bias_std=args.depth_bias_std)
     res = table2(
         from_dir=args.from_dir, survey=survey_from_args(args), train_config=train_config_from_args(args),
         map_seeds=args.seeds, pf_seeds=args.pf_seeds, yaw_noise=args.yaw_noise, length_m=args.length,

@@ -9,6 +9,12 @@ for all particle-beam xy points, and each particle's log-likelihood is::
 over the valid (optionally subsampled) beams: both the map's posterior mean and its variance
 enter, as in the paper. A beam whose map prediction is not finite (off the map) gives that
 particle ``offmap_beam_loglik`` (``-inf`` by default: the particle cannot explain the ping).
+
+Option beyond the paper, ``depth_bias_std = τ > 0``: the ping's residuals share an unknown
+depth offset c ~ N(0, τ²) (a map that is right in shape but biased in depth, as the SVGP maps
+are over unseen areas), integrated out in closed form: the beams are jointly Gaussian with
+covariance diag(s²) + τ² 11ᵀ, whose inverse and determinant follow from Sherman–Morrison in
+O(n) per particle. τ → 0 recovers the paper's likelihood; large τ keeps only the profile shape.
 """
 
 from __future__ import annotations
@@ -79,6 +85,8 @@ class GPMeasurementModel:
         include_map_noise: query the map with ``include_noise=True`` (adds its likelihood noise).
         offmap_beam_loglik: log-density given to a beam the map cannot predict (``-inf``: the
             particle is ruled out; a finite floor makes the filter tolerate partial map coverage).
+        depth_bias_std: std τ (m) of a per-ping depth offset shared by all beams and integrated
+            out (0, the default: the paper's independent-beam likelihood).
     """
 
     def __init__(
@@ -90,6 +98,7 @@ class GPMeasurementModel:
         beams_per_ping: int | None = 32,
         include_map_noise: bool = False,
         offmap_beam_loglik: float = -np.inf,
+        depth_bias_std: float = 0.0,
     ) -> None:
         if not callable(getattr(predictor, "predict", None)):
             raise ValueError("predictor must have a predict(xy) -> (mean, var) method (maps.predictor.MapPredictor)")
@@ -111,6 +120,10 @@ class GPMeasurementModel:
         if np.isnan(f) or f == np.inf:
             raise ValueError(f"offmap_beam_loglik must be a finite value or -inf, got {offmap_beam_loglik}")
         self.offmap_beam_loglik = f
+        t = float(depth_bias_std)
+        if not np.isfinite(t) or t < 0:
+            raise ValueError(f"depth_bias_std must be a finite std >= 0 (m; 0 = off), got {depth_bias_std}")
+        self.depth_bias_std = t
 
     def log_likelihood(
         self,
@@ -157,6 +170,8 @@ class GPMeasurementModel:
             qs = q.sum(axis=1)
             ll = -0.5 * (qs + np.log(s2).sum(axis=1) + n * _LOG_2PI)
         finite = np.isfinite(ll)
+        if finite.all() and self.depth_bias_std > 0:
+            ll = ll + self._bias_correction(r, s2)
         if finite.all():  # the common case: no masking needed
             return PingLikelihood(ll, r, var, s2, idx, True, qs / n)
         # Some particle-beam terms are not finite (off the map, NaN prediction): per-beam fallback.
@@ -166,7 +181,26 @@ class GPMeasurementModel:
         good = np.count_nonzero(~bad, axis=1)
         lb = np.where(bad, self.offmap_beam_loglik, lb)
         nsq = np.where(good > 0, np.where(bad, 0.0, q).sum(axis=1) / np.maximum(good, 1), np.inf)
-        return PingLikelihood(lb.sum(axis=1), r, var, s2, idx, False, nsq)
+        total = lb.sum(axis=1)
+        if self.depth_bias_std > 0:
+            # The shared offset couples only the beams the map can predict.
+            corr = self._bias_correction(np.where(bad, 0.0, r), np.where(bad, np.inf, s2))
+            total = np.where(good > 0, total + corr, total)
+        return PingLikelihood(total, r, var, s2, idx, False, nsq)
+
+    def _bias_correction(self, r: NDArray[np.float64], s2: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``(J,)`` log N(r; 0, diag(s2) + τ² 11ᵀ) − Σ_b log N(r_b; 0, s2_b) (Sherman–Morrison).
+
+        With a = Σ 1/s2 and g = Σ r/s2 (beams with s2 = inf drop out): the quadratic form loses
+        τ² g² / (1 + τ² a) and the log-determinant gains log(1 + τ² a).
+        """
+        t2 = self.depth_bias_std ** 2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = 1.0 / s2
+            a = w.sum(axis=1)
+            g = (r * w).sum(axis=1)
+        den = 1.0 + t2 * a
+        return 0.5 * t2 * g * g / den - 0.5 * np.log(den)
 
     def _georeference(self, particles: NDArray[np.float64], beams: NDArray[np.float64]) -> NDArray[np.float64]:
         """Beams ``(n, 3)`` (sensor frame) into every particle's map frame: ``(J, n, 3)``.

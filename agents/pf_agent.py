@@ -33,6 +33,8 @@ class PFAgentConfig:
         mount_rpy: sonar orientation relative to the body (rad).
         include_map_noise: add the map's likelihood noise to its variance.
         offmap_beam_loglik: log-density of a beam the map cannot predict (see GPMeasurementModel).
+        depth_bias_std: std (m) of a per-ping depth offset integrated out of the likelihood
+            (0 = the paper's likelihood; see GPMeasurementModel).
     """
 
     filter: FilterConfig = field(default_factory=lambda: FilterConfig(n_particles=60))
@@ -45,6 +47,7 @@ class PFAgentConfig:
     mount_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
     include_map_noise: bool = False
     offmap_beam_loglik: float = -np.inf
+    depth_bias_std: float = 0.0
 
     @classmethod
     def from_sonar(cls, sonar: Any, **overrides: Any) -> "PFAgentConfig":
@@ -72,7 +75,7 @@ class SVGPPFAgent:
             OdometryMotionModel(c.process_noise_std, c.attitude_noise_std),
             GPMeasurementModel(
                 predictor, c.measurement_noise_std, c.mount_xyz, c.mount_rpy, c.beams_per_ping,
-                c.include_map_noise, c.offmap_beam_loglik,
+                c.include_map_noise, c.offmap_beam_loglik, c.depth_bias_std,
             ),
             c.filter,
         )

@@ -159,3 +159,72 @@ def test_fast_georeference_equals_the_shared_helper():
     beams = rng.normal(size=(17, 3)) * 30
     ref = georeference(parts, beams[None], mm.mount_xyz, mm.mount_rpy)
     np.testing.assert_allclose(mm._georeference(parts, beams), ref, rtol=0, atol=1e-12)  # same maths, rounding only
+
+
+class _BiasedPredictor:
+    """The fake map shifted in depth by a constant (m): right shape, wrong absolute depth."""
+
+    def __init__(self, base, bias):
+        self.base, self.bias = base, bias
+
+    def predict(self, xy, include_noise=False):
+        mu, var = self.base.predict(xy, include_noise=include_noise)
+        return np.asarray(mu) + self.bias, var
+
+
+def test_depth_bias_marginal_equals_the_dense_multivariate_normal(world):
+    from scipy.stats import multivariate_normal
+
+    ter, m = world
+    pred = FakePredictor(ter, variance=0.07)
+    rng = np.random.default_rng(1)
+    parts = m.poses_gt[2] + rng.normal(size=(5, 6)) * [3, 3, 0.1, 0.01, 0.01, 0.05]
+    tau = 2.5
+    mm = GPMeasurementModel(pred, measurement_noise_std=0.4, beams_per_ping=16, depth_bias_std=tau)
+    res = mm.log_likelihood(parts, m.beams[2], m.valid[2])
+    # Reference: the n beams jointly Gaussian with covariance diag(s²) + τ² 11ᵀ, built densely.
+    ref = [multivariate_normal(mean=np.zeros(res.n_beams), cov=np.diag(res.total_var[j]) + tau**2).logpdf(res.residual[j])
+           for j in range(parts.shape[0])]
+    np.testing.assert_allclose(res.loglik, ref, rtol=1e-10, atol=1e-9)  # closed form vs dense: round-off only
+    # τ = 0 is exactly the paper's independent-beam likelihood.
+    plain = GPMeasurementModel(pred, measurement_noise_std=0.4, beams_per_ping=16).log_likelihood(parts, m.beams[2], m.valid[2])
+    zero = GPMeasurementModel(pred, measurement_noise_std=0.4, beams_per_ping=16, depth_bias_std=0.0)
+    np.testing.assert_array_equal(zero.log_likelihood(parts, m.beams[2], m.valid[2]).loglik, plain.loglik)
+    with pytest.raises(ValueError, match="depth_bias_std"):
+        GPMeasurementModel(pred, depth_bias_std=-1.0)
+
+
+def test_depth_bias_marginal_keeps_the_truth_best_on_a_depth_biased_map(world):
+    ter, m = world
+    biased = _BiasedPredictor(FakePredictor(ter, variance=0.01), bias=4.0)  # map 4 m too shallow
+    rng = np.random.default_rng(2)
+    # The true pose and poses displaced horizontally by 3-15 m.
+    off = rng.uniform(3.0, 15.0, 30) * np.exp(1j * rng.uniform(0, 2 * np.pi, 30))
+    parts = np.repeat(m.poses_gt[3][None], 31, axis=0)
+    parts[1:, 0] += off.real
+    parts[1:, 1] += off.imag
+    plain = GPMeasurementModel(biased, 0.3).log_likelihood(parts, m.beams[3], m.valid[3]).loglik
+    marg = GPMeasurementModel(biased, 0.3, depth_bias_std=10.0).log_likelihood(parts, m.beams[3], m.valid[3]).loglik
+    # The plain likelihood is fooled: poses where the seabed happens to lie ~4 m shallower beat
+    # the truth (measured: 14 of the 30); 5 is a floor. With the bias integrated out, the true
+    # pose beats every displaced one on this bumpy seabed.
+    assert np.sum(plain[1:] > plain[0]) >= 5
+    assert np.argmax(marg) == 0
+    # Measured margin 3.7 nats (the truth ~40x likelier than the best displaced pose); 10x is a
+    # floor that a likelihood still fooled by the bias fails.
+    assert marg[0] - np.max(marg[1:]) > np.log(10.0)
+    # The plain likelihood pays for the 4 m bias on every beam: ~n·4²/(2·0.3²) nats at the truth.
+    assert plain[0] < marg[0] - 100.0
+
+
+def test_depth_bias_marginal_with_off_map_beams_uses_the_predictable_ones(world):
+    ter, m = world
+    pred = FakePredictor(ter, 0.05)
+    far = m.poses_gt[1].copy()
+    far[:2] += 5000.0
+    parts = np.stack([m.poses_gt[1], far])
+    res = GPMeasurementModel(pred, 0.3, depth_bias_std=2.0).log_likelihood(parts, m.beams[1], m.valid[1])
+    assert np.isfinite(res.loglik[0]) and res.loglik[1] == -np.inf
+    floor = GPMeasurementModel(pred, 0.3, offmap_beam_loglik=-50.0, depth_bias_std=2.0)
+    res = floor.log_likelihood(parts, m.beams[1], m.valid[1])
+    assert res.loglik[1] == pytest.approx(-50.0 * res.n_beams)  # no predictable beam: no coupling
