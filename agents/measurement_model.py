@@ -169,10 +169,9 @@ class GPMeasurementModel:
             q = r * r / s2
             qs = q.sum(axis=1)
             ll = -0.5 * (qs + np.log(s2).sum(axis=1) + n * _LOG_2PI)
-        finite = np.isfinite(ll)
-        if finite.all() and self.depth_bias_std > 0:
-            ll = ll + self._bias_correction(r, s2)
-        if finite.all():  # the common case: no masking needed
+        if np.isfinite(ll).all():  # the common case: no masking needed
+            if self.depth_bias_std > 0:
+                ll = ll + self._bias_correction(r, s2)
             return PingLikelihood(ll, r, var, s2, idx, True, qs / n)
         # Some particle-beam terms are not finite (off the map, NaN prediction): per-beam fallback.
         with np.errstate(invalid="ignore", divide="ignore"):

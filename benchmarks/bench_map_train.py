@@ -101,6 +101,29 @@ def plain_gpytorch_loop(xy, z, cfg: TrainConfig, steps: int):
     return model, lik, wall
 
 
+def ngd_to_target(xy, z, xt, zt, cfg: TrainConfig, target: float, ref_md: dict, start: str, label: str) -> dict:
+    """Train NGD (``cfg``) until its full-data ELBO reaches ``target`` (Adam's final, run ``ref_md``).
+
+    Capped at Adam's own step count: past it the goal is lost anyway. Prints one line and
+    returns steps, wall time, ratios against Adam and the test RMSE.
+    """
+    mapn = train_map(xy, z, config=TrainConfig(**{**cfg.__dict__, "full_elbo_target": target,
+                                                  "max_steps": ref_md["steps"]}), progress=False)
+    mn = mapn.metadata
+    r_n = rmse(mapn, xt, zt)
+    reached = mn["stopped_by"] == "target"
+    ns = mn["steps"] if reached else None
+    ratio = ns / ref_md["steps"] if reached else None
+    wall_ratio = mn["wall_s"] / ref_md["wall_s"] if reached else None
+    print(f"    NGD ({label}; {start} start) to {target:.4f}: "
+          + (f"{ns} steps ({ratio:.2f}x Adam's {ref_md['steps']}), {mn['wall_s']:.1f} s ({wall_ratio:.2f}x)"
+             if reached else f"not reached in {mn['steps']} steps") + f", test RMSE {r_n:.3f} m")
+    return {"ngd_start": start, "target_full_elbo": target, "adam_steps": ref_md["steps"], "ngd_steps": ns,
+            "ngd_wall_s": mn["wall_s"] if reached else None, "adam_wall_s": ref_md["wall_s"], "ngd_rmse_m": r_n,
+            "steps_ratio_ngd_over_adam": ratio, "wall_ratio_ngd_over_adam": wall_ratio,
+            "goal_quarter_steps_met": bool(reached and ns <= ref_md["steps"] / 4)}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="small run (S=64, N=6000)")
@@ -182,8 +205,7 @@ def main() -> int:
     print(f"    Adam, collapsed-bound start: {mac['steps']} steps ({mac['stopped_by']}), {mac['wall_s']:.1f} s "
           f"(fit {mac['hyper_init']['wall_s']:.1f} s), full-data ELBO {mac['final_full_elbo']:.4f}, test RMSE {r_ac:.3f} m")
     ngd_kw = {"optimizer": "ngd", "ngd_lr": args.ngd_lr, "ngd_decay_steps": args.ngd_decay_steps, "use_stopping": False,
-              "dtype": dtype,
-              "full_elbo_every": every, "max_steps": adam_steps}
+              "dtype": dtype, "full_elbo_every": every}
     setups = {
         "scaled_start_both": ("data-scaled", target, ma, {}),
         "ngd_collapsed_vs_paper_adam": ("collapsed", target, ma, {"hyper_init": "collapsed"}),
@@ -196,25 +218,10 @@ def main() -> int:
                           "collapsed_adam": {"steps": mac["steps"], "stopped_by": mac["stopped_by"], "wall_s": mac["wall_s"],
                                              "full_elbo": mac["final_full_elbo"], "rmse_m": r_ac,
                                              "fit_s": mac["hyper_init"]["wall_s"]}}
+    label = f"lr {args.ngd_lr:g} decaying, tau {args.ngd_decay_steps:g}"
     for key, (start, tgt, ref_md, kw) in setups.items():
-        # Capped at Adam's own step count: past it the goal is lost anyway.
-        mapn = train_map(xy, z, config=TrainConfig(**{**base.__dict__, **ngd_kw, **kw, "full_elbo_target": tgt,
-                                                      "max_steps": ref_md["steps"]}), progress=False)
-        mn = mapn.metadata
-        r_n = rmse(mapn, xt, zt)
-        reached = mn["stopped_by"] == "target"
-        ns = mn["steps"] if reached else None
-        ratio = ns / ref_md["steps"] if reached else None
-        wall_ratio = mn["wall_s"] / ref_md["wall_s"] if reached else None
-        print(f"    NGD (lr {args.ngd_lr:g} decaying, tau {args.ngd_decay_steps:g}; {start} start) to {tgt:.4f}: "
-              + (f"{ns} steps ({ratio:.2f}x Adam's {ref_md['steps']}), {mn['wall_s']:.1f} s ({wall_ratio:.2f}x)"
-                 if reached else f"not reached in {mn['steps']} steps") + f", test RMSE {r_n:.3f} m")
-        out["adam_vs_ngd"][key] = {
-            "ngd_start": start, "target_full_elbo": tgt, "adam_steps": ref_md["steps"], "ngd_steps": ns,
-            "ngd_wall_s": mn["wall_s"] if reached else None, "adam_wall_s": ref_md["wall_s"], "ngd_rmse_m": r_n,
-            "steps_ratio_ngd_over_adam": ratio, "wall_ratio_ngd_over_adam": wall_ratio,
-            "goal_quarter_steps_met": bool(reached and ns <= ref_md["steps"] / 4),
-        }
+        cfg_n = TrainConfig(**{**base.__dict__, **ngd_kw, **kw})
+        out["adam_vs_ngd"][key] = ngd_to_target(xy, z, xt, zt, cfg_n, tgt, ref_md, start, label)
 
     # 3. inducing inits ---------------------------------------------------------------------------
     out["inducing_init"] = {}
@@ -265,21 +272,8 @@ def main() -> int:
                              "adam_stopped_by": pam["stopped_by"], "adam_wall_s": pam["wall_s"], "adam_full_elbo": ptgt,
                              "adam_rmse_m": ra}
         for start in ("scaled", "collapsed"):
-            pn = train_map(pxy, pz, config=TrainConfig(**{**pb.__dict__, **ngd_kw, "full_elbo_every": 10, "hyper_init": start,
-                                                          "full_elbo_target": ptgt, "max_steps": pam["steps"]}),
-                           progress=False)
-            pnm = pn.metadata
-            reached = pnm["stopped_by"] == "target"
-            rn = rmse(pn, pxt, pzt)
-            ratio = pnm["steps"] / pam["steps"] if reached else None
-            print(f"    NGD (lr {args.ngd_lr:g} decaying, tau {args.ngd_decay_steps:g}; {start} start): "
-                  + (f"{pnm['steps']} steps ({ratio:.2f}x), {pnm['wall_s']:.0f} s ({pnm['wall_s'] / pam['wall_s']:.2f}x)"
-                     if reached else f"not reached in {pnm['steps']} steps") + f", test RMSE {rn:.3f} m")
-            out["paper_size"][f"ngd_{start}_start"] = {
-                "ngd_steps": pnm["steps"] if reached else None, "ngd_wall_s": pnm["wall_s"] if reached else None,
-                "steps_ratio_ngd_over_adam": ratio, "ngd_rmse_m": rn,
-                "wall_ratio_ngd_over_adam": pnm["wall_s"] / pam["wall_s"] if reached else None,
-                "goal_quarter_steps_met": bool(reached and pnm["steps"] <= pam["steps"] / 4)}
+            cfg_p = TrainConfig(**{**pb.__dict__, **ngd_kw, "full_elbo_every": 10, "hyper_init": start})
+            out["paper_size"][f"ngd_{start}_start"] = ngd_to_target(pxy, pz, pxt, pzt, cfg_p, ptgt, pam, start, label)
         # Per-step cost at this size, float64 vs float32.
         per = {}
         for dt in ("float64", "float32"):
