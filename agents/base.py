@@ -21,7 +21,7 @@ All arrays are float64 and finite, so they can be fed to a Gymnasium ``Dict`` sp
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import Any, Protocol, TypedDict, Union, runtime_checkable
+from typing import Any, Protocol, TypedDict, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -52,7 +52,7 @@ class Agent(Protocol):
     covariance (m², rad²).
     """
 
-    def reset(self, initial: Union[ArrayLike, Observation, None] = None, seed: int | None = None) -> None: ...
+    def reset(self, initial: ArrayLike | Observation | None = None, seed: int | None = None) -> None: ...
 
     def act(self, observation: Observation) -> NDArray[np.float64]: ...
 
@@ -73,14 +73,14 @@ def swath_subsample(n_beams: int, beams_per_ping: int | None) -> NDArray[np.intp
 
 
 def observations_from_mission(mission: Any, beams_per_ping: int | None = None) -> Iterator[Observation]:
-    """Yield the :class:`Observation` of every ping of ``mission`` (an ``auvgp_env.mission.Mission``).
+    """Yield the :class:`Observation` of every ping of ``mission`` (an ``auvgp_env.sim.mission.Mission``).
 
     ``beams_per_ping`` keeps a fixed, evenly spaced subset of the swath (fixed observation size).
     Missing ``poses_dr`` or ``depth_attitude`` are errors: they are part of every mission.
     """
     for name in ("t", "odometry", "beams", "valid", "depth_attitude", "poses_dr"):
         if not hasattr(mission, name):
-            raise ValueError(f"mission lacks '{name}'; pass an auvgp_env.mission.Mission (or one loaded with Mission.load)")
+            raise ValueError(f"mission lacks '{name}'; pass an auvgp_env.sim.mission.Mission (or one loaded with Mission.load)")
     t = np.asarray(mission.t, dtype=np.float64)
     odom = np.asarray(mission.odometry, dtype=np.float64)
     beams = np.asarray(mission.beams, dtype=np.float64)

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Union
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents.base import Observation
-from auvgp_env.dead_reckoning import propagate_poses
+from auvgp_env.sim.dead_reckoning import propagate_poses
 
 __all__ = ["DeadReckoningAgent"]
 
@@ -27,7 +25,7 @@ class DeadReckoningAgent:
         self._pose = np.zeros(6)
         self._integrate = False
 
-    def reset(self, initial: Union[ArrayLike, Observation, None] = None, seed: int | None = None) -> None:
+    def reset(self, initial: ArrayLike | Observation | None = None, seed: int | None = None) -> None:
         """Start from a pose ``(6,)`` (integrate odometry) or follow ``dr_pose`` (observation / None).
 
         ``seed`` is accepted for the Agent interface; the agent is deterministic.

@@ -6,8 +6,9 @@ darker) with a depth colourbar (m); axes are the map frame (x east, y north, m).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import matplotlib
 
@@ -94,7 +95,7 @@ def figure_trajectory(
 
 
 def trajectory_figure_from_runs(result: Any, maps: dict[int, tuple[Any, Any]], path: str | Path, grid: int = 200) -> Path:
-    """Write the figure of the first map seed and filter seed of an ``agents.evaluate.Table2Result``.
+    """Write the figure of the first map seed and filter seed of an ``auvgp_env.experiments.table2.Table2Result``.
 
     ``maps`` maps seed → ``(di_map, ui_map)`` (``SVGPMap``); the map means are evaluated on a
     ``grid × grid`` window around the trajectories with the exact compiled predictor.

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents.base import Agent, observations_from_mission
-from auvgp_env.geometry import wrap_angle
+from auvgp_env.sim.geometry import wrap_angle
 
 __all__ = ["LocalizationResult", "initial_pose_offset", "run_localization", "add_cli_arguments", "cli_main"]
 
@@ -120,7 +120,7 @@ def run_localization(
     """Step ``agent`` through every ping of ``mission`` and score it against ``mission.poses_gt``.
 
     Args:
-        mission: an ``auvgp_env.mission.Mission`` (or anything with the same arrays).
+        mission: an ``auvgp_env.sim.mission.Mission`` (or anything with the same arrays).
         agent: an :class:`agents.base.Agent`; reset with ``initial_pose`` and ``seed``.
         initial_pose: ``(6,)`` initial estimate; default: the first ground-truth pose moved
             ``init_offset`` m in a seeded random direction.
@@ -168,7 +168,7 @@ def run_localization(
 def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``auvgp localize``."""
     parser.add_argument("--map", required=True, help="SVGP map file (maps.svgp_map.SVGPMap.save output)")
-    parser.add_argument("--mission", required=True, help="mission file (auvgp_env.mission.Mission.save output)")
+    parser.add_argument("--mission", required=True, help="mission file (auvgp_env.sim.mission.Mission.save output)")
     parser.add_argument("--particles", type=int, default=60, help="number of particles J")
     parser.add_argument("--predictor", choices=("raster", "compiled"), default="raster",
                         help="map query path: precomputed raster grid (fast) or exact compiled SVGP predictive")
@@ -193,7 +193,7 @@ def cli_main(args: argparse.Namespace) -> int:
     """Load map and mission, run the PF agent, write results, print RMSEs."""
     from agents.particle_filter import FilterConfig
     from agents.pf_agent import PFAgentConfig, SVGPPFAgent
-    from auvgp_env.mission import Mission
+    from auvgp_env.sim.mission import Mission
     from maps.svgp_map import SVGPMap
 
     for name in ("map", "mission"):

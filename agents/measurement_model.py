@@ -1,7 +1,7 @@
 """Update step of the SVGP particle filter (Algorithm 1, lines 4-5): the GP ping likelihood.
 
 The measured multibeam ping (sensor frame) is georeferenced into every particle's pose
-(:func:`auvgp_env.geometry.georeference`, batched over particles), the map is queried once
+(:func:`auvgp_env.sim.geometry.georeference`, batched over particles), the map is queried once
 for all particle-beam xy points, and each particle's log-likelihood is::
 
     log w_j = sum_b log N(z_jb ; mu(xy_jb), var(xy_jb) + Q_z * inflation)
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from auvgp_env.geometry import rotation_matrix
+from auvgp_env.sim.geometry import rotation_matrix
 from maps.predictor import MapPredictor
 
 __all__ = ["GPMeasurementModel", "PingLikelihood", "select_beams"]
@@ -204,7 +204,7 @@ class GPMeasurementModel:
     def _georeference(self, particles: NDArray[np.float64], beams: NDArray[np.float64]) -> NDArray[np.float64]:
         """Beams ``(n, 3)`` (sensor frame) into every particle's map frame: ``(J, n, 3)``.
 
-        Exactly ``auvgp_env.geometry.georeference(particles, beams[None], mount_xyz, mount_rpy)``
+        Exactly ``auvgp_env.sim.geometry.georeference(particles, beams[None], mount_xyz, mount_rpy)``
         (tested to rounding), written as one batched ``matmul``: the broadcasting ``einsum``
         there costs ~5x more at 100 particles x 32 beams, which is the filter's hot path.
         """

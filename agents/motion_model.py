@@ -1,7 +1,7 @@
 """Prediction step of the SVGP particle filter (Algorithm 1, line 3): odometry plus process noise.
 
 Every particle is moved by the project's one motion model
-(:func:`auvgp_env.dead_reckoning.propagate_poses`: body-frame velocity ``[u, v, w]`` and body
+(:func:`auvgp_env.sim.dead_reckoning.propagate_poses`: body-frame velocity ``[u, v, w]`` and body
 rate ``[p, q, r]`` held over ``dt``), then perturbed by zero-mean Gaussian noise per degree of
 freedom. Depth, roll and pitch are then replaced by the vehicle's own pressure sensor and IMU
 readings plus a small per-particle noise, as in the paper: only ``x, y, yaw`` are estimated.
@@ -18,8 +18,8 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from auvgp_env.dead_reckoning import propagate_poses
-from auvgp_env.geometry import wrap_angle
+from auvgp_env.sim.dead_reckoning import propagate_poses
+from auvgp_env.sim.geometry import wrap_angle
 
 __all__ = ["OdometryMotionModel", "DEFAULT_PROCESS_NOISE_STD", "DEFAULT_ATTITUDE_NOISE_STD"]
 

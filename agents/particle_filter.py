@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 from agents.measurement_model import GPMeasurementModel, PingLikelihood
 from agents.motion_model import OdometryMotionModel
 from agents.resampling import Resampler, get_resampler
-from auvgp_env.geometry import wrap_angle
+from auvgp_env.sim.geometry import wrap_angle
 
 __all__ = [
     "FilterConfig",

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Any, Union
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -50,7 +50,7 @@ class PFAgentConfig:
     depth_bias_std: float = 0.0
 
     @classmethod
-    def from_sonar(cls, sonar: Any, **overrides: Any) -> "PFAgentConfig":
+    def from_sonar(cls, sonar: Any, **overrides: Any) -> PFAgentConfig:
         """A config whose mount comes from a ``SonarConfig`` (``mount_xyz``, ``mount_rpy``)."""
         base = cls(mount_xyz=tuple(np.asarray(sonar.mount_xyz, dtype=float).tolist()),
                    mount_rpy=tuple(np.asarray(sonar.mount_rpy, dtype=float).tolist()))
@@ -83,7 +83,7 @@ class SVGPPFAgent:
 
     def reset(
         self,
-        initial: Union[ArrayLike, Observation, None] = None,
+        initial: ArrayLike | Observation | None = None,
         seed: int | None = None,
         initial_std: ArrayLike | None = None,
     ) -> None:

@@ -1,6 +1,8 @@
 """auvgp-env: SVGP bathymetric maps, SVGP particle-filter localization and Gymnasium environments for AUVs."""
 
-__version__ = "0.1.0"
+from auvgp_env.version import __version__
+
+__all__ = ["__version__"]
 
 
 def _register() -> None:

@@ -18,15 +18,15 @@ __all__ = ["COMMANDS", "build_parser", "main"]
 
 # name -> (module, one-line help). Order is the order shown by ``auvgp --help``.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "simulate": ("auvgp_env.simulate", "simulate a lawnmower survey or a straight transect and write a mission file"),
-    "propagate": ("auvgp_env.uncertainty", "propagate DR and sonar uncertainty to every beam (uncertain-input dataset)"),
+    "simulate": ("auvgp_env.sim.simulate", "simulate a lawnmower survey or a straight transect and write a mission file"),
+    "propagate": ("auvgp_env.uncertainty.propagate", "propagate DR and sonar uncertainty to every beam (uncertain-input dataset)"),
     "train-map": ("maps.train", "train a DI or UI SVGP map on a mission, UI dataset or point cloud"),
     "import-map": ("maps.map_file", "import a GPyTorch SVGP checkpoint (paper code layout) as a map file"),
-    "table1": ("maps.evaluate", "regenerate the paper's Table I (map reconstruction and prediction)"),
+    "table1": ("auvgp_env.experiments.table1", "regenerate the paper's Table I (map reconstruction and prediction)"),
     "localize": ("agents.localize", "run the SVGP particle filter over one mission"),
-    "table2": ("agents.evaluate", "regenerate the paper's Table II (PF localization on DI vs UI maps)"),
-    "default-maps": ("auvgp_env.default_maps", "regenerate the bundled default DI and UI maps of the embedded default terrain"),
-    "demo": ("auvgp_env.demo", "the end-to-end demo on the embedded default terrain"),
+    "table2": ("auvgp_env.experiments.table2", "regenerate the paper's Table II (PF localization on DI vs UI maps)"),
+    "default-maps": ("auvgp_env.envs.default_maps", "regenerate the bundled default DI and UI maps of the embedded default terrain"),
+    "demo": ("auvgp_env.experiments.demo", "the end-to-end demo on the embedded default terrain"),
 }
 
 

@@ -76,7 +76,7 @@ def _loop(name: str, predictor: str, steps: int) -> float:
 def _active_breakdown(steps: int) -> dict[str, float]:
     """ms per ActiveLocalization step and per on-line ping simulation (``sonar.simulate_pings``) at the
     poses the straight policy flies, timed without a profiler (whose per-call cost inflates small calls)."""
-    from auvgp_env.sonar import simulate_pings
+    from auvgp_env.sim.sonar import simulate_pings
 
     env = gym.make("auvgp_env/ActiveLocalization-v0", n_particles=100, beams_per_ping=32)
     base = env.unwrapped

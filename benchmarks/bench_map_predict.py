@@ -25,9 +25,9 @@ import os
 for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
-import subprocess  # noqa: E402
 import argparse  # noqa: E402
 import json  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -39,9 +39,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import gpytorch  # noqa: E402
 
-from maps.predict import CompiledPredictor, RasterPredictor  # noqa: E402
-from maps.svgp import init_hyperparameters, make_model  # noqa: E402
+from maps.compiled import CompiledPredictor  # noqa: E402
+from maps.raster import RasterPredictor  # noqa: E402
 from maps.svgp_map import SVGPMap  # noqa: E402
+from maps.svgp_model import init_hyperparameters, make_model  # noqa: E402
 
 
 def _seabed(xy: np.ndarray) -> np.ndarray:

@@ -40,9 +40,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import gpytorch  # noqa: E402
 
-from auvgp_env.terrain_gen import make_terrain  # noqa: E402
+from auvgp_env.sim.terrain_gen import make_terrain  # noqa: E402
 from maps.inducing import init_inducing  # noqa: E402
-from maps.svgp import init_hyperparameters, make_model  # noqa: E402
+from maps.svgp_model import init_hyperparameters, make_model  # noqa: E402
 from maps.train import TrainConfig, train_map  # noqa: E402
 
 

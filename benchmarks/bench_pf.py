@@ -7,7 +7,7 @@ loop over particle objects, each transforming the ping into its pose; all points
 ONE GPyTorch predictive call (as the paper's implementation does, section V); then one
 ``scipy.stats.multivariate_normal.pdf`` per particle and normalisation of the weights.
 
-The map is a ``maps.svgp`` model (``make_model`` + ``init_hyperparameters``) fitted for a few
+The map is a ``maps.svgp_model`` model (``make_model`` + ``init_hyperparameters``) fitted for a few
 dozen Adam steps to simulated soundings of a procedural terrain, wrapped in ``SVGPMap``.
 Prints a table and, as its last line, one JSON object with the figures and ratios.
 
@@ -33,11 +33,11 @@ from scipy.stats import multivariate_normal  # noqa: E402
 from agents.measurement_model import GPMeasurementModel  # noqa: E402
 from agents.motion_model import OdometryMotionModel  # noqa: E402
 from agents.particle_filter import FilterConfig, ParticleFilter  # noqa: E402
-from auvgp_env.geometry import rotation_matrix  # noqa: E402
-from auvgp_env.sonar import SonarConfig  # noqa: E402
-from auvgp_env.terrain_gen import make_terrain  # noqa: E402
-from maps.train import TrainConfig, train_map  # noqa: E402
+from auvgp_env.sim.geometry import rotation_matrix  # noqa: E402
+from auvgp_env.sim.sonar import SonarConfig  # noqa: E402
+from auvgp_env.sim.terrain_gen import make_terrain  # noqa: E402
 from maps.svgp_map import SVGPMap  # noqa: E402
+from maps.train import TrainConfig, train_map  # noqa: E402
 
 Q_Z = 0.5 ** 2  # beam depth noise variance (m²)
 

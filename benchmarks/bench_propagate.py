@@ -1,9 +1,9 @@
-"""Benchmark of the sigma-point uncertainty propagation (auvgp_env.uncertainty), side by side with the
+"""Benchmark of the sigma-point uncertainty propagation (auvgp_env.uncertainty.propagate), side by side with the
 straightforward per-beam reference (the way the paper's original ROS node did it: for each beam build Xi,
 Cholesky, 19 sigma points, exp map, transform, mean/cov), on the same beams, checking both agree.
 
 Also (``--se3``, on by default) the SE(3) library decision: pypose vs the closed-form numpy maps in
-auvgp_env.se3, speed and accuracy in float64 at the batch sizes the propagation uses; and (``--figure``)
+auvgp_env.sim.se3, speed and accuracy in float64 at the batch sizes the propagation uses; and (``--figure``)
 the noise sweep of the unscented transform against brute-force Monte Carlo written to
 docs/figures/unscented_vs_mc.png.
 
@@ -27,10 +27,10 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from auvgp_env import ekf  # noqa: E402
-from auvgp_env import uncertainty as U  # noqa: E402
-from auvgp_env.geometry import pose_to_matrix, rotation_matrix  # noqa: E402
-from auvgp_env.se3 import hat, se3_exp, se3_log  # noqa: E402
+from auvgp_env.sim.geometry import pose_to_matrix, rotation_matrix  # noqa: E402
+from auvgp_env.sim.se3 import hat, se3_exp, se3_log  # noqa: E402
+from auvgp_env.uncertainty import ekf  # noqa: E402
+from auvgp_env.uncertainty import propagate as U  # noqa: E402
 
 MOUNT_XYZ = (0.8, 0.0, -0.3)
 MOUNT_RPY = (0.0, 0.0, 0.0)
@@ -70,16 +70,16 @@ def reference_one_beam(pose, W_t, beam_sensor, kappa=0.0):
     s = np.sqrt(L + kappa)
     T = pose_to_matrix(pose)
     pts = np.empty((2 * L + 1, 3))
-    for l in range(2 * L + 1):
-        if l == 0:
+    for i in range(2 * L + 1):
+        if i == 0:
             lam = np.zeros(9)
-        elif l <= L:
-            lam = s * C[:, l - 1]
+        elif i <= L:
+            lam = s * C[:, i - 1]
         else:
-            lam = -s * C[:, l - L - 1]
-        T_l = se3_exp(lam[:6]) @ T
-        e_l = np.append(e + lam[6:], 1.0)
-        pts[l] = (T_l @ e_l)[:3]
+            lam = -s * C[:, i - L - 1]
+        T_i = se3_exp(lam[:6]) @ T
+        e_i = np.append(e + lam[6:], 1.0)
+        pts[i] = (T_i @ e_i)[:3]
     w0, w = kappa / (L + kappa), 0.5 / (L + kappa)
     mean = w0 * pts[0] + w * pts[1:].sum(axis=0)
     d = pts - mean

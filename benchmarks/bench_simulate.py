@@ -21,12 +21,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from auvgp_env.dead_reckoning import corrupt_odometry, integrate_odometry  # noqa: E402
-from auvgp_env.planner import outer_loops_then_centre  # noqa: E402
-from auvgp_env.simulate import simulate_survey  # noqa: E402
-from auvgp_env.sonar import SonarConfig, simulate_pings  # noqa: E402
-from auvgp_env.terrain_gen import make_terrain  # noqa: E402
-from auvgp_env.vehicle import VehicleConfig, follow_plan  # noqa: E402
+from auvgp_env.sim.dead_reckoning import corrupt_odometry, integrate_odometry  # noqa: E402
+from auvgp_env.sim.planner import outer_loops_then_centre  # noqa: E402
+from auvgp_env.sim.simulate import simulate_survey  # noqa: E402
+from auvgp_env.sim.sonar import SonarConfig, simulate_pings  # noqa: E402
+from auvgp_env.sim.terrain_gen import make_terrain  # noqa: E402
+from auvgp_env.sim.vehicle import VehicleConfig, follow_plan  # noqa: E402
 
 GOAL_WALL_S = 30.0
 

@@ -21,8 +21,8 @@ import time
 
 import numpy as np
 
-import auvgp_env.terrain as terrain_mod
-from auvgp_env.terrain_gen import make_terrain
+import auvgp_env.sim.terrain as terrain_mod
+from auvgp_env.sim.terrain_gen import make_terrain
 
 REQUIRED_BEAMS_PER_S = 1_000_000 / 30.0
 

@@ -8,8 +8,9 @@ north, m) with equal axes.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import matplotlib
 
@@ -158,8 +159,8 @@ def table1_figures(data: Any, grids: dict[str, NDArray[np.float64]], out_dir: st
     """Write the Table I figures of one survey: ``maps_<tag>.png`` (Fig. 3) and ``variance_<tag>.png`` (Fig. 4).
 
     Args:
-        data: a ``maps.evaluate.SurveyData``.
-        grids: the ``grids`` of ``maps.evaluate.evaluate_pair`` (``mean_ui``, ``var_di``, ``var_ui``, ``error_ui``:
+        data: a ``auvgp_env.experiments.table1.SurveyData``.
+        grids: the ``grids`` of ``auvgp_env.experiments.table1.evaluate_pair`` (``mean_ui``, ``var_di``, ``var_ui``, ``error_ui``:
             the matched consistency-error map vs the full GT cloud).
         out_dir: folder of the figures.
         tag: file-name suffix (e.g. ``yaw0.001_seed0``).

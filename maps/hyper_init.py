@@ -1,6 +1,6 @@
 """Hyperparameter initialisation from the collapsed SGPR bound on a random subset of the data.
 
-The data-scaled start of ``maps.svgp.init_hyperparameters`` (the default, close to the paper's
+The data-scaled start of ``maps.svgp_model.init_hyperparameters`` (the default, close to the paper's
 code) leaves the kernel far from where SVGP training ends: on the procedural seabeds the ELBO
 optimum lies along a long ridge (Matérn-1/2 lengthscales of kilometres with a large
 outputscale, i.e. a nearly Brownian surface), which Adam at lr 0.1 climbs by ~0.4 % of the
@@ -59,7 +59,7 @@ def fit_collapsed_hyperparameters(
     """Set ``model``'s mean and kernel and ``likelihood``'s noise to the collapsed-bound optimum.
 
     Args:
-        model: an ``maps.svgp.SVGPModel`` (its inducing locations Z are used and not changed;
+        model: an ``maps.svgp_model.SVGPModel`` (its inducing locations Z are used and not changed;
             its current hyperparameters are the L-BFGS start).
         likelihood: its Gaussian likelihood.
         x: ``(N, 2)`` training inputs in the model's input units (standardised in ``train_map``).

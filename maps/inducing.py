@@ -130,7 +130,7 @@ def greedy_variance_inducing(
         num_inducing: S.
         seed: seed or Generator for the candidate subset and the first pick.
         kernel: ``k(a, b) -> (n, m)``; default: Matérn ``nu`` with the lengthscale that
-            ``maps.svgp.init_hyperparameters`` starts from (1/10 of the larger extent side).
+            ``maps.svgp_model.init_hyperparameters`` starts from (1/10 of the larger extent side).
         max_points: candidate subset size (at least S); the cost is O(max_points · S²).
         nu: Matérn smoothness of the default kernel.
     """

@@ -254,7 +254,7 @@ def mean_ci95(values: ArrayLike) -> tuple[float, float]:
     return float(v.mean()), half
 
 
-def trace_kss(svgp_map: "SVGPMap", posterior: bool = False) -> float:
+def trace_kss(svgp_map: SVGPMap, posterior: bool = False) -> float:
     """Tr(K_ss) (m²), the paper's Table I column: trace of the kernel matrix over the inducing points.
 
     ``posterior=False`` (the paper's column): Σ_s k(z_s, z_s) = S·σ² for the stationary Matérn
@@ -268,7 +268,7 @@ def trace_kss(svgp_map: "SVGPMap", posterior: bool = False) -> float:
         Z = model.variational_strategy.inducing_points
         if not posterior:
             return float(model.cov(Z, diag=True).sum())
-        from maps.predict import CompiledPredictor
+        from maps.compiled import CompiledPredictor
 
         comp = CompiledPredictor(svgp_map)
         q = model.variational_strategy._variational_distribution()
@@ -289,7 +289,7 @@ def grid_points(extent: Sequence[float], shape: tuple[int, int] = (100, 100)) ->
 
 
 def evaluate_on_grid(
-    predictor: "MapPredictor",
+    predictor: MapPredictor,
     extent: Sequence[float] | None = None,
     shape: tuple[int, int] = (100, 100),
     include_noise: bool = False,
@@ -304,7 +304,7 @@ def evaluate_on_grid(
 
 
 def posterior_point_cloud(
-    predictor: "MapPredictor", extent: Sequence[float] | None = None, shape: tuple[int, int] = (100, 100)
+    predictor: MapPredictor, extent: Sequence[float] | None = None, shape: tuple[int, int] = (100, 100)
 ) -> NDArray[np.float64]:
     """``(ny·nx, 3)`` points (x, y, posterior mean z) sampled on a grid (paper: 100 × 100).
 
@@ -497,7 +497,7 @@ def map_displacement(
 
     Args:
         predictor_or_map: the map, an ``SVGPMap`` or a ``MapPredictor`` (``_mean_function``).
-        truth: the true seabed: anything with ``height(x, y)`` (an ``auvgp_env.terrain.Terrain``,
+        truth: the true seabed: anything with ``height(x, y)`` (an ``auvgp_env.sim.terrain.Terrain``,
             evaluated directly) or a predictor/map (rasterised once at ``step_m`` over the extent
             padded by the search range, then interpolated bilinearly).
         extent: ``(xmin, xmax, ymin, ymax)`` of the grid (m, map frame).

@@ -6,9 +6,9 @@ targets ``z`` ``(N,)`` (m, up: depths negative) and optionally per-point input c
 
 Accepted files:
 
-* a mission ``.npz`` (``auvgp_env.mission.Mission``): the dead-reckoned point cloud of the training
+* a mission ``.npz`` (``auvgp_env.sim.mission.Mission``): the dead-reckoned point cloud of the training
   section (``mission.point_cloud(source="dr", subset="train")``), no covariances;
-* an uncertain-input dataset (``auvgp_env.uncertainty.UncertainInputs``): the propagated means and
+* an uncertain-input dataset (``auvgp_env.uncertainty.propagate.UncertainInputs``): the propagated means and
   their xy covariances; with ``prefer="dr"`` the DR points instead (the paper's DI baseline);
 * a point cloud of a user's survey: text (``.xyz``/``.txt``/``.csv``/``.dat``, comma, semicolon,
   tab or space separated, with or without a header line), ``.npy`` ``(N, 3)`` or ``(N, 6)``, or
@@ -18,7 +18,7 @@ Accepted files:
   sxx/var_x, sxy/cov_xy, syy/var_y. A column named ``depth`` (or ``z_positive_down=True``) holds
   positive-down depths and is negated to the z-up convention. Longitude/latitude in degrees (a
   header with lon/lat names, or ``lonlat=True``) is projected to local east/north metres with
-  ``auvgp_env.terrain_io.project_lonlat`` about the centre of the data (origin in ``metadata``).
+  ``auvgp_env.sim.terrain_io.project_lonlat`` about the centre of the data (origin in ``metadata``).
 
 A UI dataset covers every beam of its mission; pass ``mission=`` (the mission file it was
 propagated from) to keep only the training section (outer loops), as the paper trains.
@@ -85,12 +85,12 @@ def lonlat_to_local(
 ) -> tuple[NDArray[np.float64], tuple[float, float]]:
     """Project longitude/latitude (degrees, WGS-84) to local east/north metres.
 
-    Uses ``auvgp_env.terrain_io.project_lonlat`` (local equirectangular projection with the radii
+    Uses ``auvgp_env.sim.terrain_io.project_lonlat`` (local equirectangular projection with the radii
     of curvature at the origin), so point clouds and gridded terrains of the same survey share a
     map frame when they share an origin. ``origin`` ``(lon, lat)`` (degrees) defaults to the centre
     of the bounding box of the finite points. Returns ``(xy (N, 2) m, origin)``.
     """
-    from auvgp_env.terrain_io import project_lonlat
+    from auvgp_env.sim.terrain_io import project_lonlat
 
     lon = np.asarray(lon_deg, dtype=np.float64).reshape(-1)
     lat = np.asarray(lat_deg, dtype=np.float64).reshape(-1)
@@ -249,7 +249,7 @@ def _from_npz_points(z: Any, path: str, lonlat: bool | None, z_positive_down: bo
 
 # ---------------------------------------------------------------------------- missions and UI datasets
 def _from_mission(path: str) -> PointSet:
-    from auvgp_env.mission import Mission
+    from auvgp_env.sim.mission import Mission
 
     mission = Mission.load(path)
     pts = np.asarray(mission.point_cloud(source="dr", subset="train"), dtype=np.float64)
@@ -258,13 +258,13 @@ def _from_mission(path: str) -> PointSet:
 
 
 def _from_ui(path: str, prefer: str, mission: str | os.PathLike | None = None) -> PointSet:
-    from auvgp_env.uncertainty import UncertainInputs
+    from auvgp_env.uncertainty.propagate import UncertainInputs
 
     ui = UncertainInputs.load(path)
     md: dict[str, Any] = {"source": os.path.abspath(path), "kind": "ui", "subset": "all"}
     keep = np.ones(len(ui), dtype=bool)
     if mission is not None:
-        from auvgp_env.mission import Mission
+        from auvgp_env.sim.mission import Mission
 
         m = Mission.load(mission)
         train, _ = m.split()
@@ -352,7 +352,7 @@ def load_points(
                     return ps
         if is_mission:
             return _from_mission(p)
-        if kind == "auto" and _module_exists("auvgp_env.uncertainty"):
+        if kind == "auto" and _module_exists("auvgp_env.uncertainty.propagate"):
             try:
                 return _from_ui(p, prefer, mission)
             except (ValueError, KeyError, AttributeError) as exc:

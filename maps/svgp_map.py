@@ -1,10 +1,10 @@
 """``SVGPMap``: a trained SVGP bathymetric map, its one-file format and checkpoint import.
 
-A map is the GPyTorch model + Gaussian likelihood of ``maps.svgp`` plus a JSON-able metadata
+A map is the GPyTorch model + Gaussian likelihood of ``maps.svgp_model`` plus a JSON-able metadata
 dict (kernel, ν, ARD, S, extent, DI/UI input mode, training-data fingerprint, steps, final
 ELBO, ...). ``SVGPMap.predict`` is the slow, exact *reference* path through GPyTorch's own
 predictive; ``SVGPMap.compiled()`` and ``SVGPMap.raster()`` build the fast predictors of
-``maps.predict`` from it.
+``maps.compiled`` and ``maps.raster`` from it.
 
 File format (schema ``MAP_SCHEMA_VERSION``): one ``torch.save`` file holding only tensors,
 strings and ints (so it is read back with ``torch.load(weights_only=True)``, which never
@@ -35,10 +35,11 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
-from maps.svgp import SVGPModel, make_model
+from maps.svgp_model import SVGPModel, make_model
 
 if TYPE_CHECKING:  # pragma: no cover - imported lazily at run time to keep the import graph one-way
-    from maps.predict import CompiledPredictor, RasterPredictor
+    from maps.compiled import CompiledPredictor
+    from maps.raster import RasterPredictor
 
 __all__ = ["MAP_SCHEMA_VERSION", "MAP_FORMAT", "SVGPMap", "CHECKPOINT_KEYS", "data_fingerprint"]
 
@@ -104,7 +105,7 @@ class SVGPMap:
     """A trained SVGP bathymetric map (map frame, metres; z up, depths negative).
 
     Args:
-        model: the ``maps.svgp.SVGPModel`` (whitened ``VariationalStrategy``).
+        model: the ``maps.svgp_model.SVGPModel`` (whitened ``VariationalStrategy``).
         likelihood: its ``gpytorch.likelihoods.GaussianLikelihood`` (noise variance in m²).
         metadata: JSON-able dict describing the map. Keys used here: ``extent``
             ``(xmin, xmax, ymin, ymax)`` (m, map frame) and ``input_mode`` (``"di"``/``"ui"``);
@@ -119,7 +120,7 @@ class SVGPMap:
         metadata: Mapping[str, Any] | None = None,
     ) -> None:
         if not isinstance(model, SVGPModel):
-            raise ValueError(f"model must be a maps.svgp.SVGPModel, got {type(model).__name__}")
+            raise ValueError(f"model must be a maps.svgp_model.SVGPModel, got {type(model).__name__}")
         if not isinstance(likelihood, gpytorch.likelihoods.GaussianLikelihood):
             raise ValueError(
                 f"likelihood must be a gpytorch GaussianLikelihood, got {type(likelihood).__name__}"
@@ -204,7 +205,7 @@ class SVGPMap:
         ``fast_pred_var`` off, in chunks of queries. Non-finite query rows give NaN outputs.
         The model's train/eval mode is restored afterwards.
         """
-        from maps.predict import as_queries
+        from maps.predictor import as_queries
 
         q, shape, ok = as_queries(xy)
         mean = np.full(q.shape[0], np.nan)
@@ -229,15 +230,15 @@ class SVGPMap:
                 self.likelihood.train(was_training[1])
         return mean.reshape(shape), var.reshape(shape)
 
-    def compiled(self, dtype: type | np.dtype = np.float64, **kwargs: Any) -> "CompiledPredictor":
-        """The fast exact predictor (``maps.predict.CompiledPredictor``); ``dtype`` of the query maths."""
-        from maps.predict import CompiledPredictor
+    def compiled(self, dtype: type | np.dtype = np.float64, **kwargs: Any) -> CompiledPredictor:
+        """The fast exact predictor (``maps.compiled.CompiledPredictor``); ``dtype`` of the query maths."""
+        from maps.compiled import CompiledPredictor
 
         return CompiledPredictor(self, dtype=dtype, **kwargs)
 
-    def raster(self, resolution_m: float = 1.0, margin_m: float = 0.0, **kwargs: Any) -> "RasterPredictor":
-        """A precomputed grid predictor (``maps.predict.RasterPredictor``) over extent + margin (m)."""
-        from maps.predict import RasterPredictor
+    def raster(self, resolution_m: float = 1.0, margin_m: float = 0.0, **kwargs: Any) -> RasterPredictor:
+        """A precomputed grid predictor (``maps.raster.RasterPredictor``) over extent + margin (m)."""
+        from maps.raster import RasterPredictor
 
         return RasterPredictor(self, resolution_m=resolution_m, margin_m=margin_m, **kwargs)
 
@@ -268,7 +269,7 @@ class SVGPMap:
                 os.remove(tmp)
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> "SVGPMap":
+    def load(cls, path: str | os.PathLike[str]) -> SVGPMap:
         """Read a map written by ``save``; a clear ``ValueError`` for any bad file."""
         path = os.fspath(path)
         if not os.path.exists(path):
@@ -285,7 +286,7 @@ class SVGPMap:
         return cls.from_payload(payload, source=path)
 
     @classmethod
-    def from_payload(cls, payload: Any, source: str = "<payload>") -> "SVGPMap":
+    def from_payload(cls, payload: Any, source: str = "<payload>") -> SVGPMap:
         """Validate a payload dict (as written by ``save``) and rebuild the map."""
         if not isinstance(payload, Mapping):
             raise ValueError(f"{source}: not an auvgp map file (top level is {type(payload).__name__}, not a dict)")
@@ -337,7 +338,7 @@ class SVGPMap:
         checkpoint: str | os.PathLike[str] | Mapping[str, torch.Tensor],
         nu: float = 2.5,
         metadata: Mapping[str, Any] | None = None,
-    ) -> "SVGPMap":
+    ) -> SVGPMap:
         """Import a GPyTorch SVGP state dict in the layout of the paper's public code.
 
         Expected keys: ``variational_strategy.inducing_points`` ``(S, 2)``,

@@ -31,16 +31,15 @@ from typing import Any, Literal
 import gpytorch
 import numpy as np
 import torch
-from numpy.typing import ArrayLike, NDArray
-
 from linear_operator.utils.errors import NotPSDError
+from numpy.typing import ArrayLike, NDArray
 
 from maps.hyper_init import fit_collapsed_hyperparameters
 from maps.inducing import INDUCING_INITS, init_inducing
 from maps.points_io import PointSet, load_points
 from maps.stopping import ExpMAStoppingCriterion
-from maps.svgp import init_hyperparameters, make_model
 from maps.svgp_map import SVGPMap
+from maps.svgp_model import init_hyperparameters, make_model
 
 __all__ = ["TrainConfig", "train_map", "train_map_from_points", "prepare_data", "add_cli_arguments", "cli_main"]
 
@@ -76,7 +75,7 @@ class TrainConfig:
             paper-Adam's final ELBO in 0.17× its steps at S = 1000 and, with
             ``hyper_init="collapsed"``, 0.16× at S = 256 (docs/maps-training.md).
         inducing_init: ``"random"`` (paper), ``"kmeans"`` or ``"greedy"``.
-        hyper_init: ``"scaled"`` (default; data-scaled start, ``maps.svgp.init_hyperparameters``)
+        hyper_init: ``"scaled"`` (default; data-scaled start, ``maps.svgp_model.init_hyperparameters``)
             or ``"collapsed"``: start the mean, kernel and noise at the optimum of the collapsed
             SGPR bound on ``hyper_init_points`` random points with Z at its initial value
             (``maps.hyper_init``; L-BFGS, ``hyper_init_iters`` iterations). ``None`` (default)

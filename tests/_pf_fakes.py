@@ -1,6 +1,6 @@
 """Test-only helpers for the particle-filter tests: a fake map predictor and synthetic missions.
 
-The fake predictor is a bilinear lookup of a :class:`auvgp_env.terrain.Terrain` with a constant
+The fake predictor is a bilinear lookup of a :class:`auvgp_env.sim.terrain.Terrain` with a constant
 variance (NaN outside the grid, like a raster map). Synthetic missions ray-cast a multibeam
 against the terrain along a ground-truth trajectory integrated from odometry with the project's
 motion model, so the filter's motion model is exact for the noise-free odometry.
@@ -15,9 +15,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from auvgp_env.dead_reckoning import integrate_odometry
-from auvgp_env.sonar import SonarConfig, simulate_pings
-from auvgp_env.terrain import Terrain
+from auvgp_env.sim.dead_reckoning import integrate_odometry
+from auvgp_env.sim.sonar import SonarConfig, simulate_pings
+from auvgp_env.sim.terrain import Terrain
 
 
 class FakePredictor:
@@ -67,7 +67,7 @@ def small_sonar(**overrides: Any) -> SonarConfig:
 
 @dataclass
 class FakeMission:
-    """Duck-typed stand-in for ``auvgp_env.mission.Mission`` (same attribute names)."""
+    """Duck-typed stand-in for ``auvgp_env.sim.mission.Mission`` (same attribute names)."""
 
     t: NDArray[np.float64]
     poses_gt: NDArray[np.float64]

@@ -1,11 +1,11 @@
-"""Tests of auvgp_env.dead_reckoning: the motion model, its inverse, and the yaw-rate noise."""
+"""Tests of auvgp_env.sim.dead_reckoning: the motion model, its inverse, and the yaw-rate noise."""
 
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from auvgp_env.dead_reckoning import (
+from auvgp_env.sim.dead_reckoning import (
     DRNoise,
     corrupt_odometry,
     euler_rates,
@@ -15,7 +15,7 @@ from auvgp_env.dead_reckoning import (
     so3_exp,
     so3_log,
 )
-from auvgp_env.geometry import euler_rate_matrix, rotation_matrix, wrap_angle
+from auvgp_env.sim.geometry import euler_rate_matrix, rotation_matrix, wrap_angle
 
 
 def _random_poses(rng, T):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from auvgp_env.default_maps import DefaultMapsConfig, build_default_maps, default_map_path
+from auvgp_env.envs.default_maps import DefaultMapsConfig, build_default_maps, default_map_path
 from maps.svgp_map import SVGPMap
 
 

@@ -1,15 +1,14 @@
-"""Tests of auvgp_env.demo (``auvgp demo``) and auvgp_env.report: the tiny demo end to end through the CLI."""
+"""Tests of auvgp_env.experiments.demo (``auvgp demo``) and auvgp_env.experiments.report: the tiny demo end to end through the CLI."""
 
 import math
 import re
 
 import pytest
 
-from agents.evaluate import METHODS
-
 from auvgp_env.cli import build_parser, main
-from auvgp_env.demo import PRESETS, DemoConfig, config_from_args, preset
-from auvgp_env.report import Report, format_value, markdown_table
+from auvgp_env.experiments.demo import PRESETS, DemoConfig, config_from_args, preset
+from auvgp_env.experiments.report import Report, format_value, markdown_table
+from auvgp_env.experiments.table2 import METHODS
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +49,7 @@ def test_tiny_demo_writes_report_with_finite_tables(tiny_run, capsys):
         for cell in row[1:]:
             vals = _numbers(cell)
             assert vals and all(math.isfinite(v) for v in vals), (row, cell)
-    # Table II: every method of agents.evaluate, RMSE_xyz / RMSE_θ / final error finite and non-negative.
+    # Table II: every method of auvgp_env.experiments.table2, RMSE_xyz / RMSE_θ / final error finite and non-negative.
     for method in METHODS:
         (row,) = _table_rows(md, method)
         vals = [v for c in row[1:] for v in _numbers(c)]

@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
-
 from _pf_fakes import flat_terrain, transect
+
 from agents.base import Agent, observations_from_mission
 from agents.dr_agent import DeadReckoningAgent
-from auvgp_env.dead_reckoning import integrate_odometry
+from auvgp_env.sim.dead_reckoning import integrate_odometry
 
 
 @pytest.fixture(scope="module")

@@ -1,11 +1,11 @@
-"""Tests of auvgp_env.ekf: Jacobians by finite differences, EKF covariance against Monte Carlo DR, bad input."""
+"""Tests of auvgp_env.uncertainty.ekf: Jacobians by finite differences, EKF covariance against Monte Carlo DR, bad input."""
 
 import numpy as np
 import pytest
 
-from auvgp_env import ekf
-from auvgp_env.geometry import pose_to_matrix
-from auvgp_env.se3 import se3_log
+from auvgp_env.sim.geometry import pose_to_matrix
+from auvgp_env.sim.se3 import se3_log
+from auvgp_env.uncertainty import ekf
 
 
 def _state(rng):
@@ -17,7 +17,7 @@ def _odom(rng):
 
 
 def test_motion_model_is_the_dead_reckoning_model():
-    dead_reckoning = pytest.importorskip("auvgp_env.dead_reckoning")
+    dead_reckoning = pytest.importorskip("auvgp_env.sim.dead_reckoning")
     rng = np.random.default_rng(0)
     x = np.stack([_state(rng) for _ in range(50)])
     u = np.stack([_odom(rng) for _ in range(50)])

@@ -5,10 +5,9 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+from _env_helpers import FAST, equal, pickle_roundtrip_continues, rollout, run_checkers
 
 from auvgp_env.envs.active_localization import ActiveLocalizationEnv
-
-from _env_helpers import FAST, equal, pickle_roundtrip_continues, rollout, run_checkers
 
 ID = "auvgp_env/ActiveLocalization-v0"
 STRAIGHT = ActiveLocalizationEnv.straight_action()

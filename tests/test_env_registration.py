@@ -7,11 +7,10 @@ import sys
 
 import gymnasium as gym
 import pytest
+from _env_helpers import IDS
 
 import auvgp_env
 from auvgp_env.envs.registration import ENV_IDS, register_envs
-
-from _env_helpers import IDS
 
 
 def test_ids_registered_with_string_entry_points_and_limits():
@@ -70,7 +69,6 @@ def test_spec_is_json_and_pickle_serialisable(env_id):
 @pytest.mark.parametrize("env_id", IDS)
 def test_made_env_pickles_with_its_wrappers(env_id):
     import numpy as np
-
     from _env_helpers import pickle_roundtrip_continues
 
     env = gym.make(env_id, map_path="oracle", n_particles=20)

@@ -5,12 +5,11 @@ import pickle
 import gymnasium as gym
 import numpy as np
 import pytest
+from _env_helpers import FAST, equal, pickle_roundtrip_continues, rollout, run_checkers
 
 from agents.dr_agent import DeadReckoningAgent
 from auvgp_env.envs.terrain_localization import EstimateToAction, TerrainLocalizationEnv, observation_for_agent
-from auvgp_env.geometry import wrap_angle
-
-from _env_helpers import FAST, equal, pickle_roundtrip_continues, rollout, run_checkers
+from auvgp_env.sim.geometry import wrap_angle
 
 ID = "auvgp_env/TerrainLocalization-v0"
 
@@ -125,7 +124,9 @@ def test_observation_for_agent_reshapes_beams(env):
 
 
 def test_mission_option_object_and_path(tmp_path, env):
-    from auvgp_env.envs.common import SharedConfig, default_transect, get_terrain_cached
+    from auvgp_env.envs.assets import get_terrain_cached
+    from auvgp_env.envs.config import SharedConfig
+    from auvgp_env.envs.episodes import default_transect
 
     cfg = SharedConfig(mission_length_m=45.0)
     m = default_transect(cfg, get_terrain_cached("default"), np.random.default_rng(0))
@@ -161,7 +162,9 @@ def test_bad_actions(env):
 
 
 def test_out_of_box_observations_are_clipped_and_counted(env):
-    from auvgp_env.envs.common import SharedConfig, default_transect, get_terrain_cached
+    from auvgp_env.envs.assets import get_terrain_cached
+    from auvgp_env.envs.config import SharedConfig
+    from auvgp_env.envs.episodes import default_transect
 
     m = default_transect(SharedConfig(mission_length_m=30.0), get_terrain_cached("default"), np.random.default_rng(0))
     m.odometry[1:, 0] = 25.0  # 25 m/s, beyond the ±10 m/s bound (and a DR that runs away)
@@ -221,7 +224,9 @@ def test_ppo_smoke(tmp_path):
 
 
 def test_mission_with_too_few_beams_is_a_clear_error(env):
-    from auvgp_env.envs.common import SharedConfig, default_transect, get_terrain_cached
+    from auvgp_env.envs.assets import get_terrain_cached
+    from auvgp_env.envs.config import SharedConfig
+    from auvgp_env.envs.episodes import default_transect
 
     m = default_transect(SharedConfig(mission_length_m=15.0, beams_per_ping=8), get_terrain_cached("default"),
                          np.random.default_rng(0))

@@ -6,7 +6,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from auvgp_env.geometry import (
+from auvgp_env.sim.geometry import (
     euler_rate_matrix,
     georeference,
     matrix_to_pose,

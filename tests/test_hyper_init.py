@@ -5,7 +5,7 @@ import pytest
 import torch
 
 import maps.hyper_init as hi
-from maps.svgp import init_hyperparameters, make_model
+from maps.svgp_model import init_hyperparameters, make_model
 
 
 @pytest.fixture

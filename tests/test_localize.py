@@ -4,8 +4,8 @@ import json
 
 import numpy as np
 import pytest
-
 from _pf_fakes import FakePredictor, bumpy_terrain, quick_svgp_map, transect
+
 from agents.dr_agent import DeadReckoningAgent
 from agents.localize import initial_pose_offset, run_localization
 from agents.particle_filter import FilterConfig
@@ -73,7 +73,7 @@ def test_result_files(world, tmp_path, suffix):
 
 
 def test_cli_localize_end_to_end(tmp_path, capsys):
-    from auvgp_env.simulate import simulate_transect
+    from auvgp_env.sim.simulate import simulate_transect
 
     ter = bumpy_terrain(3, size_m=240.0)
     mission = simulate_transect(ter, (60.0, 120.0), 0.0, 90.0, seed=0)

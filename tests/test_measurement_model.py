@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
+from _pf_fakes import FakePredictor, bumpy_terrain, transect
 from scipy.stats import norm
 
-from _pf_fakes import FakePredictor, bumpy_terrain, transect
 from agents.measurement_model import GPMeasurementModel, select_beams
-from auvgp_env.geometry import georeference
+from auvgp_env.sim.geometry import georeference
 
 
 @pytest.fixture(scope="module")

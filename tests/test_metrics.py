@@ -9,7 +9,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy import stats
 
-from auvgp_env.terrain import Terrain
+from auvgp_env.sim.terrain import Terrain
+from maps.ground_truth import GroundTruthPredictor
 from maps.metrics import (
     consistency_error,
     evaluate_on_grid,
@@ -22,9 +23,8 @@ from maps.metrics import (
     rmse,
     trace_kss,
 )
-from maps.predict import GroundTruthPredictor
-from maps.svgp import make_model
 from maps.svgp_map import SVGPMap
+from maps.svgp_model import make_model
 
 
 def _cloud(n: int = 20000, seed: int = 0, extent: float = 100.0) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Tests of auvgp_env.mission: point clouds, the train/validation split, subsets and the one-file format."""
+"""Tests of auvgp_env.sim.mission: point clouds, the train/validation split, subsets and the one-file format."""
 
 import json
 import zipfile
@@ -6,12 +6,12 @@ import zipfile
 import numpy as np
 import pytest
 
-from auvgp_env.dead_reckoning import integrate_odometry
-from auvgp_env.geometry import georeference
-from auvgp_env.mission import MISSION_SCHEMA_VERSION, Mission
-from auvgp_env.simulate import simulate_survey
-from auvgp_env.sonar import SonarConfig
-from auvgp_env.terrain import Terrain
+from auvgp_env.sim.dead_reckoning import integrate_odometry
+from auvgp_env.sim.geometry import georeference
+from auvgp_env.sim.mission import MISSION_SCHEMA_VERSION, Mission
+from auvgp_env.sim.simulate import simulate_survey
+from auvgp_env.sim.sonar import SonarConfig
+from auvgp_env.sim.terrain import Terrain
 
 
 @pytest.fixture(scope="module")

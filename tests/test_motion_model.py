@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from agents.motion_model import OdometryMotionModel
-from auvgp_env.dead_reckoning import propagate_poses
+from auvgp_env.sim.dead_reckoning import propagate_poses
 
 
 def _still(n=1, yaw=0.0):

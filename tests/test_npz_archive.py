@@ -6,7 +6,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from auvgp_env.npz_archive import read_archive, write_archive
+from auvgp_env.sim.npz_archive import read_archive, write_archive
 
 KW = dict(what="widget", header_key="w_json", schema_version=3, required=lambda h: ["a", "b"] + (["c"] if h.get("c") else []),
           make_hint="make one with make_widget", regen_hint="regenerate it with make_widget")

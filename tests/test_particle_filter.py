@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from _pf_fakes import FakePredictor, bumpy_terrain, flat_terrain, transect
 from hypothesis import given
 from hypothesis import strategies as st
 
-from _pf_fakes import FakePredictor, bumpy_terrain, flat_terrain, transect
 from agents.measurement_model import GPMeasurementModel
 from agents.motion_model import OdometryMotionModel
 from agents.particle_filter import (

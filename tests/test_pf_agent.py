@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
+from _pf_fakes import FakePredictor, bumpy_terrain, small_sonar, transect
 
-from _pf_fakes import FakePredictor, small_sonar, bumpy_terrain, transect
 from agents.base import OBSERVATION_KEYS, Agent, observations_from_mission, swath_subsample
 from agents.particle_filter import FilterConfig
 from agents.pf_agent import PFAgentConfig, SVGPPFAgent

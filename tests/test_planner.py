@@ -1,11 +1,11 @@
-"""Tests of auvgp_env.planner: line spacing, lawnmower, outer-loops-then-centre survey, transects."""
+"""Tests of auvgp_env.sim.planner: line spacing, lawnmower, outer-loops-then-centre survey, transects."""
 
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from auvgp_env.planner import Plan, lawnmower, line_spacing_for, outer_loops_then_centre, swath_width, transect
+from auvgp_env.sim.planner import Plan, lawnmower, line_spacing_for, outer_loops_then_centre, swath_width, transect
 
 
 def test_line_spacing_from_swath_and_overlap():

@@ -58,7 +58,7 @@ def test_depth_column_is_negated_and_columns_reordered(tmp_path, pts):
 def test_lonlat_projection_is_metric(tmp_path):
     # 0.01° of latitude ≈ 1105.8 m at 58° N on WGS-84 (meridian arc: M = a(1-e²)/(1-e² sin²φ)^1.5),
     # 0.01° of longitude ≈ 591.6 m there (N cos φ); the equirectangular projection of
-    # auvgp_env.terrain_io uses exactly these radii at the origin, so 1e-4 is float slack only.
+    # auvgp_env.sim.terrain_io uses exactly these radii at the origin, so 1e-4 is float slack only.
     lon = np.array([11.0, 11.01, 11.0])
     lat = np.array([58.0, 58.0, 58.01])
     xy, origin = lonlat_to_local(lon, lat, origin=(11.0, 58.0))
@@ -114,11 +114,11 @@ def test_errors_are_clear(tmp_path):
 
 
 def test_mission_file_gives_dr_training_cloud(tmp_path):
-    sim = pytest.importorskip("auvgp_env.simulate")
+    sim = pytest.importorskip("auvgp_env.sim.simulate")
     if not hasattr(sim, "simulate_survey"):
-        pytest.skip("auvgp_env.simulate.simulate_survey not available yet")
-    from auvgp_env.terrain_gen import make_terrain
-    from auvgp_env.mission import Mission
+        pytest.skip("auvgp_env.sim.simulate.simulate_survey not available yet")
+    from auvgp_env.sim.mission import Mission
+    from auvgp_env.sim.terrain_gen import make_terrain
 
     try:
         # a 120 m square keeps the simulation under ~1 s
@@ -134,10 +134,10 @@ def test_mission_file_gives_dr_training_cloud(tmp_path):
 
 
 def test_ui_dataset_with_and_without_mission_subset(tmp_path):
-    unc = pytest.importorskip("auvgp_env.uncertainty")
-    from auvgp_env.mission import Mission
-    from auvgp_env.simulate import simulate_survey
-    from auvgp_env.terrain_gen import make_terrain
+    unc = pytest.importorskip("auvgp_env.uncertainty.propagate")
+    from auvgp_env.sim.mission import Mission
+    from auvgp_env.sim.simulate import simulate_survey
+    from auvgp_env.sim.terrain_gen import make_terrain
 
     mission = simulate_survey(make_terrain("default", seed=0, size_m=(120, 120), resolution_m=2.0), seed=0)
     mission = mission.subset(np.arange(0, mission.n_pings, 6))  # fewer pings: fast propagation

@@ -1,4 +1,4 @@
-"""Tests for maps.predict: compiled and raster predictors against GPyTorch, the oracle, bad input."""
+"""Tests for maps.compiled, maps.raster and maps.ground_truth: compiled and raster predictors against GPyTorch, the oracle, bad input."""
 
 from __future__ import annotations
 
@@ -9,11 +9,13 @@ import torch
 from hypothesis import given
 from hypothesis import strategies as st
 
-from auvgp_env.terrain import Terrain
-from maps.predict import CompiledPredictor, GroundTruthPredictor, RasterPredictor, as_queries
-from maps.predictor import MapPredictor
-from maps.svgp import init_hyperparameters, make_model
+from auvgp_env.sim.terrain import Terrain
+from maps.compiled import CompiledPredictor
+from maps.ground_truth import GroundTruthPredictor
+from maps.predictor import MapPredictor, as_queries
+from maps.raster import RasterPredictor
 from maps.svgp_map import SVGPMap
+from maps.svgp_model import init_hyperparameters, make_model
 
 # Agreement with GPyTorch's own predictive in float64 (the issue's requirement): 1e-5 m on the
 # mean and 1e-5 relative on the variance. The compiled path uses the same jitter and Cholesky,
@@ -118,7 +120,7 @@ def _near_duplicate_map(S: int, nu: float, sep_m: float, seed: int = 1) -> SVGPM
 
 def test_ldl_factor_reconstructs_middle_term(maps_by_nu) -> None:
     """P T diag(λ) Tᵀ Pᵀ = σ⁴ M, T is lower triangular but for one entry above each 2 × 2 pivot."""
-    from maps.predict import _factorise_middle
+    from maps.compiled import _factorise_middle
 
     comp = maps_by_nu[1.5].compiled()
     Ms = comp.outputscale**2 * comp.M
@@ -165,7 +167,7 @@ def test_ldl_on_ill_conditioned_maps_matches_gpytorch(nu, sep) -> None:
     assert np.max(np.abs(var / ref_v - 1.0)) < VAR_RTOL
     # Either form regardless of the check (factorised: measured ≤ 4e-8 on such maps; a zero
     # tolerance forces the dense fallback).
-    import maps.predict as mp
+    import maps.compiled as mp
 
     old = mp._LDL_CHECK_RTOL
     try:
@@ -183,7 +185,7 @@ def test_ldl_on_ill_conditioned_maps_matches_gpytorch(nu, sep) -> None:
 @pytest.mark.parametrize("nu", [0.5, 1.5, 2.5])
 def test_kernel_rows_match_reference_matern(nu) -> None:
     """The buffered in-place kernels (numpy and torch) equal the plain Matérn formula."""
-    from maps.predict import _kernel_rows_numpy, _kernel_rows_torch, _matern
+    from maps.compiled import _kernel_rows_numpy, _kernel_rows_torch, _matern
 
     rng = np.random.default_rng(11)
     q = rng.normal(0, 3, (37, 2))

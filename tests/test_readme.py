@@ -27,7 +27,7 @@ def _blocks() -> list[tuple[str, str]]:
 
 def _paper_layout_checkpoint(path: Path) -> None:
     """A checkpoint as the paper's public code writes it (plain state dict, old key names)."""
-    from maps.svgp import make_model
+    from maps.svgp_model import make_model
 
     torch.manual_seed(0)
     z = torch.rand(20, 2, dtype=torch.float64) * 200.0

@@ -1,4 +1,4 @@
-"""Tests of auvgp_env.se3: closed-form SE(3)/SO(3) maps against scipy.linalg.expm and their own inverses."""
+"""Tests of auvgp_env.sim.se3: closed-form SE(3)/SO(3) maps against scipy.linalg.expm and their own inverses."""
 
 import numpy as np
 import pytest
@@ -7,7 +7,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from auvgp_env import se3
+from auvgp_env.sim import se3
 
 
 def _random_twists(rng, n, max_angle=3.0, trans=50.0):

@@ -1,14 +1,14 @@
-"""Tests of auvgp_env.simulate: survey/transect protocol, determinism under a seed, bad input, the CLI."""
+"""Tests of auvgp_env.sim.simulate: survey/transect protocol, determinism under a seed, bad input, the CLI."""
 
 import numpy as np
 import pytest
 
 from auvgp_env.cli import main
-from auvgp_env.dead_reckoning import DRNoise
-from auvgp_env.mission import Mission
-from auvgp_env.simulate import simulate_survey, simulate_transect
-from auvgp_env.sonar import SonarConfig
-from auvgp_env.terrain import Terrain
+from auvgp_env.sim.dead_reckoning import DRNoise
+from auvgp_env.sim.mission import Mission
+from auvgp_env.sim.simulate import simulate_survey, simulate_transect
+from auvgp_env.sim.sonar import SonarConfig
+from auvgp_env.sim.terrain import Terrain
 
 SONAR = SonarConfig(n_beams=12, swath_deg=120.0)
 

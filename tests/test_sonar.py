@@ -1,12 +1,12 @@
-"""Tests of auvgp_env.sonar: configuration, beam geometry, ray-cast pings, noise and the MBES model."""
+"""Tests of auvgp_env.sim.sonar: configuration, beam geometry, ray-cast pings, noise and the MBES model."""
 
 import json
 
 import numpy as np
 import pytest
 
-from auvgp_env.sonar import SonarConfig, mbes_model, simulate_pings
-from auvgp_env.terrain import Terrain
+from auvgp_env.sim.sonar import SonarConfig, mbes_model, simulate_pings
+from auvgp_env.sim.terrain import Terrain
 
 
 def _plane(z0=-40.0, gx=0.0, gy=0.0, size=400.0, cell=4.0):
@@ -117,8 +117,8 @@ def test_bad_poses():
 
 
 def test_beam_geometry_cache_is_read_only_and_handles_unhashable_configs():
-    from auvgp_env.geometry import rotation_matrix
-    from auvgp_env.sonar import _beam_geometry
+    from auvgp_env.sim.geometry import rotation_matrix
+    from auvgp_env.sim.sonar import _beam_geometry
 
     cfg = SonarConfig(n_beams=8, mount_rpy=(0.0, 0.1, 0.2), mount_xyz=(0.5, 0.0, -0.2))
     d_s, d_b, mount = _beam_geometry(cfg)

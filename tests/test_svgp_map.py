@@ -11,8 +11,8 @@ import torch
 
 from auvgp_env.cli import main as cli
 from maps.predictor import MapPredictor
-from maps.svgp import make_model, init_hyperparameters
 from maps.svgp_map import MAP_SCHEMA_VERSION, SVGPMap, data_fingerprint
+from maps.svgp_model import init_hyperparameters, make_model
 
 
 def _train(nu: float = 0.5, ard: bool = True, S: int = 48, steps: int = 40, seed: int = 0) -> SVGPMap:

@@ -1,4 +1,4 @@
-"""Tests for auvgp_env.terrain.Terrain: validation, bilinear queries and ray casting."""
+"""Tests for auvgp_env.sim.terrain.Terrain: validation, bilinear queries and ray casting."""
 
 from __future__ import annotations
 
@@ -9,8 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from auvgp_env.terrain import Terrain
-
+from auvgp_env.sim.terrain import Terrain
 
 # Both ray-casting paths: 0 forces the marcher, 1 << 40 the dense small-batch path.
 _BOTH_PATHS = pytest.mark.parametrize("budget", [0, 1 << 40], ids=["march", "dense"])
@@ -327,7 +326,7 @@ def test_raycast_throughput():
 
 @_BOTH_PATHS
 def test_raycast_matches_dense_reference_including_outside_origins(monkeypatch, budget):
-    import auvgp_env.terrain as terrain_mod
+    import auvgp_env.sim.terrain as terrain_mod
 
     monkeypatch.setattr(terrain_mod, "_DENSE_BUDGET", budget)
     # Smooth multi-scale bed; reference = first sign change on a 1 cm sampling of each ray.
@@ -362,7 +361,7 @@ def test_raycast_matches_dense_reference_including_outside_origins(monkeypatch, 
 
 @_BOTH_PATHS
 def test_raycast_never_skips_past_a_thin_pillar(monkeypatch, budget):
-    import auvgp_env.terrain as terrain_mod
+    import auvgp_env.sim.terrain as terrain_mod
 
     monkeypatch.setattr(terrain_mod, "_DENSE_BUDGET", budget)
     # Flat bed at -40 m with one node raised 30 m: a 4 m wide bilinear spike (slope 15).
@@ -387,7 +386,7 @@ def test_raycast_never_skips_past_a_thin_pillar(monkeypatch, budget):
 
 @_BOTH_PATHS
 def test_raycast_first_hit_on_a_narrow_ridge_from_many_distances(monkeypatch, budget):
-    import auvgp_env.terrain as terrain_mod
+    import auvgp_env.sim.terrain as terrain_mod
 
     monkeypatch.setattr(terrain_mod, "_DENSE_BUDGET", budget)
     # A 4 m wide, 20 m high ridge along x = 50 m on a flat bed; shallow rays from various
@@ -411,14 +410,14 @@ def test_raycast_first_hit_on_a_narrow_ridge_from_many_distances(monkeypatch, bu
 # ----------------------------------------------------------------------------- small-batch path
 def _cast_with_budget(monkeypatch, t, o, d, rmax, budget):
     """Cast with the dense small-batch path enabled (huge budget) or disabled (budget 0)."""
-    import auvgp_env.terrain as terrain_mod
+    import auvgp_env.sim.terrain as terrain_mod
 
     monkeypatch.setattr(terrain_mod, "_DENSE_BUDGET", budget)
     return t.raycast(o, d, rmax)
 
 
 def test_dense_path_is_chosen_for_one_ping_and_marcher_for_surveys(monkeypatch):
-    import auvgp_env.terrain as terrain_mod
+    import auvgp_env.sim.terrain as terrain_mod
 
     t = _rough(n=101)
     calls = {"dense": 0, "march": 0}

@@ -1,4 +1,4 @@
-"""Tests for auvgp_env.terrain_gen: procedural seabeds, registry and determinism."""
+"""Tests for auvgp_env.sim.terrain_gen: procedural seabeds, registry and determinism."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.ndimage import gaussian_filter
 
-from auvgp_env.terrain import Terrain
-from auvgp_env.terrain_gen import (
+from auvgp_env.sim.terrain import Terrain
+from auvgp_env.sim.terrain_gen import (
     DEFAULT_TERRAIN,
     TERRAINS,
     make_terrain,

@@ -1,12 +1,12 @@
-"""Tests for auvgp_env.terrain_io: file formats, projection, rescaling, holes, get_terrain."""
+"""Tests for auvgp_env.sim.terrain_io: file formats, projection, rescaling, holes, get_terrain."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from auvgp_env.terrain import Terrain
-from auvgp_env.terrain_io import get_terrain, load_terrain, project_lonlat
+from auvgp_env.sim.terrain import Terrain
+from auvgp_env.sim.terrain_io import get_terrain, load_terrain, project_lonlat
 
 
 def _surface(X, Y):

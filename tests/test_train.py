@@ -216,7 +216,7 @@ def test_train_map_from_points_and_cli(tmp_path, data):
 def test_standardised_training_converts_exactly_to_metres(ard):
     # A GP on standardised inputs x' = (x - mu)/sc and its converted twin in metres must predict
     # the same at corresponding points (float64: agreement to ~1e-10 relative).
-    from maps.svgp import make_model
+    from maps.svgp_model import make_model
     from maps.train import _to_metres
 
     g = torch.Generator().manual_seed(0)

@@ -1,13 +1,13 @@
-"""Tests of auvgp_env.vehicle: path following, speed and turn-rate bounds, depth/altitude modes, odometry."""
+"""Tests of auvgp_env.sim.vehicle: path following, speed and turn-rate bounds, depth/altitude modes, odometry."""
 
 import numpy as np
 import pytest
 
-from auvgp_env.dead_reckoning import integrate_odometry
-from auvgp_env.geometry import wrap_angle
-from auvgp_env.planner import Plan, lawnmower, outer_loops_then_centre
-from auvgp_env.terrain import Terrain
-from auvgp_env.vehicle import VehicleConfig, follow_plan
+from auvgp_env.sim.dead_reckoning import integrate_odometry
+from auvgp_env.sim.geometry import wrap_angle
+from auvgp_env.sim.planner import Plan, lawnmower, outer_loops_then_centre
+from auvgp_env.sim.terrain import Terrain
+from auvgp_env.sim.vehicle import VehicleConfig, follow_plan
 
 
 def _tilted(slope_x=0.05, z0=-40.0, size=400.0):

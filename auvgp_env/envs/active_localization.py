@@ -9,17 +9,10 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
-from auvgp_env.envs.common import (
-    DIAG_HIGH,
-    DIAG_LOW,
-    DIAG_NAMES,
-    AUVEnvBase,
-    check_action,
-    child_seeds,
-    filter_features,
-    make_pf_agent,
-    pose_error,
-)
+from auvgp_env.envs.base import AUVEnvBase
+from auvgp_env.envs.episodes import child_seeds
+from auvgp_env.envs.features import DIAG_HIGH, DIAG_LOW, DIAG_NAMES, filter_features, make_pf_agent
+from auvgp_env.envs.scoring import check_action, pose_error
 
 __all__ = ["ActiveLocalizationEnv"]
 
@@ -80,7 +73,7 @@ class ActiveLocalizationEnv(AUVEnvBase):
     ``episode_steps`` steps (the time budget; ``gym.make``'s ``TimeLimit`` is 200).
 
     ## Arguments
-    The shared arguments (:class:`auvgp_env.envs.common.SharedConfig`; ``mission_length_m`` is
+    The shared arguments (:class:`auvgp_env.envs.base.SharedConfig`; ``mission_length_m`` is
     unused) plus ``control_speed`` (False), ``max_turn_rate_deg`` (6), ``control_cost`` (0),
     ``off_map_penalty_per_step`` (20 m), ``patch_size`` (5), ``patch_spacing_m`` (10) and
     ``render_mode``.
@@ -126,8 +119,8 @@ class ActiveLocalizationEnv(AUVEnvBase):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2 if self.control_speed else 1,), dtype=np.float32)
         self.feature_names = DIAG_NAMES + tuple(f"patch_dz_{i}" for i in range(P * P)) + \
             tuple(f"patch_log10_var_{i}" for i in range(P * P)) + ("x_norm", "y_norm", "sin_yaw", "cos_yaw")
-        from auvgp_env.dead_reckoning import DRNoise
-        from auvgp_env.sonar import SonarConfig
+        from auvgp_env.sim.dead_reckoning import DRNoise
+        from auvgp_env.sim.sonar import SonarConfig
 
         self.sonar = SonarConfig(n_beams=self.cfg.beams_per_ping)
         self.dr_noise = DRNoise(yaw_rate_std=self.cfg.yaw_rate_std)
@@ -202,8 +195,8 @@ class ActiveLocalizationEnv(AUVEnvBase):
             raise ValueError("call reset() before step()")
         if self._k >= self.cfg.episode_steps or not self._inside(self._pose):
             raise ValueError("the episode is over; call reset() before stepping again")
-        from auvgp_env.dead_reckoning import propagate_poses
-        from auvgp_env.sonar import simulate_pings
+        from auvgp_env.sim.dead_reckoning import propagate_poses
+        from auvgp_env.sim.sonar import simulate_pings
 
         a, nclip = check_action(action, self.action_space.shape[0])
         self.n_action_clipped += nclip

@@ -8,20 +8,10 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
-from auvgp_env.envs.common import (
-    DIAG_HIGH,
-    DIAG_LOW,
-    DIAG_NAMES,
-    AUVEnvBase,
-    check_action,
-    child_seeds,
-    default_transect,
-    filter_features,
-    load_mission_option,
-    make_pf_agent,
-    pose_error,
-    redo_dead_reckoning,
-)
+from auvgp_env.envs.base import AUVEnvBase
+from auvgp_env.envs.episodes import child_seeds, default_transect, load_mission_option, redo_dead_reckoning
+from auvgp_env.envs.features import DIAG_HIGH, DIAG_LOW, DIAG_NAMES, filter_features, make_pf_agent
+from auvgp_env.envs.scoring import check_action, pose_error
 
 __all__ = ["FilterTuningEnv", "knobs_from_action", "action_from_knobs", "KNOB_NAMES"]
 
@@ -105,7 +95,7 @@ class FilterTuningEnv(AUVEnvBase):
     adds a ``TimeLimit`` of 200.
 
     ## Arguments
-    The shared arguments (:class:`auvgp_env.envs.common.SharedConfig`) and ``render_mode``.
+    The shared arguments (:class:`auvgp_env.envs.base.SharedConfig`) and ``render_mode``.
 
     ## Info
     ``pose_gt``, ``estimate``, ``position_error`` (m), ``heading_error`` (rad), ``knobs`` (dict),

@@ -8,16 +8,10 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
-from auvgp_env.envs.common import (
-    AUVEnvBase,
-    check_action,
-    child_seeds,
-    default_transect,
-    load_mission_option,
-    pose_error,
-    redo_dead_reckoning,
-)
-from auvgp_env.geometry import wrap_angle
+from auvgp_env.envs.base import AUVEnvBase
+from auvgp_env.envs.episodes import child_seeds, default_transect, load_mission_option, redo_dead_reckoning
+from auvgp_env.envs.scoring import check_action, pose_error
+from auvgp_env.sim.geometry import wrap_angle
 
 __all__ = ["TerrainLocalizationEnv", "EstimateToAction", "observation_for_agent"]
 
@@ -80,7 +74,7 @@ class TerrainLocalizationEnv(AUVEnvBase):
     ``gym.make`` also adds a ``TimeLimit`` of ``max_episode_steps`` (200).
 
     ## Arguments
-    The shared arguments of :class:`auvgp_env.envs.common.SharedConfig` (``map_path``,
+    The shared arguments of :class:`auvgp_env.envs.base.SharedConfig` (``map_path``,
     ``map_kind``, ``terrain``, ``mission_length_m``, ``init_offset_m``, ``n_particles`` (used by
     :meth:`make_pf_agent`), ``beams_per_ping``, ``predictor``, ``episode_steps``, ...) plus
     ``action_range_m`` (50 m), ``action_range_rad`` (π/4) and ``render_mode``.
@@ -222,14 +216,14 @@ class TerrainLocalizationEnv(AUVEnvBase):
 
     def make_pf_agent(self) -> Any:
         """The paper's SVGP-PF agent on this env's map (``n_particles``, ``beams_per_ping``)."""
-        from auvgp_env.envs.common import make_pf_agent
+        from auvgp_env.envs.features import make_pf_agent
 
         sonar = self.mission.sonar if self.mission is not None else _default_sonar(self.cfg.beams_per_ping)
         return make_pf_agent(self.cfg, self.predictor, sonar)
 
 
 def _default_sonar(n_beams: int) -> Any:
-    from auvgp_env.sonar import SonarConfig
+    from auvgp_env.sim.sonar import SonarConfig
 
     return SonarConfig(n_beams=n_beams)
 
@@ -268,7 +262,7 @@ class EstimateToAction:
         self.env = base
 
     @classmethod
-    def svgp_pf(cls, env: Any) -> "EstimateToAction":
+    def svgp_pf(cls, env: Any) -> EstimateToAction:
         """The adapter around the env's own SVGP-PF agent (:meth:`TerrainLocalizationEnv.make_pf_agent`)."""
         base = getattr(env, "unwrapped", env)
         return cls(base.make_pf_agent(), base)

@@ -1,4 +1,4 @@
-"""Terrain + plan + vehicle + dead reckoning + sonar → :class:`~auvgp_env.mission.Mission`.
+"""Terrain + plan + vehicle + dead reckoning + sonar → :class:`~auvgp_env.sim.mission.Mission`.
 
 The survey protocol of the paper (Sections III and V): a lawnmower survey made of concentric
 outer loops (training section) and a centre lawnmower (validation section), with the vehicle's
@@ -19,15 +19,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-import auvgp_env
-from auvgp_env.dead_reckoning import DRNoise, corrupt_odometry, integrate_odometry
-from auvgp_env.mission import MISSION_SCHEMA_VERSION, Mission
-from auvgp_env.planner import Plan, outer_loops_then_centre, transect
-from auvgp_env.sonar import SonarConfig, simulate_pings
-from auvgp_env.vehicle import VehicleConfig, follow_plan
+from auvgp_env.sim.dead_reckoning import DRNoise, corrupt_odometry, integrate_odometry
+from auvgp_env.sim.mission import MISSION_SCHEMA_VERSION, Mission
+from auvgp_env.sim.planner import Plan, outer_loops_then_centre, transect
+from auvgp_env.sim.sonar import SonarConfig, simulate_pings
+from auvgp_env.sim.vehicle import VehicleConfig, follow_plan
+from auvgp_env.version import __version__
 
 if TYPE_CHECKING:
-    from auvgp_env.terrain import Terrain
+    from auvgp_env.sim.terrain import Terrain
 
 __all__ = ["simulate_survey", "simulate_transect", "simulate_plan", "add_cli_arguments", "cli_main"]
 
@@ -53,7 +53,7 @@ def _vehicle(speed: float, altitude: float | None, depth: float | None, max_turn
 
 
 def simulate_plan(
-    terrain: "Terrain",
+    terrain: Terrain,
     plan: Plan,
     *,
     seed: int = 0,
@@ -81,7 +81,7 @@ def simulate_plan(
     md: dict[str, Any] = {
         "kind": kind,
         "schema_version": MISSION_SCHEMA_VERSION,
-        "created_by": f"auvgp-env {auvgp_env.__version__}",
+        "created_by": f"auvgp-env {__version__}",
         "seed": int(seed),
         "seed_streams": ["odometry", "sensors", "sonar"],
         "yaw_rate_std": dr_noise.yaw_rate_std,
@@ -111,7 +111,7 @@ def simulate_plan(
 
 
 def simulate_survey(
-    terrain: "Terrain",
+    terrain: Terrain,
     *,
     seed: int = 0,
     yaw_rate_std: float | None = None,
@@ -163,7 +163,7 @@ def simulate_survey(
 
 
 def simulate_transect(
-    terrain: "Terrain",
+    terrain: Terrain,
     start_xy: ArrayLike,
     heading: float,
     length_m: float = 500.0,
@@ -237,7 +237,7 @@ def _summary(m: Mission) -> str:
 
 def cli_main(args: argparse.Namespace) -> int:
     """Run ``auvgp simulate``."""
-    from auvgp_env.terrain_io import get_terrain
+    from auvgp_env.sim.terrain_io import get_terrain
 
     terrain = get_terrain(args.terrain, seed=args.terrain_seed)
     sonar = SonarConfig(n_beams=args.beams, swath_deg=args.swath_deg, range_noise_std=args.range_noise,

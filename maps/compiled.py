@@ -39,11 +39,13 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
+from maps.predictor import QueryCounters, as_queries
+
 if TYPE_CHECKING:  # pragma: no cover
-    from auvgp_env.terrain import Terrain
     from maps.svgp_map import SVGPMap
 
-__all__ = ["as_queries", "CompiledPredictor", "RasterPredictor", "GroundTruthPredictor"]
+__all__ = ["CompiledPredictor"]
+
 
 # Queries per block in the compiled predictor: a (chunk × S) float64 block is 4 MB at S = 1000.
 # Chunks of 128–1024 timed within 2 % of each other single-threaded (bench --chunk-sweep);
@@ -57,32 +59,10 @@ _TRI_BLOCK = 128
 # dense form itself is equally far from GPyTorch (both are round-off of an M with ‖M‖ ~ 1/j);
 # the bound keeps a 100× margin under the 1e-5 agreement requirement.
 _LDL_CHECK_RTOL = 1e-7
-# A raster larger than this many nodes is refused (it would take minutes and GBs to build).
-_MAX_RASTER_NODES = 16_000_000
 # A float32 compiled predictor warns when its measured error on the map exceeds these.
 FLOAT32_MEAN_WARN_M = 1e-3
 FLOAT32_VAR_REL_WARN = 1e-3
 
-
-def as_queries(xy: ArrayLike) -> tuple[NDArray[np.float64], tuple[int, ...], NDArray[np.bool_]]:
-    """Validate map-frame queries ``(..., 2)`` (m) → ``(q (n, 2) float64, leading shape, finite rows)``."""
-    try:
-        a = np.asarray(xy)
-    except (ValueError, TypeError) as exc:
-        raise ValueError(f"map queries must be a numeric array of shape (..., 2) in metres: {exc}") from None
-    if a.dtype.kind == "c":
-        raise ValueError(f"map queries must be real numbers (x, y in metres), got complex dtype {a.dtype}")
-    if a.dtype.kind not in "iuf":
-        raise ValueError(
-            f"map queries must be a real numeric array (x, y in metres), got dtype {a.dtype}; "
-            "convert with np.asarray(xy, dtype=float)"
-        )
-    if a.ndim == 0 or a.shape[-1] != 2:
-        raise ValueError(f"map queries must have shape (..., 2) = (x, y) in metres, got shape {a.shape}")
-    shape = a.shape[:-1]
-    q = np.ascontiguousarray(a.reshape(-1, 2), dtype=np.float64)
-    ok = np.isfinite(q).all(axis=1)
-    return q, shape, ok
 
 
 def _matern(r: NDArray[Any], nu: float, out: NDArray[Any] | None = None) -> NDArray[Any]:
@@ -171,21 +151,8 @@ def _factorise_middle(Ms: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArra
     return perm.astype(np.intp), T, lam
 
 
-class _Counting:
-    """Query counters shared by all predictors (reset with ``reset_counters``)."""
 
-    n_queries: int
-    n_nan: int
-    n_outside: int
-
-    def reset_counters(self) -> None:
-        """Zero ``n_queries``, ``n_nan`` (non-finite queries) and ``n_outside``."""
-        self.n_queries = 0
-        self.n_nan = 0
-        self.n_outside = 0
-
-
-class CompiledPredictor(_Counting):
+class CompiledPredictor(QueryCounters):
     """Exact fast predictive of an ``SVGPMap`` (no autograd, float64 caches).
 
     Args:
@@ -208,7 +175,7 @@ class CompiledPredictor(_Counting):
 
     def __init__(
         self,
-        svgp_map: "SVGPMap",
+        svgp_map: SVGPMap,
         dtype: type | np.dtype = np.float64,
         chunk_size: int = _DEFAULT_CHUNK,
         backend: str = "auto",
@@ -483,146 +450,3 @@ class CompiledPredictor(_Counting):
         return self.predict_latent(xy, want_var=False)[0]
 
 
-class RasterPredictor(_Counting):
-    """Posterior mean and latent variance precomputed on a regular grid; bilinear lookup.
-
-    The grid nodes run from ``extent − margin_m`` to ``extent + margin_m`` every
-    ``resolution_m`` metres on both axes (the last node is placed at or beyond the upper
-    bound). Lookup is vectorised and O(1) per query. Queries outside the grid (or NaN) are
-    answered with the prior: ``prior_mean`` and ``prior_variance`` (``+ noise``); they are
-    counted in ``n_outside`` (``n_nan`` for non-finite ones) out of ``n_queries``.
-
-    Args:
-        source: an ``SVGPMap`` (compiled internally in float64) or any ``CompiledPredictor``.
-        resolution_m: grid spacing (m).
-        margin_m: extension of the grid beyond the map extent on every side (m).
-    """
-
-    def __init__(self, source: Any, resolution_m: float = 1.0, margin_m: float = 0.0) -> None:
-        from maps.svgp_map import SVGPMap
-
-        res = float(resolution_m)
-        margin = float(margin_m)
-        if not (math.isfinite(res) and res > 0):
-            raise ValueError(f"raster resolution_m must be a positive number of metres, got {resolution_m}")
-        if not (math.isfinite(margin) and margin >= 0):
-            raise ValueError(f"raster margin_m must be >= 0 metres, got {margin_m}")
-        comp = source.compiled() if isinstance(source, SVGPMap) else source
-        if not isinstance(comp, CompiledPredictor):
-            raise ValueError("RasterPredictor source must be an SVGPMap or a CompiledPredictor")
-        self.extent = comp.extent
-        x0, x1, y0, y1 = self.extent
-        nx = int(math.ceil((x1 - x0 + 2 * margin) / res - 1e-9)) + 1
-        ny = int(math.ceil((y1 - y0 + 2 * margin) / res - 1e-9)) + 1
-        nx, ny = max(nx, 2), max(ny, 2)
-        if nx * ny > _MAX_RASTER_NODES:
-            raise ValueError(
-                f"raster of {nx}×{ny} nodes at {res} m is too large (limit {_MAX_RASTER_NODES}); "
-                "use a coarser resolution_m"
-            )
-        self.resolution_m = res
-        self.margin_m = margin
-        self.x = x0 - margin + res * np.arange(nx)
-        self.y = y0 - margin + res * np.arange(ny)
-        gx, gy = np.meshgrid(self.x, self.y)  # (ny, nx): row = y, column = x
-        mean, var = comp.predict_latent(np.stack([gx, gy], axis=-1))
-        self.mean_grid = mean
-        self.var_grid = var
-        self.noise = comp.noise
-        self.prior_mean = comp.constant_mean
-        self.prior_variance = comp.outputscale
-        # Flattened (ny*nx,) copies: one gather per corner in the hot path.
-        self._m = np.ascontiguousarray(mean.reshape(-1))
-        self._v = np.ascontiguousarray(var.reshape(-1))
-        self.reset_counters()
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        """``(ny, nx)`` grid nodes."""
-        return (self.y.size, self.x.size)
-
-    def predict(self, xy: ArrayLike, include_noise: bool = False) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Bilinearly interpolated posterior mean z (m) and variance (m²) at ``xy`` ``(..., 2)``."""
-        q, shape, ok = as_queries(xy)
-        n = q.shape[0]
-        nx, ny = self.x.size, self.y.size
-        fx = (q[:, 0] - self.x[0]) / self.resolution_m
-        fy = (q[:, 1] - self.y[0]) / self.resolution_m
-        inside = ok & (fx >= 0) & (fx <= nx - 1) & (fy >= 0) & (fy <= ny - 1)
-        fx = np.where(inside, fx, 0.0)
-        fy = np.where(inside, fy, 0.0)
-        i = np.minimum(fx.astype(np.intp), nx - 2)
-        j = np.minimum(fy.astype(np.intp), ny - 2)
-        tx = fx - i
-        ty = fy - j
-        k = j * nx + i
-        w00 = (1 - tx) * (1 - ty)
-        w10 = tx * (1 - ty)
-        w01 = (1 - tx) * ty
-        w11 = tx * ty
-        m, v = self._m, self._v
-        mean = w00 * m[k] + w10 * m[k + 1] + w01 * m[k + nx] + w11 * m[k + nx + 1]
-        var = w00 * v[k] + w10 * v[k + 1] + w01 * v[k + nx] + w11 * v[k + nx + 1]
-        out = ~inside
-        mean[out] = self.prior_mean
-        var[out] = self.prior_variance
-        mean[~ok] = np.nan
-        var[~ok] = np.nan
-        if include_noise:
-            var += self.noise
-        self.n_queries += n
-        self.n_nan += int(n - np.count_nonzero(ok))
-        self.n_outside += int(np.count_nonzero(ok & ~inside))
-        return mean.reshape(shape), var.reshape(shape)
-
-
-class GroundTruthPredictor(_Counting):
-    """Oracle map from a ``Terrain``: bilinear true height, constant variance.
-
-    Args:
-        terrain: ``auvgp_env.terrain.Terrain`` (``height(x, y)`` NaN outside, ``extent``).
-        variance: latent variance reported everywhere inside the terrain (m²).
-        noise: variance added by ``include_noise=True`` (m²).
-        prior_mean: answer outside the terrain (m); default the mean terrain height.
-        prior_variance: variance outside the terrain (m²); default the terrain height variance.
-
-    Outside queries are counted in ``n_outside``; non-finite ones give NaN and ``n_nan``.
-    """
-
-    def __init__(
-        self,
-        terrain: "Terrain",
-        variance: float = 0.0,
-        noise: float = 0.0,
-        prior_mean: float | None = None,
-        prior_variance: float | None = None,
-    ) -> None:
-        if not (math.isfinite(variance) and variance >= 0) or not (math.isfinite(noise) and noise >= 0):
-            raise ValueError(f"variance and noise must be finite and >= 0 m², got {variance}, {noise}")
-        self.terrain = terrain
-        self.extent = tuple(float(v) for v in terrain.extent)
-        self.variance = float(variance)
-        self.noise = float(noise)
-        z = np.asarray(terrain.z, dtype=np.float64)
-        self.prior_mean = float(z.mean()) if prior_mean is None else float(prior_mean)
-        self.prior_variance = float(z.var()) if prior_variance is None else float(prior_variance)
-        self.reset_counters()
-
-    def predict(self, xy: ArrayLike, include_noise: bool = False) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """True height z (m) and the constant variance (m²) at ``xy`` ``(..., 2)`` (map frame, m)."""
-        q, shape, ok = as_queries(xy)
-        n = q.shape[0]
-        h = np.full(n, np.nan)
-        if ok.any():
-            h[ok] = self.terrain.height(q[ok, 0], q[ok, 1])
-        inside = ok & np.isfinite(h)
-        mean = np.where(inside, h, self.prior_mean)
-        var = np.where(inside, self.variance, self.prior_variance)
-        mean[~ok] = np.nan
-        var[~ok] = np.nan
-        if include_noise:
-            var = var + self.noise
-        self.n_queries += n
-        self.n_nan += int(n - np.count_nonzero(ok))
-        self.n_outside += int(np.count_nonzero(ok & ~inside))
-        return mean.reshape(shape), var.reshape(shape)

@@ -9,7 +9,8 @@ cell centre on each axis.
 from __future__ import annotations
 
 import json
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -57,7 +58,7 @@ def _as_axis(v: ArrayLike, axis: str) -> NDArray[np.float64]:
         raise ValueError(
             f"terrain {axis} coordinates must be uniformly spaced (max deviation "
             f"{np.max(np.abs(d - step)):.3g} m from the mean step {step:.6g} m); "
-            "resample the grid, e.g. with auvgp_env.terrain_io.load_terrain"
+            "resample the grid, e.g. with auvgp_env.sim.terrain_io.load_terrain"
         )
     # Rebuild from the end points so every query uses the same exact uniform lattice.
     out = a[0] + step * np.arange(a.size, dtype=np.float64)
@@ -87,7 +88,7 @@ class Terrain:
     z:
         ``(ny, nx)`` seabed heights (m, z up, so negative below the sea surface); row ``j``
         is at ``y[j]``, column ``i`` at ``x[i]``. Must be finite: fill holes first
-        (``auvgp_env.terrain_io.load_terrain(..., fill_holes="nearest")``).
+        (``auvgp_env.sim.terrain_io.load_terrain(..., fill_holes="nearest")``).
     x, y:
         ``(nx,)`` and ``(ny,)`` cell-centre coordinates (m, map frame), strictly increasing
         and uniformly spaced.
@@ -124,7 +125,7 @@ class Terrain:
         if n_nan:
             raise ValueError(
                 f"terrain z has {n_nan} NaN/inf cells (holes); fill them before building a "
-                "Terrain, e.g. auvgp_env.terrain_io.load_terrain(path, fill_holes='nearest' "
+                "Terrain, e.g. auvgp_env.sim.terrain_io.load_terrain(path, fill_holes='nearest' "
                 "or 'linear')"
             )
         md = dict(metadata) if metadata is not None else {}

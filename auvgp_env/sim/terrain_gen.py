@@ -23,12 +23,12 @@ Generators (``TERRAINS``):
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
-from auvgp_env.terrain import Terrain
+from auvgp_env.sim.terrain import Terrain
 
 __all__ = [
     "sand_waves",

@@ -1,4 +1,4 @@
-"""Tests of maps.evaluate (Table I): a tiny end-to-end run through the CLI, the table layout and aggregation."""
+"""Tests of auvgp_env.experiments.table1 (Table I): a tiny end-to-end run through the CLI, the table layout and aggregation."""
 
 import csv
 import io
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from auvgp_env.cli import main
-from maps.evaluate import (
+from auvgp_env.experiments.table1 import (
     TABLE1_COLUMNS,
     SurveyOptions,
     Table1Result,
@@ -104,7 +104,7 @@ def test_resume_keeps_finished_runs_without_retraining(cli_run, monkeypatch):
     def no_training(*a, **k):
         raise AssertionError("resume must not retrain finished runs")
 
-    monkeypatch.setattr("maps.evaluate.train_pair", no_training)
+    monkeypatch.setattr("auvgp_env.experiments.table1.train_pair", no_training)
     assert main(["table1", "--yaw-noise", "0", "2e-3", "--seeds", "1", *TINY_ARGS, "--out", str(out),
                  "--resume", "--quiet", "--no-figures"]) == 0
     after = Table1Result.load(out)
@@ -118,7 +118,7 @@ def test_float32_failure_is_retrained_in_float64(monkeypatch):
     from linear_operator.utils.errors import NotPSDError
 
     import maps.train
-    from maps.evaluate import _train_one
+    from auvgp_env.experiments.table1 import _train_one
 
     real = maps.train.train_map
     calls = []

@@ -16,10 +16,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from auvgp_env.geometry import georeference, rotation_matrix
+from auvgp_env.sim.geometry import georeference, rotation_matrix
 
 if TYPE_CHECKING:
-    from auvgp_env.terrain import Terrain
+    from auvgp_env.sim.terrain import Terrain
 
 __all__ = ["SonarConfig", "Pings", "simulate_pings", "mbes_model"]
 
@@ -99,7 +99,7 @@ class SonarConfig:
         return json.dumps(self.to_dict())
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "SonarConfig":
+    def from_dict(cls, d: dict[str, Any]) -> SonarConfig:
         """Inverse of :meth:`to_dict`; unknown keys are an error."""
         known = set(cls.__dataclass_fields__)
         extra = set(d) - known
@@ -112,7 +112,7 @@ class SonarConfig:
         return cls(**kw)
 
     @classmethod
-    def from_json(cls, s: str) -> "SonarConfig":
+    def from_json(cls, s: str) -> SonarConfig:
         """Inverse of :meth:`to_json`."""
         return cls.from_dict(json.loads(s))
 
@@ -151,7 +151,7 @@ def _beam_geometry(config: SonarConfig) -> tuple[NDArray[np.float64], NDArray[np
 
 
 def simulate_pings(
-    terrain: "Terrain",
+    terrain: Terrain,
     poses: ArrayLike,
     config: SonarConfig,
     rng: np.random.Generator,

@@ -7,8 +7,10 @@ import os
 import numpy as np
 import pytest
 
-from auvgp_env.envs import common
-from auvgp_env.envs.common import SharedConfig, check_action, child_seeds, clip_into, pose_error
+from auvgp_env.envs import assets, features
+from auvgp_env.envs.config import SharedConfig
+from auvgp_env.envs.episodes import child_seeds
+from auvgp_env.envs.scoring import check_action, clip_into, pose_error
 
 
 def test_shared_config_defaults_are_json_and_match_the_issue():
@@ -70,63 +72,63 @@ def test_child_seeds_are_deterministic():
 
 def test_predictors_are_cached_per_process():
     cfg = SharedConfig(map_path="oracle")
-    t = common.get_terrain_cached("default", 0)
-    assert common.get_terrain_cached("default", 0) is t
-    p1, ext = common.get_predictor(cfg, t)
-    p2, _ = common.get_predictor(cfg, t)
+    t = assets.get_terrain_cached("default", 0)
+    assert assets.get_terrain_cached("default", 0) is t
+    p1, ext = assets.get_predictor(cfg, t)
+    p2, _ = assets.get_predictor(cfg, t)
     assert p1 is p2 and ext == tuple(t.extent)
 
 
 def test_raster_disk_cache_round_trip(tmp_path, monkeypatch):
-    from auvgp_env.default_maps import default_map_path
+    from auvgp_env.envs.default_maps import default_map_path
     from maps.svgp_map import SVGPMap
 
     src = default_map_path("di")
     monkeypatch.setenv("AUVGP_CACHE_DIR", str(tmp_path / "cache"))
     svgp = SVGPMap.load(src)
-    r1 = common._cached_raster(str(src), svgp, 8.0)  # coarse: quick to build
+    r1 = assets._cached_raster(str(src), svgp, 8.0)  # coarse: quick to build
     files = os.listdir(tmp_path / "cache")
     assert len(files) == 1 and files[0].startswith("raster-")
-    r2 = common._cached_raster(str(src), svgp, 8.0)
+    r2 = assets._cached_raster(str(src), svgp, 8.0)
     assert r2 is not r1
     q = np.random.default_rng(0).uniform(0, 1000, (50, 2))
     assert np.array_equal(r1.predict(q)[0], r2.predict(q)[0]) and np.array_equal(r1.predict(q)[1], r2.predict(q)[1])
     # A corrupted cache entry is rebuilt, not an error.
     (tmp_path / "cache" / files[0]).write_bytes(b"garbage")
-    r3 = common._cached_raster(str(src), svgp, 8.0)
+    r3 = assets._cached_raster(str(src), svgp, 8.0)
     assert np.array_equal(r3.predict(q)[0], r1.predict(q)[0])
 
 
 def test_missing_map_file_is_a_clear_error(tmp_path):
-    t = common.get_terrain_cached("default", 0)
+    t = assets.get_terrain_cached("default", 0)
     with pytest.raises(FileNotFoundError, match="map file not found"):
-        common.get_predictor(SharedConfig(map_path=str(tmp_path / "nope.map")), t)
+        assets.get_predictor(SharedConfig(map_path=str(tmp_path / "nope.map")), t)
 
 
 def test_missing_bundled_map_names_the_regeneration_command(monkeypatch, tmp_path):
-    import auvgp_env.default_maps as dm
+    import auvgp_env.envs.default_maps as dm
 
     monkeypatch.setattr(dm, "_data_dir", lambda: tmp_path)
     with pytest.raises(FileNotFoundError, match="auvgp default-maps"):
-        common.resolve_map_path(SharedConfig())
+        assets.resolve_map_path(SharedConfig())
 
 
 def test_filter_features_are_finite_and_inside_the_box_after_reset():
-    from auvgp_env.sonar import SonarConfig
+    from auvgp_env.sim.sonar import SonarConfig
 
     cfg = SharedConfig(map_path="oracle", n_particles=10)
-    t = common.get_terrain_cached("default", 0)
-    pred, _ = common.get_predictor(cfg, t)
-    agent = common.make_pf_agent(cfg, pred, SonarConfig(n_beams=32))
+    t = assets.get_terrain_cached("default", 0)
+    pred, _ = assets.get_predictor(cfg, t)
+    agent = features.make_pf_agent(cfg, pred, SonarConfig(n_beams=32))
     agent.reset(np.array([500.0, 500, -30, 0, 0, 0]), seed=0)
-    x = common.filter_features(agent, np.zeros(6), 0.0, 32)
-    assert x.shape == (len(common.DIAG_NAMES),) and np.all(np.isfinite(x))
-    assert np.all(x >= common.DIAG_LOW) and np.all(x <= common.DIAG_HIGH)
-    assert math.isclose(x[common.DIAG_NAMES.index("log10_std_x")], math.log10(15.0), abs_tol=0.5)
+    x = features.filter_features(agent, np.zeros(6), 0.0, 32)
+    assert x.shape == (len(features.DIAG_NAMES),) and np.all(np.isfinite(x))
+    assert np.all(x >= features.DIAG_LOW) and np.all(x <= features.DIAG_HIGH)
+    assert math.isclose(x[features.DIAG_NAMES.index("log10_std_x")], math.log10(15.0), abs_tol=0.5)
 
 
 def test_oracle_predictor_follows_the_terrain_seed():
-    a, _ = common.get_predictor(SharedConfig(map_path="oracle", terrain_seed=0), common.get_terrain_cached("default", 0))
-    b, _ = common.get_predictor(SharedConfig(map_path="oracle", terrain_seed=1), common.get_terrain_cached("default", 1))
+    a, _ = assets.get_predictor(SharedConfig(map_path="oracle", terrain_seed=0), assets.get_terrain_cached("default", 0))
+    b, _ = assets.get_predictor(SharedConfig(map_path="oracle", terrain_seed=1), assets.get_terrain_cached("default", 1))
     q = np.array([[500.0, 500.0]])
     assert a is not b and a.predict(q)[0][0] != b.predict(q)[0][0]

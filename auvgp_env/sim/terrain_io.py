@@ -1,4 +1,4 @@
-"""Loading real bathymetry grids into a :class:`~auvgp_env.terrain.Terrain`.
+"""Loading real bathymetry grids into a :class:`~auvgp_env.sim.terrain.Terrain`.
 
 Formats (chosen by file extension):
 
@@ -40,8 +40,8 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from auvgp_env.terrain import Terrain
-from auvgp_env.terrain_gen import make_terrain, terrain_names
+from auvgp_env.sim.terrain import Terrain
+from auvgp_env.sim.terrain_gen import make_terrain, terrain_names
 
 __all__ = ["load_terrain", "get_terrain", "project_lonlat", "SUPPORTED_EXTENSIONS"]
 

@@ -1,4 +1,4 @@
-"""Tests of agents.evaluate (Table II): tiny runs training their own maps and reusing a table1 folder."""
+"""Tests of auvgp_env.experiments.table2 (Table II): tiny runs training their own maps and reusing a table1 folder."""
 
 import csv
 import io
@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from agents.evaluate import METHODS, PFSettings, Table2Result, table2, transect_geometry
 from auvgp_env.cli import main
-from maps.evaluate import SurveyOptions, Table1Result, map_filename
+from auvgp_env.experiments.table1 import SurveyOptions, Table1Result, map_filename
+from auvgp_env.experiments.table2 import METHODS, PFSettings, Table2Result, table2, transect_geometry
 from maps.train import TrainConfig
 
 TINY = SurveyOptions(terrain_size_m=(300.0, 300.0), terrain_resolution_m=4.0, n_beams=8)

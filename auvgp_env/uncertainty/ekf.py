@@ -3,7 +3,7 @@
 The paper (Sec. IV, experimental setup) approximates the vehicle's localisation uncertainty
 with "an EKF with a 6 DOF point-mass motion model, using as inputs the AUV velocities", and
 adapts its process noise to the yaw-noise level of the mission. This module does exactly that
-for the motion model of :mod:`auvgp_env.dead_reckoning` (``docs/architecture.md``)::
+for the motion model of :mod:`auvgp_env.sim.dead_reckoning` (``docs/architecture.md``)::
 
     x_k = x_{k-1} + R(a_{k-1}) [u, v, w]_k dt_k
     R(a_k) = R(a_{k-1}) Exp([p, q, r]_k dt_k)
@@ -25,8 +25,8 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from auvgp_env.geometry import euler_rate_matrix, rotation_matrix, rpy_from_matrix
-from auvgp_env.se3 import skew, so3_exp, so3_left_jacobian
+from auvgp_env.sim.geometry import euler_rate_matrix, rotation_matrix, rpy_from_matrix
+from auvgp_env.sim.se3 import skew, so3_exp, so3_left_jacobian
 
 __all__ = [
     "odometry_noise_covariance",
@@ -75,7 +75,7 @@ def odometry_noise_covariance(
 def motion_model(pose: ArrayLike, odometry: ArrayLike, dt: ArrayLike) -> NDArray[np.float64]:
     """One step of the motion model on Euler states ``(..., 6)`` (no angle wrapping), batched.
 
-    Same model as :func:`auvgp_env.dead_reckoning.propagate_poses`; kept here so that the
+    Same model as :func:`auvgp_env.sim.dead_reckoning.propagate_poses`; kept here so that the
     Jacobians below can be checked against it by finite differences.
     """
     pose = np.asarray(pose, dtype=np.float64)

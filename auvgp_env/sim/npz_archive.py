@@ -5,7 +5,7 @@ An archive is an uncompressed ``numpy.savez`` file holding named arrays plus one
 needs. ``read_archive`` turns every way such a file can be wrong (missing, not a zip, a plain
 ``.npy``, another npz, another schema version, missing members, a damaged member) into one
 ``FileNotFoundError`` or ``ValueError`` that names the file, the problem and the fix; nothing
-leaks from inside numpy or zipfile. ``auvgp_env.mission`` and ``auvgp_env.uncertainty`` use it.
+leaks from inside numpy or zipfile. ``auvgp_env.sim.mission`` and ``auvgp_env.uncertainty.propagate`` use it.
 """
 
 from __future__ import annotations

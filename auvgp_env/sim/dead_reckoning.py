@@ -7,7 +7,7 @@ rate (rad/s), held constant over ``dt_k = t[k] - t[k-1]``, that moves pose ``k-1
     R_k = R_{k-1} @ Exp([p, q, r]_k * dt_k)         (exact for a constant body rate)
     x_k = x_{k-1} + R_{k-1} @ [u, v, w]_k * dt_k     (velocity in the body frame at the interval start)
 
-with ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (:func:`auvgp_env.geometry.rotation_matrix`) and ``Exp``
+with ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (:func:`auvgp_env.sim.geometry.rotation_matrix`) and ``Exp``
 the SO(3) exponential. :func:`odometry_from_poses` is the exact inverse of
 :func:`integrate_odometry`, so odometry computed from ground-truth poses integrates back to
 them to rounding error. The rotation chain is a product of rotation matrices evaluated with a
@@ -24,9 +24,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from auvgp_env.geometry import euler_rate_matrix, rotation_matrix, rpy_from_matrix, wrap_angle
+from auvgp_env.sim.geometry import euler_rate_matrix, rotation_matrix, rpy_from_matrix, wrap_angle
+
 # One closed-form SO(3) exp/log for the whole project (tested against scipy.linalg.expm there).
-from auvgp_env.se3 import so3_exp, so3_log
+from auvgp_env.sim.se3 import so3_exp, so3_log
 
 __all__ = [
     "DRNoise",
@@ -82,7 +83,7 @@ class DRNoise:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "DRNoise":
+    def from_dict(cls, d: dict[str, Any]) -> DRNoise:
         """Inverse of :meth:`to_dict`."""
         return cls(**{k: (tuple(v) if k == "other_std" else v) for k, v in d.items()})
 
@@ -225,7 +226,7 @@ def corrupt_odometry(
 def euler_rates(poses: ArrayLike, odometry: ArrayLike) -> NDArray[np.float64]:
     """Euler-angle rates ``(T, 3)`` (rad/s) ``[roll', pitch', yaw']`` implied by the body rates of ``odometry``.
 
-    Uses :func:`auvgp_env.geometry.euler_rate_matrix` at ``poses[k-1]`` for row ``k`` (a first-order
+    Uses :func:`auvgp_env.sim.geometry.euler_rate_matrix` at ``poses[k-1]`` for row ``k`` (a first-order
     view of the motion model, handy for linearised uncertainty propagation); row 0 is zero.
     """
     P = np.asarray(poses, dtype=np.float64)

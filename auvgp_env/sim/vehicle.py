@@ -7,7 +7,7 @@ turn rate bound still holds). The path is then sampled at the fixed time step (t
 by arc length, all in numpy. In altitude mode the seabed under the track is smoothed along the
 track and the vehicle keeps ``altitude`` above the smoothed profile, pitching to follow it.
 Ground-truth odometry is derived from the sampled poses with
-:func:`auvgp_env.dead_reckoning.odometry_from_poses`, so integrating it reproduces the poses.
+:func:`auvgp_env.sim.dead_reckoning.odometry_from_poses`, so integrating it reproduces the poses.
 """
 
 from __future__ import annotations
@@ -19,12 +19,12 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import gaussian_filter1d
 
-from auvgp_env.dead_reckoning import odometry_from_poses
-from auvgp_env.geometry import wrap_angle
-from auvgp_env.planner import Plan
+from auvgp_env.sim.dead_reckoning import odometry_from_poses
+from auvgp_env.sim.geometry import wrap_angle
+from auvgp_env.sim.planner import Plan
 
 if TYPE_CHECKING:
-    from auvgp_env.terrain import Terrain
+    from auvgp_env.sim.terrain import Terrain
 
 __all__ = ["VehicleConfig", "Trajectory", "follow_plan", "path_geometry"]
 
@@ -173,7 +173,7 @@ def _eval_pieces(geo: dict[str, NDArray], idx: NDArray[np.int64], s: NDArray[np.
     return p0 + np.stack([dx, dy], axis=-1), psi
 
 
-def follow_plan(plan: Plan, config: VehicleConfig, dt: float, terrain: "Terrain | None" = None) -> Trajectory:
+def follow_plan(plan: Plan, config: VehicleConfig, dt: float, terrain: Terrain | None = None) -> Trajectory:
     """Fly ``plan`` with ``config`` and sample the ground truth every ``dt`` seconds (the ping period).
 
     Returns a :class:`Trajectory` starting at the first waypoint at ``t = 0`` and ending at the last

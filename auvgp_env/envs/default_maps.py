@@ -102,10 +102,10 @@ def build_default_maps(
     """
     import numpy as np
 
-    from auvgp_env.simulate import simulate_survey
-    from auvgp_env.sonar import SonarConfig
-    from auvgp_env.terrain_gen import make_terrain
-    from auvgp_env.uncertainty import propagate_mission
+    from auvgp_env.sim.simulate import simulate_survey
+    from auvgp_env.sim.sonar import SonarConfig
+    from auvgp_env.sim.terrain_gen import make_terrain
+    from auvgp_env.uncertainty.propagate import propagate_mission
 
     for k in kinds:
         if k not in MAP_KINDS:

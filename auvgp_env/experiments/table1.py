@@ -4,7 +4,7 @@ Protocol (paper Sec. V-C and VI-A), per DR yaw-noise level and seed:
 
 1. simulate the survey of the paper over one fixed terrain (the seed changes the DR corruption
    and the sonar noise, never the seabed: one "real" survey corrupted several times);
-2. propagate the DR and sonar uncertainty to every beam (``auvgp_env.uncertainty``);
+2. propagate the DR and sonar uncertainty to every beam (``auvgp_env.uncertainty.propagate``);
 3. train a DI map on the DR point cloud of the training (outer-loop) beams and a UI map on the
    same beams with their horizontal covariance Σ_xy (same training seed, so the two runs see the
    same minibatch sequence);
@@ -42,9 +42,10 @@ import json
 import math
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -81,8 +82,8 @@ class SurveyOptions:
     """Terrain and survey settings of the experiment (m, m/s, deg, Hz).
 
     Attributes:
-        terrain: terrain generator name (``auvgp_env.terrain_gen``; ``"default"`` is the embedded
-            default seabed) or a grid file path (``auvgp_env.terrain_io``).
+        terrain: terrain generator name (``auvgp_env.sim.terrain_gen``; ``"default"`` is the embedded
+            default seabed) or a grid file path (``auvgp_env.sim.terrain_io``).
         terrain_seed: seed of a procedural terrain (fixed across the seeds of the table).
         terrain_size_m: ``(sx, sy)`` size of a procedural terrain (m); None = generator default.
         terrain_resolution_m: grid spacing of a procedural terrain (m); None = generator default.
@@ -115,7 +116,7 @@ class SurveyOptions:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "SurveyOptions":
+    def from_dict(cls, d: dict[str, Any]) -> SurveyOptions:
         """Inverse of :meth:`to_dict` (unknown keys rejected with a ValueError)."""
         names = {f.name for f in fields(cls)}
         bad = sorted(set(d) - names)
@@ -129,7 +130,7 @@ class SurveyOptions:
 
 def build_terrain(opts: SurveyOptions) -> Any:
     """The seabed of ``opts``: a procedural generator by name, else a grid file (``get_terrain``)."""
-    from auvgp_env.terrain_gen import make_terrain, terrain_names
+    from auvgp_env.sim.terrain_gen import make_terrain, terrain_names
 
     kw: dict[str, Any] = {}
     if opts.terrain_size_m is not None:
@@ -141,13 +142,13 @@ def build_terrain(opts: SurveyOptions) -> Any:
     if kw:
         raise ValueError("terrain_size_m / terrain_resolution_m apply to procedural terrains only, "
                          f"not to the file {opts.terrain!r}")
-    from auvgp_env.terrain_io import get_terrain
+    from auvgp_env.sim.terrain_io import get_terrain
 
     return get_terrain(opts.terrain)
 
 
 def _sonar(opts: SurveyOptions) -> Any:
-    from auvgp_env.sonar import SonarConfig
+    from auvgp_env.sim.sonar import SonarConfig
 
     return SonarConfig(n_beams=int(opts.n_beams), swath_deg=float(opts.swath_deg), ping_rate_hz=float(opts.ping_rate_hz))
 
@@ -158,8 +159,8 @@ class SurveyData:
     """One corrupted survey and its uncertain inputs, split into training and centre beams.
 
     Attributes:
-        mission: the simulated :class:`auvgp_env.mission.Mission`.
-        ui: the :class:`auvgp_env.uncertainty.UncertainInputs` of every valid beam.
+        mission: the simulated :class:`auvgp_env.sim.mission.Mission`.
+        ui: the :class:`auvgp_env.uncertainty.propagate.UncertainInputs` of every valid beam.
         train: ``(N,)`` bool, beams of the outer loops (training section).
         extent: ``(xmin, xmax, ymin, ymax)`` survey area (m, map frame): the evaluation grid.
         centre_extent: bounding box of the centre (validation) lawnmower's GT poses (m).
@@ -174,8 +175,8 @@ class SurveyData:
 
 def simulate_survey_data(terrain: Any, yaw_noise: float, seed: int, opts: SurveyOptions) -> SurveyData:
     """Simulate the survey with DR yaw-rate noise ``yaw_noise`` (rad/s) under ``seed``, propagate UIs."""
-    from auvgp_env.simulate import simulate_survey
-    from auvgp_env.uncertainty import PropagationConfig, propagate_mission
+    from auvgp_env.sim.simulate import simulate_survey
+    from auvgp_env.uncertainty.propagate import PropagationConfig, propagate_mission
 
     if not (math.isfinite(yaw_noise) and yaw_noise >= 0):
         raise ValueError(f"yaw noise must be a finite rate >= 0 (rad/s), got {yaw_noise}")
@@ -249,7 +250,7 @@ def evaluate_pair(
     holds the grid posterior means/variances, the true seabed and the consistency-error maps
     (``error_*`` matched, ``error_grid_*`` paper sampling), for the figures.
     """
-    from maps.predict import GroundTruthPredictor
+    from maps.ground_truth import GroundTruthPredictor
 
     shape = (int(grid), int(grid))
     ext = data.extent
@@ -512,7 +513,7 @@ class Table1Result:
         return files
 
     @classmethod
-    def load(cls, out_dir: str | Path) -> "Table1Result":
+    def load(cls, out_dir: str | Path) -> Table1Result:
         """Read ``<out_dir>/table1.json`` written by :meth:`save`.
 
         Rows saved before the matched consistency error (no ``recon_grid_di``) have their

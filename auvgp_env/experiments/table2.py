@@ -15,7 +15,7 @@ Rows:
 - ``DR (true start)``: the mission's own DR, started at the true pose (drift only).
 - ``DI SVGP-PF`` / ``UI SVGP-PF``: the filter on the DI / UI map.
 - ``PF on true seabed`` (not in the paper): the same filter on the exact seabed
-  (``maps.predict.GroundTruthPredictor``, zero map variance), once per filter seed: what the
+  (``maps.ground_truth.GroundTruthPredictor``, zero map variance), once per filter seed: what the
   filter achieves with a perfect map, separating filter limits from map limits.
 
 Filter settings: ``PFSettings``; the tuned ones (measurement noise, process noises) are chosen
@@ -33,9 +33,10 @@ import json
 import math
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -147,8 +148,8 @@ def transect_geometry(centre_extent: Sequence[float], length_m: float) -> tuple[
 def simulate_transects(terrain: Any, centre_extent: Sequence[float], survey: Any, seeds: Sequence[int],
                        length_m: float = 500.0, yaw_noise: float = 1e-3) -> list[Any]:
     """One transect mission per seed over the centre (transect seed = ``TRANSECT_SEED_OFFSET + seed``)."""
-    from auvgp_env.simulate import simulate_transect
-    from maps.evaluate import _sonar
+    from auvgp_env.experiments.table1 import _sonar
+    from auvgp_env.sim.simulate import simulate_transect
 
     start, heading, length = transect_geometry(centre_extent, length_m)
     return [
@@ -280,7 +281,7 @@ def _fmt(mean: float, half: float, digits: int) -> str:
 def _load_or_train_maps(from_dir: str | Path | None, terrain: Any, survey: Any, train_config: Any, map_seeds: Sequence[int],
                         yaw_noise: float, out: Path | None, progress: bool) -> tuple[dict[int, tuple[Any, Any]], list[float]]:
     """Map pairs by seed and the centre extent: read from a table1 folder or trained here."""
-    from maps.evaluate import Table1Result, map_filename, simulate_survey_data, train_pair
+    from auvgp_env.experiments.table1 import Table1Result, map_filename, simulate_survey_data, train_pair
     from maps.svgp_map import SVGPMap
 
     maps: dict[int, tuple[Any, Any]] = {}
@@ -341,7 +342,7 @@ def table2(
     Args:
         from_dir: a ``table1`` output folder whose maps (and terrain/survey settings) are reused;
             None trains the maps here with ``survey`` and ``train_config``.
-        survey: ``maps.evaluate.SurveyOptions`` (ignored with ``from_dir``: read from table1.json).
+        survey: ``auvgp_env.experiments.table1.SurveyOptions`` (ignored with ``from_dir``: read from table1.json).
         train_config: ``maps.train.TrainConfig`` when training here.
         map_seeds: number of survey seeds (0 … n−1) or explicit seeds: one DI/UI map pair each.
         pf_seeds: number of filter seeds (0 … n−1) or explicit seeds; seed r sets the transect's
@@ -359,7 +360,7 @@ def table2(
         figures: write the trajectory figure (first map seed and filter seed).
         progress: print progress lines.
     """
-    from maps.evaluate import SurveyOptions, Table1Result, build_terrain
+    from auvgp_env.experiments.table1 import SurveyOptions, Table1Result, build_terrain
     from maps.train import TrainConfig
 
     t_start = time.perf_counter()
@@ -415,7 +416,7 @@ def table2(
             print(f"[table2] tuned: {best_key} (kept for DI and UI)", flush=True)
     t0 = time.perf_counter()
     missions = simulate_transects(ter, centre, opts, pf_list, length_m, yaw_noise)
-    from maps.predict import GroundTruthPredictor
+    from maps.ground_truth import GroundTruthPredictor
 
     runs = _run_all(maps, preds, missions, pf_list, st, init_offset, oracle=GroundTruthPredictor(ter))
     if progress:
@@ -444,7 +445,7 @@ def table2(
 # ---------------------------------------------------------------------------------------------- CLI
 def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``auvgp table2``."""
-    from maps.evaluate import add_survey_arguments, add_train_arguments
+    from auvgp_env.experiments.table1 import add_survey_arguments, add_train_arguments
 
     parser.add_argument("--from", dest="from_dir", default=None,
                         help="a `auvgp table1` output folder: reuse its yaw-noise maps and its terrain/survey settings")
@@ -477,7 +478,7 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
 
 def cli_main(args: argparse.Namespace) -> int:
     """Run Table II, print it and write the files."""
-    from maps.evaluate import survey_from_args, train_config_from_args
+    from auvgp_env.experiments.table1 import survey_from_args, train_config_from_args
 
     for name in ("seeds", "pf_seeds", "particles"):
         if getattr(args, name) < 1:

@@ -2,16 +2,16 @@
 
 Stages, each printed with its wall time (and a progress bar where one helps):
 
-1. terrain: ``make_terrain("default")`` (through ``maps.evaluate.build_terrain``);
+1. terrain: ``make_terrain("default")`` (through ``auvgp_env.experiments.table1.build_terrain``);
 2. survey + uncertain inputs: the paper's lawnmower survey (outer loops = training, centre =
    unseen) with DR yaw-rate noise 1e-3 rad/s, then the EKF + sigma-point propagation of every
-   beam (``maps.evaluate.simulate_survey_data``);
-3. maps: a DI and a UI SVGP map on the training beams (``maps.evaluate.train_pair``), saved
+   beam (``auvgp_env.experiments.table1.simulate_survey_data``);
+3. maps: a DI and a UI SVGP map on the training beams (``auvgp_env.experiments.table1.train_pair``), saved
    under ``<out>/maps`` with the names ``auvgp table1`` uses;
 4. Table I: reconstruction/prediction consistency errors, steps, Tr(K_ss)
-   (``maps.evaluate.evaluate_pair``, ``Table1Result``) and the map figures;
+   (``auvgp_env.experiments.table1.evaluate_pair``, ``Table1Result``) and the map figures;
 5. Table II: the SVGP-PF on both maps and dead reckoning over straight transects across the
-   unseen centre (``agents.evaluate.table2`` reading the maps of stage 3) and the track figure;
+   unseen centre (``auvgp_env.experiments.table2.table2`` reading the maps of stage 3) and the track figure;
 6. environments: a few steps of each Gymnasium environment on the demo's own UI map with its
    baseline agent (SVGP-PF through ``EstimateToAction``, ``FilterTuningEnv.baseline_action``,
    ``ActiveLocalizationEnv.straight_action``);
@@ -32,9 +32,10 @@ import os
 import shlex
 import time
 import warnings
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import numpy as np
 
@@ -132,8 +133,8 @@ class DemoConfig:
         self.train_config(0).validate()
 
     def survey(self) -> Any:
-        """The ``maps.evaluate.SurveyOptions`` of the demo's survey (the default terrain)."""
-        from maps.evaluate import SurveyOptions
+        """The ``auvgp_env.experiments.table1.SurveyOptions`` of the demo's survey (the default terrain)."""
+        from auvgp_env.experiments.table1 import SurveyOptions
 
         return SurveyOptions(terrain="default", terrain_seed=0, terrain_size_m=self.terrain_size_m,
                              terrain_resolution_m=self.terrain_resolution_m, n_beams=int(self.n_beams))
@@ -148,8 +149,8 @@ class DemoConfig:
                            use_stopping=bool(self.use_stopping), seed=int(seed))
 
     def pf_settings(self) -> Any:
-        """The ``agents.evaluate.PFSettings`` of Table II (first measurement-noise candidate)."""
-        from agents.evaluate import PFSettings
+        """The ``auvgp_env.experiments.table2.PFSettings`` of Table II (first measurement-noise candidate)."""
+        from auvgp_env.experiments.table2 import PFSettings
 
         return PFSettings(particles=int(self.particles), measurement_noise_std=float(self.measurement_noise[0]),
                           beams_per_ping=int(self.pf_beams), raster_resolution=float(self.raster_resolution_m))
@@ -188,8 +189,8 @@ class DemoResult:
     Attributes:
         config: the :class:`DemoConfig` run.
         seed: the demo seed (survey, training, first filter seed, environments).
-        table1: the ``maps.evaluate.Table1Result`` (one row: yaw noise 1e-3, this seed).
-        table2: the ``agents.evaluate.Table2Result``.
+        table1: the ``auvgp_env.experiments.table1.Table1Result`` (one row: yaw noise 1e-3, this seed).
+        table2: the ``auvgp_env.experiments.table2.Table2Result``.
         envs: one dict per environment run (id, agent, steps, rewards, errors, seconds).
         timings: stage name → wall time (s), in order.
         files: name → path of every file written.
@@ -235,7 +236,7 @@ class _Stages:
 
 
 def _save_terrain_npz(terrain: Any, path: Path) -> Path:
-    """Write ``terrain`` as the ``.npz`` grid ``auvgp_env.terrain_io`` reads (z, x, y in m) for the envs."""
+    """Write ``terrain`` as the ``.npz`` grid ``auvgp_env.sim.terrain_io`` reads (z, x, y in m) for the envs."""
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(path, z=np.asarray(terrain.z), x=np.asarray(terrain.x), y=np.asarray(terrain.y))
     return path
@@ -429,9 +430,15 @@ def run_demo(config: DemoConfig | None = None, out_dir: str | Path = "demo_out",
 def _pipeline(cfg: DemoConfig, out: Path, seed: int, do_envs: bool, progress: bool, say: Callable[[str], None],
               stage: _Stages) -> DemoResult:
     """Stages 1-6 (see the module docstring); the report is written by the caller."""
-    from agents.evaluate import table2
-    from maps.evaluate import (Table1Result, build_terrain, evaluate_pair, map_filename, simulate_survey_data,
-                               train_pair)
+    from auvgp_env.experiments.table1 import (
+        Table1Result,
+        build_terrain,
+        evaluate_pair,
+        map_filename,
+        simulate_survey_data,
+        train_pair,
+    )
+    from auvgp_env.experiments.table2 import table2
     from maps.figures import table1_figures
 
     opts = cfg.survey()
@@ -616,7 +623,7 @@ def _summary(res: DemoResult) -> list[str]:
 
 
 def _write_report(res: DemoResult, out: Path) -> None:
-    from auvgp_env.report import Report, markdown_table
+    from auvgp_env.experiments.report import Report, markdown_table
 
     c = res.config
     rep = Report("auvgp demo: SVGP maps with uncertain inputs and SVGP-PF localization")
@@ -666,7 +673,7 @@ def _write_report(res: DemoResult, out: Path) -> None:
     fb = [k.upper() for k in ("di", "ui") if res.table1.rows[0].get(f"fallback_{k}", 0.0)]
     if fb:
         b.append(f"The float32 training of the {' and '.join(fb)} map broke down numerically and was redone in "
-                 "float64 (`maps.evaluate`'s documented fallback).")
+                 "float64 (`auvgp_env.experiments.table1`'s documented fallback).")
     if res.numerical_warnings:
         b.append(f"GPyTorch rounded tiny negative predictive variances up to 1e-6 in {res.numerical_warnings} "
                  "call(s) (`NumericalWarning`, counted here instead of printed).")
@@ -743,7 +750,7 @@ def cli_main(args: argparse.Namespace) -> int:
     print(res.table1.to_markdown())
     print(res.table2.to_markdown())
     if res.envs:
-        from auvgp_env.report import markdown_table
+        from auvgp_env.experiments.report import markdown_table
 
         print(markdown_table(["environment", "baseline agent", "steps", "return", "final position error (m)"],
                              [[r["env"], r["agent"], r["steps"], r["return"], r["final_position_error_m"]]

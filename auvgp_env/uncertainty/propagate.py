@@ -1,7 +1,7 @@
 """Uncertainty propagation from dead reckoning and sonar to every beam (paper Sec. III-C).
 
 For every ping ``t`` with DR pose ``r_t`` (covariance ``W_t`` of the left SE(3) perturbation
-``xi = [rho; phi]``, from :func:`auvgp_env.ekf.ekf_dr_covariance`) and every beam ``i`` with
+``xi = [rho; phi]``, from :func:`auvgp_env.uncertainty.ekf.ekf_dr_covariance`) and every beam ``i`` with
 seabed patch ``e_i`` (the beam end point in the vehicle/base frame, homogeneous, covariance
 ``Omega_i`` from :func:`beam_noise_covariance`), the unscented (sigma-point) transform of the
 paper is applied exactly as stated there::
@@ -20,7 +20,7 @@ and as the origin the sigma points are measured from).
 
 Numerics: every sigma point is evaluated as its offset from ``p_0``,
 ``p_l - p_0 = (exp(xi_l^) - I) T(r_t)(e_i + D zeta_l) + R_t zeta_l``, with ``exp(xi^) - I``
-from :func:`auvgp_env.se3.se3_exp_parts`, so kilometre-scale map coordinates never cancel and a
+from :func:`auvgp_env.sim.se3.se3_exp_parts`, so kilometre-scale map coordinates never cancel and a
 zero ``Xi`` gives exactly zero covariance and exactly ``p_mean = p_0``.
 
 Two implementations of the same formulas:
@@ -47,18 +47,18 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from auvgp_env.ekf import (
+from auvgp_env.sim.geometry import georeference, rotation_matrix
+from auvgp_env.sim.npz_archive import read_archive, write_archive
+from auvgp_env.sim.se3 import se3_exp_parts
+from auvgp_env.uncertainty.ekf import (
     DEFAULT_RATE_FLOOR,
     DEFAULT_VELOCITY_FLOOR,
     ekf_dr_covariance,
     odometry_noise_covariance,
 )
-from auvgp_env.geometry import georeference, rotation_matrix
-from auvgp_env.npz_archive import read_archive, write_archive
-from auvgp_env.se3 import se3_exp_parts
 
 if TYPE_CHECKING:  # pragma: no cover
-    from auvgp_env.mission import Mission
+    from auvgp_env.sim.mission import Mission
 
 __all__ = [
     "UI_SCHEMA_VERSION",
@@ -170,7 +170,7 @@ class UncertainInputs:
         write_archive(path, header, arrays, _HEADER_KEY)
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "UncertainInputs":
+    def load(cls, path: str | os.PathLike) -> UncertainInputs:
         """Read a file written by :meth:`save`.
 
         Raises:
@@ -517,13 +517,13 @@ def propagate_beams(
     Args:
         poses: DR poses ``(T, 6)`` (map frame), the mean poses ``r_t``.
         W: pose covariances ``(T, 6, 6)`` of the left perturbation ``xi = [rho (m); phi (rad)]``
-            (:func:`auvgp_env.ekf.ekf_dr_covariance`). May be ``None`` if ``Xi`` is given.
+            (:func:`auvgp_env.uncertainty.ekf.ekf_dr_covariance`). May be ``None`` if ``Xi`` is given.
         beams_sensor: beam end points ``(T, B, 3)`` in the sensor frame (m); NaN for no return.
         valid: ``(T, B)`` bool returns mask; beams that are invalid or non-finite are skipped and
             counted (``stats["n_skipped_nan"]``).
         Omega: patch covariance in the base frame (m^2), ``(3, 3)`` or ``(T, B, 3, 3)``; default
             :func:`beam_noise_covariance` with ``range_std`` (m) and ``angular_std`` (rad).
-        mount_xyz, mount_rpy: sonar mounting (m, rad), as in :func:`auvgp_env.geometry.georeference`.
+        mount_xyz, mount_rpy: sonar mounting (m, rad), as in :func:`auvgp_env.sim.geometry.georeference`.
         kappa: sigma-point spread parameter (paper: 0), ``>= 0``.
         Xi: optional full ``9x9`` covariance of ``[xi; zeta]``, ``(T, 9, 9)`` or ``(T, B, 9, 9)``, for
             pose-patch cross-covariances; forces the generic path (``W``/``Omega`` are then ignored).
@@ -728,7 +728,7 @@ class PropagationConfig:
         return asdict(self)
 
 
-def mission_process_noise(mission: "Mission", config: PropagationConfig = PropagationConfig()) -> NDArray[np.float64]:
+def mission_process_noise(mission: Mission, config: PropagationConfig = PropagationConfig()) -> NDArray[np.float64]:
     """``Q_c`` ``(6, 6)`` for a mission: yaw-rate std from the metadata (x factor), floors elsewhere.
 
     Components the mission's ``dr_noise.other_std`` corrupts use that std when above the floor.
@@ -747,7 +747,7 @@ def mission_process_noise(mission: "Mission", config: PropagationConfig = Propag
     return odometry_noise_covariance(float(yaw), config.process_noise_factor, vel, rates)
 
 
-def propagate_mission(mission: "Mission", config: PropagationConfig = PropagationConfig()) -> UncertainInputs:
+def propagate_mission(mission: Mission, config: PropagationConfig = PropagationConfig()) -> UncertainInputs:
     """The UI dataset of a mission: EKF DR covariance at every ping, then sigma points per beam."""
     Q_c = mission_process_noise(mission, config)
     P0 = np.array([config.p0_position_std] * 3 + [config.p0_angle_std] * 3) ** 2
@@ -811,7 +811,7 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
 
 def cli_main(args: argparse.Namespace) -> int:
     """Run ``auvgp propagate``: load the mission, propagate, save, print a summary."""
-    from auvgp_env.mission import Mission
+    from auvgp_env.sim.mission import Mission
 
     t0 = time.perf_counter()
     mission = Mission.load(args.mission)

@@ -1,14 +1,14 @@
-"""Tests of maps.evaluate's two consistency-error forms (matched vs the paper's grid sampling) on a tiny Table I."""
+"""Tests of auvgp_env.experiments.table1's two consistency-error forms (matched vs the paper's grid sampling) on a tiny Table I."""
 
 import json
 import math
 
 import pytest
 
-from maps.evaluate import EXTRA_COLUMNS, TABLE1_COLUMNS, SurveyOptions, Table1Result, table1
+from auvgp_env.experiments.table1 import EXTRA_COLUMNS, TABLE1_COLUMNS, SurveyOptions, Table1Result, table1
 from maps.train import TrainConfig
 
-# The tiny survey of tests/test_evaluate_maps.py: 300 m x 300 m at 4 m, 8 beams per ping (~25 k
+# The tiny survey of tests/test_table1.py: 300 m x 300 m at 4 m, 8 beams per ping (~25 k
 # beams), a 30 x 30 grid (10 m cells, the paper's cell size), 16 inducing points, 30 steps.
 TINY = SurveyOptions(terrain_size_m=(300.0, 300.0), terrain_resolution_m=4.0, n_beams=8)
 CFG = TrainConfig(num_inducing=16, max_steps=30, batch_size=256)
@@ -87,7 +87,7 @@ def test_old_results_are_renamed_on_load_and_reevaluated_on_resume(run, tmp_path
     def no_training(*a, **k):
         raise AssertionError("re-evaluating old runs must reuse their saved maps")
 
-    monkeypatch.setattr("maps.evaluate.train_pair", no_training)
+    monkeypatch.setattr("auvgp_env.experiments.table1.train_pair", no_training)
     again = table1(yaw_noises=(0.0, 2e-3), seeds=1, train_config=CFG, survey=TINY, grid=30, out_dir=tmp_path,
                    figures=False, progress=False, resume=True)
     assert again.outdated() == []

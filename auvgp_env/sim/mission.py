@@ -12,9 +12,9 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from auvgp_env.dead_reckoning import DRNoise
-from auvgp_env.npz_archive import read_archive, write_archive
-from auvgp_env.sonar import SonarConfig, mbes_model
+from auvgp_env.sim.dead_reckoning import DRNoise
+from auvgp_env.sim.npz_archive import read_archive, write_archive
+from auvgp_env.sim.sonar import SonarConfig, mbes_model
 
 __all__ = ["MISSION_SCHEMA_VERSION", "Mission", "SECTION_OUTER", "SECTION_CENTRE"]
 
@@ -199,7 +199,7 @@ class Mission:
         key = ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1]
         return float(np.unique(key).size * cell * cell)
 
-    def subset(self, mask: ArrayLike) -> "Mission":
+    def subset(self, mask: ArrayLike) -> Mission:
         """A new mission with the pings where ``mask`` (T,) bool is True (or the given ping indices).
 
         Every array is sliced as it is: poses are not re-integrated and odometry rows keep their
@@ -235,7 +235,7 @@ class Mission:
         write_archive(path, header, {name: getattr(self, name) for name in _ARRAYS}, _HEADER_KEY)
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "Mission":
+    def load(cls, path: str | os.PathLike) -> Mission:
         """Read a mission written by :meth:`save`.
 
         Raises:
@@ -261,7 +261,7 @@ class Mission:
             f"valid={self.n_valid}, duration={self.duration:.0f} s)"
         )
 
-    def equals(self, other: "Mission") -> bool:
+    def equals(self, other: Mission) -> bool:
         """True when every array is bitwise identical (NaN == NaN) and the configs and metadata match."""
         for f in fields(self):
             a, b = getattr(self, f.name), getattr(other, f.name)

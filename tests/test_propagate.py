@@ -1,4 +1,4 @@
-"""Tests of auvgp_env.uncertainty: sigma-point propagation vs brute-force Monte Carlo, fast vs generic
+"""Tests of auvgp_env.uncertainty.propagate: sigma-point propagation vs brute-force Monte Carlo, fast vs generic
 path, zero noise, PSD, repair/skip counting, bad input, the UI dataset file, propagate_mission and the CLI."""
 
 import json
@@ -8,9 +8,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from auvgp_env import ekf
-from auvgp_env import uncertainty as U
-from auvgp_env.geometry import georeference, rotation_matrix
+from auvgp_env.sim.geometry import georeference, rotation_matrix
+from auvgp_env.uncertainty import ekf
+from auvgp_env.uncertainty import propagate as U
 
 MOUNT_XYZ = (0.8, 0.0, -0.3)
 MOUNT_RPY = (0.01, -0.02, 0.03)
@@ -306,7 +306,7 @@ def test_beam_noise_covariance_is_range_along_and_angular_across():
 
 def _track(T=300, B=16, yaw_rate_std=2e-3, seed=0):
     """A synthetic straight survey leg: GT, noisy odometry, DR and flat-seabed beams."""
-    from auvgp_env.dead_reckoning import corrupt_odometry, integrate_odometry, odometry_from_poses
+    from auvgp_env.sim.dead_reckoning import corrupt_odometry, integrate_odometry, odometry_from_poses
 
     rng = np.random.default_rng(seed)
     t = np.arange(T, dtype=float)
@@ -336,9 +336,9 @@ def test_sigma_grows_along_the_survey_as_dr_drift_grows():
 
 
 def _mission(tmp_path, yaw_rate_std=2e-3, with_yaw=True):
-    mission_mod = pytest.importorskip("auvgp_env.mission")
-    from auvgp_env.dead_reckoning import DRNoise
-    from auvgp_env.sonar import SonarConfig
+    mission_mod = pytest.importorskip("auvgp_env.sim.mission")
+    from auvgp_env.sim.dead_reckoning import DRNoise
+    from auvgp_env.sim.sonar import SonarConfig
 
     t, gt, odom_true, odom, dr, beams = _track(T=120, B=8, yaw_rate_std=yaw_rate_std)
     T, B = beams.shape[:2]

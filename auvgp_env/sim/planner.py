@@ -73,7 +73,7 @@ class Plan:
         """Total path length (m), corners not rounded."""
         return float(self.segment_lengths.sum())
 
-    def concatenate(self, other: "Plan", connector_label: str = "outer") -> "Plan":
+    def concatenate(self, other: Plan, connector_label: str = "outer") -> Plan:
         """This plan followed by ``other``, joined by a straight connector segment labelled ``connector_label``."""
         w = np.concatenate([self.waypoints, other.waypoints])
         lab = np.concatenate([self.labels, [connector_label], other.labels])

@@ -1,0 +1,103 @@
+"""``AUVEnvBase``: the machinery the auvgp environments share (config, terrain, map, tracks, rendering, counters)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from auvgp_env.envs.assets import get_predictor, get_terrain_cached
+from auvgp_env.envs.config import SharedConfig
+from auvgp_env.envs.rendering import TrackRenderer
+from auvgp_env.envs.scoring import clip_into
+
+__all__ = ["AUVEnvBase"]
+
+class AUVEnvBase(gym.Env):
+    """Shared machinery of the auvgp environments (not registered itself).
+
+    Holds the :class:`SharedConfig`, the ground-truth terrain, the map predictor and its extent,
+    the per-episode tracks for rendering and the clipping counters. Subclasses implement
+    ``reset``/``step`` and call :meth:`_begin_episode` / :meth:`_record`.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+
+    def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.cfg = SharedConfig(**kwargs)
+        self.terrain = get_terrain_cached(self.cfg.terrain, self.cfg.terrain_seed)
+        self.predictor, self.map_extent = get_predictor(self.cfg, self.terrain)
+        self._renderer: Any = None
+        self._gt_track: list[NDArray[np.float64]] = []
+        self._dr_track: list[NDArray[np.float64]] = []
+        self._est_track: list[NDArray[np.float64]] = []
+        self._particles: NDArray[np.float64] | None = None
+        self.n_action_clipped = 0
+        self.n_obs_clipped = 0
+        self._steps = 0
+
+    # -- episode bookkeeping
+    def _begin_episode(self) -> None:
+        self._gt_track, self._dr_track, self._est_track = [], [], []
+        self._particles = None
+        self.n_action_clipped = 0
+        self.n_obs_clipped = 0
+        self._steps = 0
+
+    def _record(self, gt: ArrayLike | None, dr: ArrayLike | None, est: ArrayLike | None,
+                particles: ArrayLike | None = None) -> None:
+        """Append xy of the true, DR and estimated poses (m) for rendering (bounded memory)."""
+        if self.render_mode is None:
+            return
+        for track, p in ((self._gt_track, gt), (self._dr_track, dr), (self._est_track, est)):
+            if p is not None:
+                track.append(np.asarray(p, dtype=np.float64)[:2].copy())
+        if particles is not None:
+            self._particles = np.asarray(particles, dtype=np.float64)[:, :2].copy()
+
+    # -- rendering
+    def render(self) -> NDArray[np.uint8] | None:
+        """``rgb_array``: ``(H, W, 3)`` uint8 frame; ``human``: draw in a window; None: nothing."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human' to gym.make")
+            return None
+        if self._renderer is None:
+            self._renderer = TrackRenderer(self.predictor, self.map_extent, self.render_mode,
+                                           title=type(self).__name__)
+        stack = lambda t: np.array(t) if t else None  # noqa: E731
+        err = ""
+        if self._gt_track and self._est_track:
+            e = float(np.hypot(*(self._est_track[-1] - self._gt_track[-1])))
+            err = f"{type(self).__name__}  step {self._steps}  position error {e:.1f} m"
+        return self._renderer.draw(stack(self._gt_track), stack(self._dr_track), stack(self._est_track),
+                                   self._particles, err)
+
+    def close(self) -> None:
+        """Release the rendering figure."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # -- pickling: the matplotlib figure is rebuilt on demand
+    def __getstate__(self) -> dict[str, Any]:
+        s = self.__dict__.copy()
+        s["_renderer"] = None
+        return s
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+
+    # -- helpers
+    def _clip_obs(self, x: NDArray[Any], space: Any) -> NDArray[np.float32]:
+        out, n = clip_into(x, space.low.astype(np.float64), space.high.astype(np.float64))
+        self.n_obs_clipped += n
+        return out
+
+    def _counters(self) -> dict[str, Any]:
+        return {"n_action_clipped": int(self.n_action_clipped), "n_obs_clipped": int(self.n_obs_clipped),
+                "step": int(self._steps)}

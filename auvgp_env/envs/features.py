@@ -1,0 +1,66 @@
+"""The SVGP-PF's diagnostics as an observation vector (``DIAG_NAMES``, bounds), and the env's PF agent."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from agents.particle_filter import FilterConfig
+from agents.pf_agent import PFAgentConfig, SVGPPFAgent
+from auvgp_env.envs.config import SharedConfig
+
+__all__ = ["make_pf_agent", "DIAG_NAMES", "DIAG_LOW", "DIAG_HIGH", "filter_features"]
+
+def make_pf_agent(cfg: SharedConfig, predictor: Any, sonar: Any) -> Any:
+    """The paper's SVGP-PF (``agents.pf_agent.SVGPPFAgent``) with the env's particles and beams."""
+
+    pc = PFAgentConfig.from_sonar(
+        sonar, filter=FilterConfig(n_particles=cfg.n_particles), beams_per_ping=cfg.beams_per_ping,
+        measurement_noise_std=cfg.measurement_noise_std,
+    )
+    return SVGPPFAgent(predictor, pc)
+
+
+DIAG_NAMES = (
+    "ess_fraction",  # ESS / J after the last update
+    "log10_std_x",  # particle std in x (log10 m)
+    "log10_std_y",  # particle std in y (log10 m)
+    "log10_std_yaw",  # particle std in yaw (log10 rad)
+    "innovation_mean",  # m
+    "innovation_std",  # m
+    "normalized_innovation_rms",  # ~1 when consistent
+    "log10_map_variance",  # log10 m² at the beams
+    "log_likelihood_per_beam",  # nats
+    "update_ok",  # 0/1
+    "failure_streak",  # consecutive failed updates / respread_after
+    "beams_fraction",  # beams used / beams_per_ping
+    "u", "v", "w",  # measured body velocity (m/s)
+    "p", "q", "r",  # measured body rates (rad/s)
+    "dt",  # s
+)
+DIAG_LOW = np.array([0, -3, -3, -6, -50, 0, 0, -6, -100, 0, 0, 0, -10, -10, -10, -1, -1, -1, 0], dtype=np.float64)
+DIAG_HIGH = np.array([1, 4, 4, 1, 50, 50, 100, 4, 10, 1, 1, 1, 10, 10, 10, 1, 1, 1, 10], dtype=np.float64)
+
+
+def filter_features(agent: Any, odometry: ArrayLike, dt: float, beams_per_ping: int) -> NDArray[np.float64]:
+    """The ``DIAG_NAMES`` vector (float64, unclipped) of an SVGP-PF agent after a step."""
+    f = agent.filter
+    d = f.diagnostics
+    cov = f.covariance
+    sd = np.sqrt(np.clip(np.diag(cov)[[0, 1, 5]], 0.0, None))
+    # Floors at the Box's lower bounds: a collapsed cloud or a zero variance is a normal state,
+    # not a clipping event.
+    lsd = np.log10(np.maximum(sd, [1e-3, 1e-3, 1e-6]))
+    lmv = math.log10(max(d.mean_map_variance, 1e-6))
+    nb = max(d.last_n_beams, 1)
+    ra = max(f.config.respread_after, 1)
+    return np.concatenate([
+        [d.last_ess / f.n_particles], lsd,
+        [d.innovation_mean, d.innovation_std, d.normalized_innovation_rms, lmv,
+         d.last_log_likelihood / nb if d.last_update_ok else 0.0,
+         float(d.last_update_ok), d.consecutive_failures / ra, d.last_n_beams / beams_per_ping],
+        np.asarray(odometry, dtype=np.float64).reshape(6), [float(dt)],
+    ])

@@ -1,0 +1,54 @@
+"""The reward's pose error and the checks of actions and observations against their Box spaces."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from auvgp_env.sim.geometry import wrap_angle
+
+__all__ = ["pose_error", "check_action", "clip_into"]
+
+def pose_error(estimate_xy_yaw: ArrayLike, pose_gt: ArrayLike, heading_weight: float) -> tuple[float, float, float]:
+    """``(position error (m), |heading error| (rad), reward)`` of an ``[x, y, yaw]`` estimate.
+
+    ``reward = -(sqrt((x - x_gt)² + (y - y_gt)²) + heading_weight * |wrap(yaw - yaw_gt)|)``.
+    """
+    e = np.asarray(estimate_xy_yaw, dtype=np.float64)
+    g = np.asarray(pose_gt, dtype=np.float64)
+    ep = float(math.hypot(e[0] - g[0], e[1] - g[1]))
+    eh = float(abs(wrap_angle(e[2] - g[5])))
+    return ep, eh, -(ep + float(heading_weight) * eh)
+
+
+def check_action(action: Any, n: int) -> tuple[NDArray[np.float64], int]:
+    """Validate an action for a ``Box(-1, 1, (n,))`` space: ``(clipped float64 action, n clipped)``.
+
+    NaN/inf or a wrong shape is a ValueError; out-of-bounds values are clipped and counted.
+    """
+    try:
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"action must be {n} numbers in [-1, 1], got {action!r} ({exc})") from None
+    if a.shape != (n,):
+        raise ValueError(f"action must have shape ({n},), got {np.shape(action)}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action contains NaN or inf: {a.tolist()}; actions must be finite numbers in [-1, 1]")
+    c = np.clip(a, -1.0, 1.0)
+    return c, int(np.count_nonzero(c != a))
+
+
+def clip_into(x: NDArray[Any], low: NDArray[Any], high: NDArray[Any]) -> tuple[NDArray[np.float32], int]:
+    """``x`` as float32 inside ``[low, high]`` (NaN → 0 then clipped); returns it and the count changed."""
+    x64 = np.asarray(x, dtype=np.float64)
+    bad = ~np.isfinite(x64)
+    y = np.where(bad, 0.0, x64)
+    y = np.clip(y, low, high)
+    out = y.astype(np.float32)
+    # float32 rounding may step just outside a bound: pin it.
+    out = np.minimum(np.maximum(out, low.astype(np.float32)), high.astype(np.float32))
+    n = int(np.count_nonzero(bad | (y != np.where(bad, 0.0, x64))))
+    return out, n

@@ -1,0 +1,1 @@
+"""Simulation layer: terrain, plans, vehicle, dead reckoning, sonar, missions (data flow step 1)."""

@@ -1,0 +1,70 @@
+"""``GroundTruthPredictor``: the true terrain as an oracle map (bilinear true height, constant
+variance), the upper bound of what a filter can do with a perfect map.
+
+Implements ``maps.predictor.MapPredictor`` (map frame, m; z up; variance in m²).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from auvgp_env.sim.terrain import Terrain
+from maps.predictor import QueryCounters, as_queries
+
+__all__ = ["GroundTruthPredictor"]
+
+
+class GroundTruthPredictor(QueryCounters):
+    """Oracle map from a ``Terrain``: bilinear true height, constant variance.
+
+    Args:
+        terrain: ``auvgp_env.sim.terrain.Terrain`` (``height(x, y)`` NaN outside, ``extent``).
+        variance: latent variance reported everywhere inside the terrain (m²).
+        noise: variance added by ``include_noise=True`` (m²).
+        prior_mean: answer outside the terrain (m); default the mean terrain height.
+        prior_variance: variance outside the terrain (m²); default the terrain height variance.
+
+    Outside queries are counted in ``n_outside``; non-finite ones give NaN and ``n_nan``.
+    """
+
+    def __init__(
+        self,
+        terrain: Terrain,
+        variance: float = 0.0,
+        noise: float = 0.0,
+        prior_mean: float | None = None,
+        prior_variance: float | None = None,
+    ) -> None:
+        if not (math.isfinite(variance) and variance >= 0) or not (math.isfinite(noise) and noise >= 0):
+            raise ValueError(f"variance and noise must be finite and >= 0 m², got {variance}, {noise}")
+        self.terrain = terrain
+        self.extent = tuple(float(v) for v in terrain.extent)
+        self.variance = float(variance)
+        self.noise = float(noise)
+        z = np.asarray(terrain.z, dtype=np.float64)
+        self.prior_mean = float(z.mean()) if prior_mean is None else float(prior_mean)
+        self.prior_variance = float(z.var()) if prior_variance is None else float(prior_variance)
+        self.reset_counters()
+
+    def predict(self, xy: ArrayLike, include_noise: bool = False) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """True height z (m) and the constant variance (m²) at ``xy`` ``(..., 2)`` (map frame, m)."""
+        q, shape, ok = as_queries(xy)
+        n = q.shape[0]
+        h = np.full(n, np.nan)
+        if ok.any():
+            h[ok] = self.terrain.height(q[ok, 0], q[ok, 1])
+        inside = ok & np.isfinite(h)
+        mean = np.where(inside, h, self.prior_mean)
+        var = np.where(inside, self.variance, self.prior_variance)
+        mean[~ok] = np.nan
+        var[~ok] = np.nan
+        if include_noise:
+            var = var + self.noise
+        self.n_queries += n
+        self.n_nan += int(n - np.count_nonzero(ok))
+        self.n_outside += int(np.count_nonzero(ok & ~inside))
+        return mean.reshape(shape), var.reshape(shape)
+
