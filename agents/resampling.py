@@ -16,6 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = [
     "Resampler",
     "RESAMPLERS",
+    "resampler_names",
     "get_resampler",
     "effective_sample_size",
     "multinomial_resample",
@@ -109,11 +110,16 @@ RESAMPLERS: dict[str, Resampler] = {
 }
 
 
+def resampler_names() -> tuple[str, ...]:
+    """Names accepted by :func:`get_resampler` (and the ``--resampler`` CLI options), the paper's first."""
+    return tuple(RESAMPLERS)
+
+
 def get_resampler(name_or_fn: str | Resampler) -> Resampler:
-    """A resampler by name (``residual``, ``systematic``, ``stratified``, ``multinomial``) or a callable."""
+    """A resampler by name (one of :func:`resampler_names`) or a callable ``f(weights, rng) -> indices``."""
     if callable(name_or_fn):
         return name_or_fn
     try:
         return RESAMPLERS[str(name_or_fn)]
     except KeyError:
-        raise ValueError(f"unknown resampler {name_or_fn!r}; choose one of {sorted(RESAMPLERS)}") from None
+        raise ValueError(f"unknown resampler {name_or_fn!r}; choose one of {list(resampler_names())}") from None

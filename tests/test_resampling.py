@@ -9,6 +9,7 @@ from agents.resampling import (
     RESAMPLERS,
     effective_sample_size,
     get_resampler,
+    resampler_names,
     residual_resample,
     systematic_resample,
 )
@@ -103,3 +104,11 @@ def test_unknown_resampler_names_the_choices():
     with pytest.raises(ValueError, match="residual"):
         get_resampler("bogus")
     assert get_resampler(systematic_resample) is systematic_resample
+
+
+def test_resampler_names_is_the_registry_with_the_paper_default_first():
+    names = resampler_names()
+    assert names[0] == "residual"
+    assert set(names) == set(RESAMPLERS)
+    for name in names:
+        assert get_resampler(name) is RESAMPLERS[name]
