@@ -8,8 +8,10 @@ from hypothesis import strategies as st
 from auvgp_env.sim.dead_reckoning import (
     DRNoise,
     corrupt_odometry,
+    corrupt_step,
     euler_rates,
     integrate_odometry,
+    measure_depth_attitude,
     odometry_from_poses,
     propagate_poses,
     so3_exp,
@@ -162,3 +164,22 @@ def test_bad_input():
 def test_drnoise_round_trip():
     n = DRNoise(yaw_rate_std=2e-3, other_std=(0.01, 0.0, 0.0, 1e-4, 1e-4), depth_std=0.1, attitude_std=1e-3)
     assert DRNoise.from_dict(n.to_dict()) == n
+
+
+def test_noise_std_vectors_and_one_step_corruption():
+    n = DRNoise(yaw_rate_std=2e-3, other_std=(0.1, 0.2, 0.3, 0.4, 0.5), depth_std=0.07, attitude_std=1e-3)
+    assert n.odometry_std.tolist() == [0.1, 0.2, 0.3, 0.4, 0.5, 2e-3]
+    assert n.sensor_std.tolist() == [0.07, 1e-3, 1e-3]
+    odo, pose = np.arange(6.0), np.arange(6.0) + 10.0
+    o, da = corrupt_step(odo, pose, n, np.random.default_rng(5))
+    e = np.random.default_rng(5).standard_normal(9)  # one draw: 6 odometry, then depth/roll/pitch
+    assert np.array_equal(o, odo + e[:6] * n.odometry_std)
+    assert np.array_equal(da, pose[2:5] + e[6:] * n.sensor_std)
+
+
+def test_measure_depth_attitude_batch():
+    n = DRNoise(depth_std=0.1, attitude_std=0.01)
+    P = np.random.default_rng(0).normal(size=(7, 6))
+    m = measure_depth_attitude(P, np.random.default_rng(2), n)
+    want = P[:, 2:5] + np.random.default_rng(2).standard_normal((7, 3)) * n.sensor_std
+    assert m.shape == (7, 3) and np.array_equal(m, want)

@@ -7,7 +7,7 @@ from auvgp_env.sim.dead_reckoning import integrate_odometry
 from auvgp_env.sim.geometry import wrap_angle
 from auvgp_env.sim.planner import Plan, lawnmower, outer_loops_then_centre
 from auvgp_env.sim.terrain import Terrain
-from auvgp_env.sim.vehicle import VehicleConfig, follow_plan
+from auvgp_env.sim.vehicle import MIN_DEPTH, VehicleConfig, altitude_hold_depth, cap_depth, follow_plan, kinematic_step
 
 
 def _tilted(slope_x=0.05, z0=-40.0, size=400.0):
@@ -149,3 +149,25 @@ def test_altitude_mode_stays_below_the_surface_over_shoals():
     assert tr.n_depth_limited > 0
     # Away from the shoal it flies at the commanded altitude.
     assert tr.poses[0, 2] - ter.height(10.0, 150.0) == pytest.approx(20.0, abs=0.1)
+
+
+def test_cap_depth_and_altitude_hold_depth():
+    z, capped = cap_depth(np.array([-1.0, -2.0, -30.0]))
+    assert z.tolist() == [-MIN_DEPTH, -2.0, -30.0] and capped.tolist() == [True, False, False]
+    assert VehicleConfig().min_depth == MIN_DEPTH
+    t = _tilted(slope_x=0.0, z0=-40.0)
+    assert altitude_hold_depth(t, 100.0, 100.0, 20.0, -5.0) == pytest.approx(-20.0)
+    assert altitude_hold_depth(t, 100.0, 100.0, 39.0, -5.0) == -MIN_DEPTH  # capped below the surface
+    assert altitude_hold_depth(t, -1e4, 100.0, 20.0, -7.5) == -7.5  # off the terrain: hold depth
+
+
+def test_kinematic_step_moves_level_at_altitude():
+    t = _tilted()
+    pose = np.array([100.0, 200.0, -30.0, 0.0, 0.0, 0.3])
+    new, odo = kinematic_step(pose, 1.5, 0.1, 2.0, t, 20.0)
+    assert np.hypot(*(new[:2] - pose[:2])) == pytest.approx(3.0, abs=1e-12)
+    assert new[5] == pytest.approx(0.5, abs=1e-12) and new[3] == 0.0 and new[4] == 0.0
+    h = t.height(np.array([new[0]]), np.array([new[1]]))[0]
+    assert new[2] == pytest.approx(h + 20.0, abs=1e-9)
+    assert odo[[0, 1, 3, 4, 5]].tolist() == [1.5, 0.0, 0.0, 0.0, 0.1]
+    assert odo[2] == pytest.approx((new[2] - pose[2]) / 2.0)

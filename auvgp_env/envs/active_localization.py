@@ -9,14 +9,16 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
+from agents.localize import initial_pose_offset
 from auvgp_env.envs.base import AUVEnvBase
 from auvgp_env.envs.episodes import child_seeds
 from auvgp_env.envs.features import DIAG_HIGH, DIAG_LOW, DIAG_NAMES, filter_features, make_pf_agent
 from auvgp_env.envs.scoring import check_action, pose_error
+from auvgp_env.sim.dead_reckoning import DRNoise, corrupt_step, propagate_poses
+from auvgp_env.sim.sonar import SonarConfig, simulate_pings
+from auvgp_env.sim.vehicle import MIN_DEPTH, altitude_hold_depth, kinematic_step
 
 __all__ = ["ActiveLocalizationEnv"]
-
-_MIN_DEPTH = 2.0  # m below the surface: the vehicle never rises above it (as vehicle.VehicleConfig)
 
 
 class ActiveLocalizationEnv(AUVEnvBase):
@@ -119,9 +121,6 @@ class ActiveLocalizationEnv(AUVEnvBase):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2 if self.control_speed else 1,), dtype=np.float32)
         self.feature_names = DIAG_NAMES + tuple(f"patch_dz_{i}" for i in range(P * P)) + \
             tuple(f"patch_log10_var_{i}" for i in range(P * P)) + ("x_norm", "y_norm", "sin_yaw", "cos_yaw")
-        from auvgp_env.sim.dead_reckoning import DRNoise
-        from auvgp_env.sim.sonar import SonarConfig
-
         self.sonar = SonarConfig(n_beams=self.cfg.beams_per_ping)
         self.dr_noise = DRNoise(yaw_rate_std=self.cfg.yaw_rate_std)
         self.dt = self.sonar.ping_period
@@ -134,12 +133,6 @@ class ActiveLocalizationEnv(AUVEnvBase):
         return np.zeros(2 if control_speed else 1, dtype=np.float32)
 
     # ------------------------------------------------------------------ dynamics
-    def _altitude_z(self, x: float, y: float, z_now: float) -> float:
-        h = float(self.terrain.height(np.array([x]), np.array([y]))[0])
-        if not math.isfinite(h):
-            return z_now  # off the terrain: hold depth
-        return min(h + self.cfg.altitude, -_MIN_DEPTH)
-
     def _inside(self, pose: NDArray[np.float64]) -> bool:
         x0, x1, y0, y1 = self.map_extent
         return bool(x0 <= pose[0] <= x1 and y0 <= pose[1] <= y1)
@@ -154,11 +147,9 @@ class ActiveLocalizationEnv(AUVEnvBase):
         cx, cy, hx, hy = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 4, (y1 - y0) / 4
         x, y = float(rng.uniform(cx - hx, cx + hx)), float(rng.uniform(cy - hy, cy + hy))
         yaw = float(rng.uniform(-np.pi, np.pi))
-        z = self._altitude_z(x, y, -_MIN_DEPTH - self.cfg.altitude)
+        z = altitude_hold_depth(self.terrain, x, y, self.cfg.altitude, -MIN_DEPTH - self.cfg.altitude)
         self._pose = np.array([x, y, z, 0.0, 0.0, yaw])
-        a = rng.uniform(0.0, 2.0 * np.pi)
-        init = self._pose.copy()
-        init[:2] += self.cfg.init_offset_m * np.array([np.cos(a), np.sin(a)])
+        init = initial_pose_offset(self._pose, self.cfg.init_offset_m, rng)
         pf_seed, sim_seed = child_seeds(rng, 2)
         self._sim_rng = np.random.default_rng(sim_seed)
         self._dr = init.copy()
@@ -195,26 +186,14 @@ class ActiveLocalizationEnv(AUVEnvBase):
             raise ValueError("call reset() before step()")
         if self._k >= self.cfg.episode_steps or not self._inside(self._pose):
             raise ValueError("the episode is over; call reset() before stepping again")
-        from auvgp_env.sim.dead_reckoning import propagate_poses
-        from auvgp_env.sim.sonar import simulate_pings
-
         a, nclip = check_action(action, self.action_space.shape[0])
         self.n_action_clipped += nclip
         dt = self.dt
         r = float(a[0]) * self.max_turn_rate
         u = self.cfg.speed * (1.0 + 0.5 * float(a[1])) if self.control_speed else self.cfg.speed
-        p = self._pose
-        c, s = math.cos(p[5]), math.sin(p[5])
-        xn, yn = p[0] + c * u * dt, p[1] + s * u * dt  # body velocity held in the start-of-step frame
-        w = (self._altitude_z(xn, yn, p[2]) - p[2]) / dt
-        odo_true = np.array([u, 0.0, w, 0.0, 0.0, r])
-        pose = propagate_poses(p, odo_true, dt)
-        pose[3:5] = 0.0  # level flight: the vertical motion is a heave, not a pitch
+        pose, odo_true = kinematic_step(self._pose, u, r, dt, self.terrain, self.cfg.altitude)
         rng = self._sim_rng
-        dn = self.dr_noise
-        noise = rng.standard_normal(9)
-        odo = odo_true + noise[:6] * np.array([*dn.other_std, dn.yaw_rate_std])
-        da = pose[2:5] + noise[6:] * np.array([dn.depth_std, dn.attitude_std, dn.attitude_std])
+        odo, da = corrupt_step(odo_true, pose, self.dr_noise, rng)
         self._dr = propagate_poses(self._dr, odo, dt)
         pings = simulate_pings(self.terrain, pose[None], self.sonar, rng)
         self._pose = pose

@@ -37,6 +37,8 @@ __all__ = [
     "integrate_odometry",
     "odometry_from_poses",
     "corrupt_odometry",
+    "measure_depth_attitude",
+    "corrupt_step",
     "euler_rates",
 ]
 
@@ -75,6 +77,16 @@ class DRNoise:
                           ("attitude_std", self.attitude_std)] + [("other_std", s) for s in other]:
             if not np.isfinite(val) or val < 0:
                 raise ValueError(f"DRNoise.{name} must be a finite standard deviation >= 0, got {val}")
+
+    @property
+    def odometry_std(self) -> NDArray[np.float64]:
+        """Noise std per odometry component ``[u, v, w, p, q, r]`` (m/s, rad/s), shape ``(6,)``."""
+        return np.array([*self.other_std, self.yaw_rate_std])
+
+    @property
+    def sensor_std(self) -> NDArray[np.float64]:
+        """Noise std of the ``[depth, roll, pitch]`` sensors (m, rad, rad), shape ``(3,)``."""
+        return np.array([self.depth_std, self.attitude_std, self.attitude_std])
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict (used in mission metadata)."""
@@ -221,6 +233,29 @@ def corrupt_odometry(
     if odom.shape[0] > 1:
         noisy[1:] += rng.standard_normal((odom.shape[0] - 1, 6)) * std
     return noisy
+
+
+def measure_depth_attitude(poses: ArrayLike, rng: np.random.Generator, noise: DRNoise) -> NDArray[np.float64]:
+    """Depth and attitude measurements ``(..., 3)`` ``[z, roll, pitch]`` (m, rad) of true ``poses`` ``(..., 6)``.
+
+    iid Gaussian noise of ``noise.sensor_std``, one ``(..., 3)`` draw from ``rng``.
+    """
+    P = np.asarray(poses, dtype=np.float64)
+    return P[..., 2:5] + rng.standard_normal(P.shape[:-1] + (3,)) * noise.sensor_std
+
+
+def corrupt_step(
+    odometry_true: NDArray[np.float64], pose_true: NDArray[np.float64], noise: DRNoise, rng: np.random.Generator
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """One time step of the navigation sensors: noisy odometry ``(6,)`` and ``[z, roll, pitch]`` ``(3,)``.
+
+    The per-step form of :func:`corrupt_odometry` and :func:`measure_depth_attitude` for a
+    vehicle stepped online: ``odometry_true`` ``(6,)`` body frame (m/s, rad/s) and ``pose_true``
+    ``(6,)`` map frame at the end of the step. One draw of 9 normals from ``rng`` (6 odometry,
+    then depth, roll, pitch), so the stream order is fixed.
+    """
+    e = rng.standard_normal(9)
+    return odometry_true + e[:6] * noise.odometry_std, pose_true[2:5] + e[6:] * noise.sensor_std
 
 
 def euler_rates(poses: ArrayLike, odometry: ArrayLike) -> NDArray[np.float64]:

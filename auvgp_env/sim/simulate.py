@@ -14,20 +14,19 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from auvgp_env.sim.dead_reckoning import DRNoise, corrupt_odometry, integrate_odometry
+from auvgp_env.sim.dead_reckoning import DRNoise, corrupt_odometry, integrate_odometry, measure_depth_attitude
 from auvgp_env.sim.mission import MISSION_SCHEMA_VERSION, Mission
 from auvgp_env.sim.planner import Plan, outer_loops_then_centre, transect
 from auvgp_env.sim.sonar import SonarConfig, simulate_pings
+from auvgp_env.sim.terrain import Terrain
+from auvgp_env.sim.terrain_io import get_terrain
 from auvgp_env.sim.vehicle import VehicleConfig, follow_plan
 from auvgp_env.version import __version__
-
-if TYPE_CHECKING:
-    from auvgp_env.sim.terrain import Terrain
 
 __all__ = ["simulate_survey", "simulate_transect", "simulate_plan", "add_cli_arguments", "cli_main"]
 
@@ -70,8 +69,7 @@ def simulate_plan(
     traj = follow_plan(plan, vehicle, dt=sonar.ping_period, terrain=terrain)
     odom = corrupt_odometry(traj.odometry, rng_odom, dr_noise.yaw_rate_std, dr_noise.other_std)
     poses_dr = integrate_odometry(traj.poses[0], odom, traj.t)
-    std = np.array([dr_noise.depth_std, dr_noise.attitude_std, dr_noise.attitude_std])
-    depth_att = traj.poses[:, 2:5] + rng_sensors.standard_normal((traj.t.size, 3)) * std
+    depth_att = measure_depth_attitude(traj.poses, rng_sensors, dr_noise)
     pings = simulate_pings(terrain, traj.poses, sonar, rng_sonar, progress=progress)
     terrain_md = {"name": terrain.name, "extent": list(terrain.extent)}
     try:
@@ -237,8 +235,6 @@ def _summary(m: Mission) -> str:
 
 def cli_main(args: argparse.Namespace) -> int:
     """Run ``auvgp simulate``."""
-    from auvgp_env.sim.terrain_io import get_terrain
-
     terrain = get_terrain(args.terrain, seed=args.terrain_seed)
     sonar = SonarConfig(n_beams=args.beams, swath_deg=args.swath_deg, range_noise_std=args.range_noise,
                         ping_rate_hz=args.ping_rate)

@@ -11,15 +11,13 @@ from __future__ import annotations
 import functools
 import json
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from auvgp_env.sim.geometry import georeference, rotation_matrix
-
-if TYPE_CHECKING:
-    from auvgp_env.sim.terrain import Terrain
+from auvgp_env.sim.terrain import Terrain
 
 __all__ = ["SonarConfig", "Pings", "simulate_pings", "mbes_model"]
 

@@ -12,24 +12,36 @@ Ground-truth odometry is derived from the sampled poses with
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.ndimage import gaussian_filter1d
 
-from auvgp_env.sim.dead_reckoning import odometry_from_poses
+from auvgp_env.sim.dead_reckoning import odometry_from_poses, propagate_poses
 from auvgp_env.sim.geometry import wrap_angle
 from auvgp_env.sim.planner import Plan
+from auvgp_env.sim.terrain import Terrain
 
-if TYPE_CHECKING:
-    from auvgp_env.sim.terrain import Terrain
-
-__all__ = ["VehicleConfig", "Trajectory", "follow_plan", "path_geometry"]
+__all__ = [
+    "MIN_DEPTH",
+    "VehicleConfig",
+    "Trajectory",
+    "follow_plan",
+    "path_geometry",
+    "cap_depth",
+    "altitude_hold_depth",
+    "kinematic_step",
+]
 
 # A corner tighter than this radius (m) means the plan doubles back on itself.
 _MIN_RADIUS = 1e-3
+
+# Shallowest depth (m below the surface) an altitude-holding vehicle flies at: over shoals it
+# stays here instead of surfacing. One value for the survey simulator and the step API.
+MIN_DEPTH = 2.0
 
 
 @dataclass(frozen=True)
@@ -54,7 +66,7 @@ class VehicleConfig:
     altitude: float | None = 20.0
     smoothing_m: float = 15.0
     max_pitch_deg: float = 20.0
-    min_depth: float = 2.0
+    min_depth: float = MIN_DEPTH
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.speed) and self.speed > 0):
@@ -219,10 +231,8 @@ def follow_plan(plan: Plan, config: VehicleConfig, dt: float, terrain: Terrain |
         step = max(config.speed * dt, 1e-9)
         sigma = config.smoothing_m / step
         hs = gaussian_filter1d(h, sigma, mode="nearest") if sigma > 0 else h
-        z = hs + config.altitude
-        capped = z > -config.min_depth
+        z, capped = cap_depth(hs + config.altitude, config.min_depth)
         n_capped = int(np.count_nonzero(capped))
-        z = np.where(capped, -config.min_depth, z)
         dz = np.gradient(z, s_cum) if n_t > 2 else np.zeros(n_t)
         # Only differences of arc length matter; repeated s (none with speed > 0) would give inf.
         pitch = -np.arctan(dz)
@@ -233,3 +243,51 @@ def follow_plan(plan: Plan, config: VehicleConfig, dt: float, terrain: Terrain |
     section = plan.codes[geo["segment"][idx]]
     return Trajectory(t=t, poses=poses, odometry=odom, section=section, n_slowed_turns=n_slowed,
                       n_depth_limited=n_capped)
+
+
+def cap_depth(z: ArrayLike, min_depth: float = MIN_DEPTH) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Vertical positions ``z`` (m, map frame, up positive) capped at ``-min_depth``, and where the cap applied."""
+    z = np.asarray(z, dtype=np.float64)
+    capped = z > -min_depth
+    return np.where(capped, -min_depth, z), capped
+
+
+def altitude_hold_depth(
+    terrain: Terrain, x: float, y: float, altitude: float, z_now: float, min_depth: float = MIN_DEPTH
+) -> float:
+    """Vertical position (m, map frame) that holds ``altitude`` (m) above the seabed at ``(x, y)`` (m).
+
+    Never above ``-min_depth`` (as :func:`follow_plan`, without its along-track smoothing);
+    off the terrain the vehicle holds its current ``z_now``.
+    """
+    h = float(terrain.height(np.array([x]), np.array([y]))[0])
+    if not math.isfinite(h):
+        return z_now
+    return min(h + altitude, -min_depth)
+
+
+def kinematic_step(
+    pose: NDArray[np.float64],
+    speed: float,
+    yaw_rate: float,
+    dt: float,
+    terrain: Terrain,
+    altitude: float,
+    min_depth: float = MIN_DEPTH,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """One step of level flight at ``altitude`` (m) over ``terrain``: the next pose ``(6,)`` and its true odometry.
+
+    The body velocity ``[speed, 0, w]`` (m/s) and yaw rate ``yaw_rate`` (rad/s) are held over
+    ``dt`` (s) in the start-of-step body frame (the motion model of
+    :func:`auvgp_env.sim.dead_reckoning.propagate_poses`); the heave ``w`` reaches the altitude-hold
+    depth (:func:`altitude_hold_depth`) below the horizontal end point. Roll and pitch stay zero:
+    the vertical motion is a heave, not a pitch. Returns ``(pose, odometry)``, odometry
+    ``[u, v, w, p, q, r]`` body frame.
+    """
+    c, s = math.cos(pose[5]), math.sin(pose[5])
+    xn, yn = pose[0] + c * speed * dt, pose[1] + s * speed * dt
+    w = (altitude_hold_depth(terrain, xn, yn, altitude, pose[2], min_depth) - pose[2]) / dt
+    odo_true = np.array([speed, 0.0, w, 0.0, 0.0, yaw_rate])
+    new = propagate_poses(pose, odo_true, dt)
+    new[3:5] = 0.0
+    return new, odo_true
