@@ -1,7 +1,10 @@
-"""Fast map predictors: the compiled whitened-SVGP predictive, a precomputed raster, an oracle.
+"""``CompiledPredictor``: the exact predictive of an SVGP map without autograd (registered as
+``"compiled"`` in ``maps.predictor``'s registry).
 
-All three implement ``maps.predictor.MapPredictor``: ``predict(xy (..., 2), include_noise=False)
+It implements ``maps.predictor.MapPredictor``: ``predict(xy (..., 2), include_noise=False)
 -> (mean, var)`` float64 arrays of shape ``xy.shape[:-1]`` (map frame, m; z up; var in m²).
+It reads the map through the structural ``SVGPParameters`` protocol (which ``maps.svgp_map.SVGPMap``
+satisfies), so this module does not import ``maps.svgp_map``: that module imports this one.
 
 ``CompiledPredictor`` evaluates exactly the predictive of GPyTorch's whitened
 ``VariationalStrategy`` in eval mode::
@@ -33,18 +36,19 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol, runtime_checkable
 
+import gpytorch
 import numpy as np
+import scipy.linalg
 import torch
+from linear_operator.utils.cholesky import psd_safe_cholesky
 from numpy.typing import ArrayLike, NDArray
 
-from maps.predictor import QueryCounters, as_queries
+from maps.predictor import QueryCounters, as_queries, register_predictor
+from maps.svgp_model import SVGPModel
 
-if TYPE_CHECKING:  # pragma: no cover
-    from maps.svgp_map import SVGPMap
-
-__all__ = ["CompiledPredictor"]
+__all__ = ["CompiledPredictor", "SVGPParameters"]
 
 
 # Queries per block in the compiled predictor: a (chunk × S) float64 block is 4 MB at S = 1000.
@@ -63,6 +67,34 @@ _LDL_CHECK_RTOL = 1e-7
 FLOAT32_MEAN_WARN_M = 1e-3
 FLOAT32_VAR_REL_WARN = 1e-3
 
+
+@runtime_checkable
+class SVGPParameters(Protocol):
+    """What the fast predictors read from an SVGP map (``maps.svgp_map.SVGPMap`` has all of it).
+
+    ``extent`` ``(xmin, xmax, ymin, ymax)`` and ``inducing_points`` ``(S, 2)`` in the map frame
+    (m); ``constant_mean`` (m), ``outputscale`` and ``noise`` (m²), ``lengthscale`` ``(2,)`` (m).
+    """
+
+    model: SVGPModel
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]: ...
+
+    @property
+    def inducing_points(self) -> NDArray[np.float64]: ...
+
+    @property
+    def constant_mean(self) -> float: ...
+
+    @property
+    def outputscale(self) -> float: ...
+
+    @property
+    def lengthscale(self) -> NDArray[np.float64]: ...
+
+    @property
+    def noise(self) -> float: ...
 
 
 def _matern(r: NDArray[Any], nu: float, out: NDArray[Any] | None = None) -> NDArray[Any]:
@@ -134,8 +166,6 @@ def _factorise_middle(Ms: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArra
     triangular except one entry just above the diagonal in each rotated pair, so column c of
     T has nonzeros only in rows ≥ c − 1.
     """
-    import scipy.linalg
-
     lu, d, perm = scipy.linalg.ldl(Ms, lower=True, hermitian=True)
     T = np.ascontiguousarray(lu[perm])
     lam = np.diag(d).copy()
@@ -150,6 +180,21 @@ def _factorise_middle(Ms: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArra
         lam[pairs + 1] = w[:, 1]
     return perm.astype(np.intp), T, lam
 
+
+def _initialise_variational(model: SVGPModel) -> None:
+    """Make GPyTorch initialise q(u) to the prior (or whiten old parameters) now, if it has not.
+
+    GPyTorch does it on the first call; doing that call here means the caches hold what GPyTorch
+    itself would predict with. The model's train/eval mode is restored.
+    """
+    strategy = model.variational_strategy
+    if bool(strategy.variational_params_initialized.item()) and bool(strategy.updated_strategy.item()):
+        return
+    was_training = model.training
+    model.eval()
+    with torch.no_grad():
+        model(strategy.inducing_points[:1].detach())
+    model.train(was_training)
 
 
 class CompiledPredictor(QueryCounters):
@@ -175,13 +220,11 @@ class CompiledPredictor(QueryCounters):
 
     def __init__(
         self,
-        svgp_map: SVGPMap,
+        svgp_map: SVGPParameters,
         dtype: type | np.dtype = np.float64,
         chunk_size: int = _DEFAULT_CHUNK,
         backend: str = "auto",
     ) -> None:
-        from linear_operator.utils.cholesky import psd_safe_cholesky
-
         dt = np.dtype(dtype)
         if dt not in (np.dtype(np.float64), np.dtype(np.float32)):
             raise ValueError(f"CompiledPredictor dtype must be float64 or float32, got {dt}")
@@ -200,14 +243,7 @@ class CompiledPredictor(QueryCounters):
         self.extent = svgp_map.extent
         model = svgp_map.model
         strategy = model.variational_strategy
-        if not bool(strategy.variational_params_initialized.item()) or not bool(strategy.updated_strategy.item()):
-            # GPyTorch initialises q(u) to the prior (or whitens old parameters) on the first
-            # call; do that call now so the caches hold what GPyTorch itself would predict with.
-            was_training = model.training
-            model.eval()
-            with torch.no_grad():
-                model(strategy.inducing_points[:1].detach())
-            model.train(was_training)
+        _initialise_variational(model)
         self.nu = float(model.nu)
         self.jitter = float(strategy.jitter_val)
         self.constant_mean = svgp_map.constant_mean
@@ -219,7 +255,12 @@ class CompiledPredictor(QueryCounters):
         x0, x1, y0, y1 = self.extent
         self.origin = np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0])
         self.Zs = (Z - self.origin) / self.lengthscale  # (S, 2) scaled, centred
+        self._whitened_caches(strategy)
+        self._select_variance_form(dt)
+        self.reset_counters()
 
+    def _whitened_caches(self, strategy: gpytorch.variational.VariationalStrategy) -> None:
+        """``L``, ``alpha`` and the middle term ``M`` (float64) of the whitened predictive."""
         with torch.no_grad():
             Kzz = self.outputscale * _matern(self._scaled_dist(self.Zs, self.Zs), self.nu)
             Kzz_t = torch.from_numpy(Kzz) + self.jitter * torch.eye(Kzz.shape[0], dtype=torch.float64)
@@ -235,6 +276,11 @@ class CompiledPredictor(QueryCounters):
         self.L = L.numpy()
         self.alpha = alpha.numpy()
         self.M = M.numpy()
+
+    def _select_variance_form(self, dt: np.dtype) -> None:
+        """Factorise σ⁴M, check the factorised variance form against the dense one (float64,
+        probe set), keep the form that passes, build the query-dtype caches and, in float32,
+        measure (and warn about) the error on this map."""
         # k(x, Z) = σ² ρ(x, Z): σ² is folded into α and the middle term, so the rows are ρ.
         s2 = self.outputscale
         self.perm, T, lam = _factorise_middle((s2 * s2) * self.M)
@@ -255,7 +301,7 @@ class CompiledPredictor(QueryCounters):
             self._parts = self._make_parts(T, lam, dt)
         else:
             self._parts = self._make_dense(dt)
-        if backend == "torch":
+        if self.backend == "torch":
             self._parts_t = self._torch_parts(self._parts)
         self.float32_error: dict[str, float] | None = None
         if dt == np.float32:
@@ -265,9 +311,8 @@ class CompiledPredictor(QueryCounters):
                     f"float32 compiled predictor measured errors {self.float32_error} on this map "
                     f"(above {FLOAT32_MEAN_WARN_M} m / {FLOAT32_VAR_REL_WARN} relative); use dtype=np.float64",
                     RuntimeWarning,
-                    stacklevel=2,
+                    stacklevel=3,
                 )
-        self.reset_counters()
 
     def _make_parts(self, T: NDArray[np.float64], lam: NDArray[np.float64], dt: np.dtype) -> dict[str, Any]:
         """Staircase of GEMM blocks of the triangular product, in the query dtype.
@@ -450,3 +495,9 @@ class CompiledPredictor(QueryCounters):
         return self.predict_latent(xy, want_var=False)[0]
 
 
+def _make_compiled(svgp_map: SVGPParameters, *, resolution_m: float = 1.0, **options: Any) -> CompiledPredictor:
+    """Registry factory ``"compiled"``: float64 ``CompiledPredictor`` (no grid: ``resolution_m`` unused)."""
+    return CompiledPredictor(svgp_map, **options)
+
+
+register_predictor("compiled", _make_compiled)

@@ -1,14 +1,34 @@
-"""The one interface through which the filter and the environments query a map, and the query
-checks and counters every predictor shares."""
+"""The one interface through which the filter and the environments query a map, the query
+checks and counters every predictor shares, and the registry of predictors built from a map.
+
+Registry: ``make_predictor(name, svgp_map, resolution_m=..., **options)`` builds the predictor
+registered under ``name`` (``predictor_names()`` lists them, e.g. for CLI choices). Each
+predictor module registers itself at import time with ``register_predictor``: its name and
+factory sit next to the class. ``maps.svgp_map`` imports every predictor module that builds
+from a map (at module level), so the registry is complete whenever an ``SVGPMap`` exists, i.e.
+before any ``make_predictor`` call can be made. Adding a predictor: a module with its class and
+``register_predictor`` line, imported by ``maps.svgp_map``. This module imports no other
+``maps`` module (the predictors import it, never the reverse) and no torch, so the filter
+code that only needs ``MapPredictor`` stays light.
+"""
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["MapPredictor", "QueryCounters", "as_queries"]
+__all__ = [
+    "MapPredictor",
+    "PredictorFactory",
+    "QueryCounters",
+    "as_queries",
+    "make_predictor",
+    "predictor_names",
+    "register_predictor",
+]
 
 
 @runtime_checkable
@@ -62,3 +82,44 @@ class QueryCounters:
         self.n_queries = 0
         self.n_nan = 0
         self.n_outside = 0
+
+
+# factory(svgp_map, resolution_m=..., **options) -> predictor. ``svgp_map`` is a
+# ``maps.svgp_map.SVGPMap``; typed ``Any`` here because svgp_map imports the predictor modules
+# (which import this one), so naming it would close an import cycle.
+PredictorFactory = Callable[..., MapPredictor]
+
+_REGISTRY: dict[str, PredictorFactory] = {}
+
+
+def register_predictor(name: str, factory: PredictorFactory) -> None:
+    """Register ``factory(svgp_map, *, resolution_m, **options) -> MapPredictor`` under ``name``.
+
+    ``resolution_m`` (m) is always passed; factories that have no grid ignore it. Registering
+    an existing name again replaces it (so a module can be reloaded); an empty name or a
+    non-callable factory is a ``ValueError``.
+    """
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"predictor name must be a non-empty string, got {name!r}")
+    if not callable(factory):
+        raise ValueError(f"predictor factory for {name!r} must be callable, got {type(factory).__name__}")
+    _REGISTRY[name] = factory
+
+
+def predictor_names() -> tuple[str, ...]:
+    """Names accepted by ``make_predictor``, sorted (e.g. ``("compiled", "raster")``)."""
+    return tuple(sorted(_REGISTRY))
+
+
+def make_predictor(name: str, svgp_map: Any, *, resolution_m: float = 1.0, **options: Any) -> MapPredictor:
+    """The predictor registered as ``name`` built from ``svgp_map`` (a ``maps.svgp_map.SVGPMap``).
+
+    ``"raster"``: a ``RasterPredictor`` grid every ``resolution_m`` metres over the map extent;
+    ``"compiled"``: the exact float64 ``CompiledPredictor`` (``resolution_m`` ignored).
+    ``options`` go to the factory (e.g. ``margin_m`` for the raster). Unknown ``name``:
+    ``ValueError`` naming it and the registered ones.
+    """
+    factory = _REGISTRY.get(name)
+    if factory is None:
+        raise ValueError(f"unknown map predictor {name!r}; known predictors: {', '.join(predictor_names())}")
+    return factory(svgp_map, resolution_m=resolution_m, **options)

@@ -1,7 +1,8 @@
 """``RasterPredictor``: an SVGP map's posterior mean and latent variance precomputed on a regular
 grid, answered by bilinear lookup (O(1) per query; the fast path of the particle filter).
 
-Implements ``maps.predictor.MapPredictor`` (map frame, m; z up; variance in m²).
+Implements ``maps.predictor.MapPredictor`` (map frame, m; z up; variance in m²) and is registered
+as ``"raster"`` in its registry.
 """
 
 from __future__ import annotations
@@ -12,8 +13,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from maps.compiled import CompiledPredictor
-from maps.predictor import QueryCounters, as_queries
+from maps.compiled import CompiledPredictor, SVGPParameters
+from maps.predictor import QueryCounters, as_queries, register_predictor
 
 __all__ = ["RasterPredictor"]
 
@@ -36,17 +37,20 @@ class RasterPredictor(QueryCounters):
         margin_m: extension of the grid beyond the map extent on every side (m).
     """
 
-    def __init__(self, source: Any, resolution_m: float = 1.0, margin_m: float = 0.0) -> None:
-        from maps.svgp_map import SVGPMap
-
+    def __init__(
+        self, source: SVGPParameters | CompiledPredictor, resolution_m: float = 1.0, margin_m: float = 0.0
+    ) -> None:
         res = float(resolution_m)
         margin = float(margin_m)
         if not (math.isfinite(res) and res > 0):
             raise ValueError(f"raster resolution_m must be a positive number of metres, got {resolution_m}")
         if not (math.isfinite(margin) and margin >= 0):
             raise ValueError(f"raster margin_m must be >= 0 metres, got {margin_m}")
-        comp = source.compiled() if isinstance(source, SVGPMap) else source
-        if not isinstance(comp, CompiledPredictor):
+        if isinstance(source, CompiledPredictor):
+            comp = source
+        elif isinstance(source, SVGPParameters):  # an SVGPMap, checked structurally (no import of maps.svgp_map)
+            comp = CompiledPredictor(source, dtype=np.float64)
+        else:
             raise ValueError("RasterPredictor source must be an SVGPMap or a CompiledPredictor")
         self.extent = comp.extent
         x0, x1, y0, y1 = self.extent
@@ -114,3 +118,9 @@ class RasterPredictor(QueryCounters):
         return mean.reshape(shape), var.reshape(shape)
 
 
+def _make_raster(svgp_map: SVGPParameters, *, resolution_m: float = 1.0, **options: Any) -> RasterPredictor:
+    """Registry factory ``"raster"``: a ``RasterPredictor`` every ``resolution_m`` m (``margin_m`` option)."""
+    return RasterPredictor(svgp_map, resolution_m=resolution_m, **options)
+
+
+register_predictor("raster", _make_raster)

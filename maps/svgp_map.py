@@ -4,7 +4,8 @@ A map is the GPyTorch model + Gaussian likelihood of ``maps.svgp_model`` plus a 
 dict (kernel, ν, ARD, S, extent, DI/UI input mode, training-data fingerprint, steps, final
 ELBO, ...). ``SVGPMap.predict`` is the slow, exact *reference* path through GPyTorch's own
 predictive; ``SVGPMap.compiled()`` and ``SVGPMap.raster()`` build the fast predictors of
-``maps.compiled`` and ``maps.raster`` from it.
+``maps.compiled`` and ``maps.raster`` from it (those modules read the map through a structural
+protocol and never import this one, so the imports run one way: svgp_map -> raster -> compiled).
 
 File format (schema ``MAP_SCHEMA_VERSION``): one ``torch.save`` file holding only tensors,
 strings and ints (so it is read back with ``torch.load(weights_only=True)``, which never
@@ -28,18 +29,18 @@ import os
 import platform
 import warnings
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from importlib.metadata import PackageNotFoundError, version
+from typing import Any
 
 import gpytorch
 import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
+from maps.compiled import CompiledPredictor
+from maps.predictor import as_queries
+from maps.raster import RasterPredictor
 from maps.svgp_model import SVGPModel, make_model
-
-if TYPE_CHECKING:  # pragma: no cover - imported lazily at run time to keep the import graph one-way
-    from maps.compiled import CompiledPredictor
-    from maps.raster import RasterPredictor
 
 __all__ = ["MAP_SCHEMA_VERSION", "MAP_FORMAT", "SVGPMap", "CHECKPOINT_KEYS", "data_fingerprint"]
 
@@ -84,10 +85,8 @@ def _package_versions() -> dict[str, str]:
         "gpytorch": gpytorch.__version__,
     }
     try:
-        from importlib.metadata import version
-
         versions["auvgp-env"] = version("auvgp-env")
-    except Exception:  # not installed as a distribution (e.g. run from a checkout)
+    except PackageNotFoundError:  # not installed as a distribution (e.g. run from a checkout)
         versions["auvgp-env"] = "unknown"
     return versions
 
@@ -205,8 +204,6 @@ class SVGPMap:
         ``fast_pred_var`` off, in chunks of queries. Non-finite query rows give NaN outputs.
         The model's train/eval mode is restored afterwards.
         """
-        from maps.predictor import as_queries
-
         q, shape, ok = as_queries(xy)
         mean = np.full(q.shape[0], np.nan)
         var = np.full(q.shape[0], np.nan)
@@ -232,14 +229,10 @@ class SVGPMap:
 
     def compiled(self, dtype: type | np.dtype = np.float64, **kwargs: Any) -> CompiledPredictor:
         """The fast exact predictor (``maps.compiled.CompiledPredictor``); ``dtype`` of the query maths."""
-        from maps.compiled import CompiledPredictor
-
         return CompiledPredictor(self, dtype=dtype, **kwargs)
 
     def raster(self, resolution_m: float = 1.0, margin_m: float = 0.0, **kwargs: Any) -> RasterPredictor:
         """A precomputed grid predictor (``maps.raster.RasterPredictor``) over extent + margin (m)."""
-        from maps.raster import RasterPredictor
-
         return RasterPredictor(self, resolution_m=resolution_m, margin_m=margin_m, **kwargs)
 
     # ------------------------------------------------------------------ file format
