@@ -1,4 +1,4 @@
-"""Benchmark of the sigma-point uncertainty propagation (auvgp_env.uncertainty.propagate), side by side with the
+"""Benchmark of the sigma-point uncertainty propagation (auvgp_env.uncertainty.sigma_points), side by side with the
 straightforward per-beam reference (the way the paper's original ROS node did it: for each beam build Xi,
 Cholesky, 19 sigma points, exp map, transform, mean/cov), on the same beams, checking both agree.
 
@@ -30,7 +30,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from auvgp_env.sim.geometry import pose_to_matrix, rotation_matrix  # noqa: E402
 from auvgp_env.sim.se3 import hat, se3_exp, se3_log  # noqa: E402
 from auvgp_env.uncertainty import ekf  # noqa: E402
-from auvgp_env.uncertainty import propagate as U  # noqa: E402
+from auvgp_env.uncertainty import sigma_points as U  # noqa: E402
+from auvgp_env.uncertainty.inputs import sigma_xy  # noqa: E402
 
 MOUNT_XYZ = (0.8, 0.0, -0.3)
 MOUNT_RPY = (0.0, 0.0, 0.0)
@@ -242,7 +243,7 @@ def _sweep_rows(pose, e_sensor, base_sd, scales, n_samples, seed0):
         rows.append({
             "yaw_std_rad": float(sd[5]),
             "pos_std_m": float(sd[0]),
-            "mc_sigma_xy_m": float(U._sigma_xy(c)[0]),
+            "mc_sigma_xy_m": float(sigma_xy(c)[0]),
             "ut_cov_rel_err": float(np.linalg.norm(ui.cov[0] - c[0]) / fro),
             "lin_cov_rel_err": float(np.linalg.norm(c_lin - c[0]) / fro),
             "ut_mean_err_m": float(np.linalg.norm(ui.mean[0] - m[0])),

@@ -6,7 +6,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from auvgp_env.sim.npz_archive import read_archive, write_archive
+from auvgp_env.sim.npz_archive import jsonable, read_archive, write_archive
 
 KW = dict(what="widget", header_key="w_json", schema_version=3, required=lambda h: ["a", "b"] + (["c"] if h.get("c") else []),
           make_hint="make one with make_widget", regen_hint="regenerate it with make_widget")
@@ -87,3 +87,10 @@ def test_every_bad_file_is_a_value_error_naming_file_problem_and_fix(good, tmp_p
 def test_missing_file_is_file_not_found_with_the_hint(tmp_path):
     with pytest.raises(FileNotFoundError, match="does not exist; make one with make_widget"):
         read_archive(tmp_path / "nope.npz", **KW)
+
+
+def test_jsonable_converts_numpy_and_tuples():
+    out = jsonable({1: (np.float32(0.5), np.arange(2)), "k": [np.int64(3), {"z": np.bool_(True)}], "s": "x"})
+    assert out == {"1": [0.5, [0, 1]], "k": [3, {"z": True}], "s": "x"}
+    assert json.loads(json.dumps(out)) == out
+    assert type(out["k"][0]) is int and type(out["k"][1]["z"]) is bool

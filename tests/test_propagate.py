@@ -1,5 +1,6 @@
-"""Tests of auvgp_env.uncertainty.propagate: sigma-point propagation vs brute-force Monte Carlo, fast vs generic
-path, zero noise, PSD, repair/skip counting, bad input, the UI dataset file, propagate_mission and the CLI."""
+"""Tests of auvgp_env.uncertainty.{sigma_points,cholesky,inputs,propagate}: sigma-point propagation vs brute-force
+Monte Carlo, fast vs generic path, zero noise, PSD, repair/skip counting, bad input, the UI dataset file,
+propagate_mission and the CLI (one file: they share the synthetic tracks and missions below)."""
 
 import json
 
@@ -8,9 +9,16 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from auvgp_env.cli import main
+from auvgp_env.sim.dead_reckoning import DRNoise, corrupt_odometry, integrate_odometry, odometry_from_poses
 from auvgp_env.sim.geometry import georeference, rotation_matrix
+from auvgp_env.sim.mission import Mission
+from auvgp_env.sim.sonar import SonarConfig
 from auvgp_env.uncertainty import ekf
 from auvgp_env.uncertainty import propagate as U
+from auvgp_env.uncertainty import sigma_points as S
+from auvgp_env.uncertainty.cholesky import robust_cholesky
+from auvgp_env.uncertainty.inputs import UncertainInputs, default_ui_path
 
 MOUNT_XYZ = (0.8, 0.0, -0.3)
 MOUNT_RPY = (0.01, -0.02, 0.03)
@@ -48,12 +56,12 @@ def _base(beams_sensor):
 
 
 def test_sigma_weights_and_kappa_zero():
-    w0, w = U.sigma_weights(0.0)
+    w0, w = S.sigma_weights(0.0)
     assert w0 == 0.0 and w == pytest.approx(1 / 18)  # p_0 drops out, 2L = 18 points of weight 1/(2L)
-    w0, w = U.sigma_weights(3.0)
+    w0, w = S.sigma_weights(3.0)
     assert w0 + 18 * w == pytest.approx(1.0) and w0 == pytest.approx(0.25)
     with pytest.raises(ValueError, match="kappa"):
-        U.sigma_weights(-1.0)
+        S.sigma_weights(-1.0)
 
 
 @pytest.mark.parametrize("kappa", [0.0, 2.0])
@@ -64,12 +72,12 @@ def test_unscented_matches_brute_force_monte_carlo(kappa):
     poses = _poses(rng, n)
     W = _realistic_W(rng, poses)
     beams = _beams(rng, n, 1)
-    Om = U.beam_noise_covariance(beams[:, 0], MOUNT_RPY, 0.05, np.deg2rad(0.1))
-    ui = U.propagate_beams(poses, W, beams, mount_xyz=MOUNT_XYZ, mount_rpy=MOUNT_RPY, kappa=kappa)
+    Om = S.beam_noise_covariance(beams[:, 0], MOUNT_RPY, 0.05, np.deg2rad(0.1))
+    ui = S.propagate_beams(poses, W, beams, mount_xyz=MOUNT_XYZ, mount_rpy=MOUNT_RPY, kappa=kappa)
     Xi = np.zeros((n, 9, 9))
     Xi[:, :6, :6] = W
     Xi[:, 6:, 6:] = Om
-    m, c = U.monte_carlo_moments(poses, Xi, _base(beams[:, 0]), 40_000, rng=1)
+    m, c = S.monte_carlo_moments(poses, Xi, _base(beams[:, 0]), 40_000, rng=1)
     # Mean: the spread is metres, but antithetic MC cancels first-order noise; the UT mean agrees to
     # third order in the noise, so 1 mm (issue requirement) holds with margin (~0.3 mm observed).
     assert np.abs(ui.mean - m).max() < 1e-3
@@ -85,17 +93,17 @@ def test_generic_full_covariance_path_matches_monte_carlo_with_cross_terms():
     poses = _poses(rng, n)
     W = _realistic_W(rng, poses)
     beams = _beams(rng, n, 1)
-    Om = U.beam_noise_covariance(beams[:, 0], MOUNT_RPY, 0.05, np.deg2rad(0.1))
+    Om = S.beam_noise_covariance(beams[:, 0], MOUNT_RPY, 0.05, np.deg2rad(0.1))
     Xi = np.zeros((n, 9, 9))
     Xi[:, :6, :6] = W
     Xi[:, 6:, 6:] = Om
     # a pose-patch cross-covariance (correlation 0.5 between x-translation and the first patch axis)
     Xi[:, 0, 6] = Xi[:, 6, 0] = 0.5 * np.sqrt(W[:, 0, 0] * Om[:, 0, 0])
-    ui = U.propagate_beams(poses, None, beams, Xi=Xi[:, None], mount_xyz=MOUNT_XYZ, mount_rpy=MOUNT_RPY)
+    ui = S.propagate_beams(poses, None, beams, Xi=Xi[:, None], mount_xyz=MOUNT_XYZ, mount_rpy=MOUNT_RPY)
     assert ui.stats["method"] == "generic"
-    block = U.propagate_beams(poses, W, beams, Omega=Om[:, None], mount_xyz=MOUNT_XYZ, mount_rpy=MOUNT_RPY)
+    block = S.propagate_beams(poses, W, beams, Omega=Om[:, None], mount_xyz=MOUNT_XYZ, mount_rpy=MOUNT_RPY)
     assert np.abs(ui.cov - block.cov).max() > 1e-4  # the cross term matters
-    m, c = U.monte_carlo_moments(poses, Xi, _base(beams[:, 0]), 40_000, rng=2)
+    m, c = S.monte_carlo_moments(poses, Xi, _base(beams[:, 0]), 40_000, rng=2)
     assert np.abs(ui.mean - m).max() < 1e-3  # same bounds and reasons as above
     rel = np.linalg.norm(ui.cov - c, axis=(1, 2)) / np.linalg.norm(c, axis=(1, 2))
     assert rel.max() < 0.05
@@ -110,8 +118,8 @@ def test_fast_and_generic_paths_give_identical_results():
     valid = rng.random((T, B)) > 0.15
     beams[~valid] = np.nan
     kw = dict(mount_xyz=MOUNT_XYZ, mount_rpy=MOUNT_RPY, range_std=0.1, angular_std=0.003)
-    fast = U.propagate_beams(poses, W, beams, valid, **kw)
-    gen = U.propagate_beams(poses, W, beams, valid, method="generic", chunk_beams=50, **kw)
+    fast = S.propagate_beams(poses, W, beams, valid, **kw)
+    gen = S.propagate_beams(poses, W, beams, valid, method="generic", chunk_beams=50, **kw)
     np.testing.assert_array_equal(fast.ping_index, gen.ping_index)
     np.testing.assert_array_equal(fast.beam_index, gen.beam_index)
     # same formulas in a different evaluation order: agreement to round-off (cov up to ~1e2 m^2)
@@ -120,7 +128,7 @@ def test_fast_and_generic_paths_give_identical_results():
     # georeference() on different batch shapes may differ in the last bit (BLAS blocking)
     np.testing.assert_allclose(fast.dr_points, gen.dr_points, rtol=0, atol=1e-12)
     # and the chunk size changes nothing
-    small = U.propagate_beams(poses, W, beams, valid, chunk_beams=1, **kw)
+    small = S.propagate_beams(poses, W, beams, valid, chunk_beams=1, **kw)
     np.testing.assert_allclose(small.cov, fast.cov, rtol=1e-13, atol=1e-14)
 
 
@@ -131,7 +139,7 @@ def test_zero_noise_gives_exactly_zero_covariance_and_the_georeferenced_beam():
     beams = _beams(rng, T, B)
     gt = poses + 0.1
     for method in ("fast", "generic"):
-        ui = U.propagate_beams(
+        ui = S.propagate_beams(
             poses, np.zeros((T, 6, 6)), beams, Omega=np.zeros((3, 3)), mount_xyz=MOUNT_XYZ, mount_rpy=MOUNT_RPY,
             method=method, gt_poses=gt,
         )
@@ -149,11 +157,11 @@ def test_zero_pose_noise_leaves_only_the_rotated_sonar_noise():
     rng = np.random.default_rng(14)
     poses = _poses(rng, 4)
     beams = _beams(rng, 4, 5)
-    Om = U.beam_noise_covariance(beams, MOUNT_RPY, 0.05, 0.002)
+    Om = S.beam_noise_covariance(beams, MOUNT_RPY, 0.05, 0.002)
     R = rotation_matrix(poses[:, 3], poses[:, 4], poses[:, 5])
     expect = np.einsum("tij,tbjk,tlk->tbil", R, Om, R).reshape(-1, 3, 3)
     for method in ("fast", "generic"):
-        ui = U.propagate_beams(
+        ui = S.propagate_beams(
             poses, np.zeros((4, 6, 6)), beams, Omega=Om, mount_xyz=MOUNT_XYZ, mount_rpy=MOUNT_RPY, method=method
         )
         # linear in e: exact up to round-off of ~1e-2 m^2 entries
@@ -179,9 +187,9 @@ def test_covariances_are_symmetric_psd(seed, pose_scale, range_std, angular_std,
     beams = _beams(rng, T, B)
     if cross:  # generic path with a random full 9x9 covariance per beam (pose-patch cross terms)
         G = rng.normal(size=(T, B, 9, 9)) * np.r_[[pose_scale] * 3, [0.01 * pose_scale] * 3, [range_std + 1e-3] * 3][:, None]
-        ui = U.propagate_beams(poses, None, beams, Xi=G @ np.swapaxes(G, -1, -2), kappa=kappa)
+        ui = S.propagate_beams(poses, None, beams, Xi=G @ np.swapaxes(G, -1, -2), kappa=kappa)
     else:
-        ui = U.propagate_beams(poses, W, beams, range_std=range_std, angular_std=angular_std, kappa=kappa)
+        ui = S.propagate_beams(poses, W, beams, range_std=range_std, angular_std=angular_std, kappa=kappa)
     np.testing.assert_array_equal(ui.cov, np.swapaxes(ui.cov, 1, 2))
     lam = np.linalg.eigvalsh(ui.cov)
     # weighted sums of outer products with non-negative weights: PSD up to round-off of the entries
@@ -200,7 +208,7 @@ def test_round_off_negative_eigenvalue_is_repaired_and_counted():
     W[2] = (V * w) @ V.T
     W[2] = 0.5 * (W[2] + W[2].T)
     beams = _beams(rng, T, B)
-    ui = U.propagate_beams(poses, W, beams)
+    ui = S.propagate_beams(poses, W, beams)
     assert ui.stats["n_repaired_pings"] == 1 and ui.stats["n_repaired"] == B
     assert ui.stats["n_zero_noise"] == 0
     cov2 = ui.cov[ui.ping_index == 2]
@@ -209,9 +217,9 @@ def test_round_off_negative_eigenvalue_is_repaired_and_counted():
     w[0] = 0.0
     W_psd = W.copy()
     W_psd[2] = (V * np.maximum(w, 1e-12 * w[-1])) @ V.T
-    ref = U.propagate_beams(poses, 0.5 * (W_psd + np.swapaxes(W_psd, 1, 2)), beams)
+    ref = S.propagate_beams(poses, 0.5 * (W_psd + np.swapaxes(W_psd, 1, 2)), beams)
     np.testing.assert_allclose(cov2, ref.cov[ref.ping_index == 2], rtol=1e-6)
-    generic = U.propagate_beams(poses, W, beams, method="generic")
+    generic = S.propagate_beams(poses, W, beams, method="generic")
     assert generic.stats["n_repaired"] == B
 
 
@@ -221,7 +229,7 @@ def test_robust_cholesky_zero_rows_are_exact_and_not_repairs():
     A = A @ np.swapaxes(A, 1, 2)
     A[:, 1, :] = A[:, :, 1] = 0.0  # an exactly-zero row/column in every matrix
     A[2] = 0.0  # and one all-zero matrix
-    C, repaired, zero = U.robust_cholesky(A)
+    C, repaired, zero = robust_cholesky(A)
     assert not repaired.any() and zero.tolist() == [False, False, True, False, False]
     np.testing.assert_allclose(C @ np.swapaxes(C, 1, 2), A, atol=1e-12)
     assert not np.any(C[:, 1, :]) and not np.any(C[:, :, 1]) and not np.any(C[2])
@@ -236,15 +244,15 @@ def test_clearly_indefinite_or_bad_covariance_is_rejected():
     bad = W.copy()
     bad[1] = -bad[1]
     with pytest.raises(ValueError, match="not positive semi-definite"):
-        U.propagate_beams(poses, bad, beams)
+        S.propagate_beams(poses, bad, beams)
     asym = W.copy()
     asym[0, 0, 1] += 1.0
     with pytest.raises(ValueError, match="symmetric"):
-        U.propagate_beams(poses, asym, beams)
+        S.propagate_beams(poses, asym, beams)
     nan = W.copy()
     nan[0, 0, 0] = np.nan
     with pytest.raises(ValueError, match="NaN"):
-        U.propagate_beams(poses, nan, beams)
+        S.propagate_beams(poses, nan, beams)
 
 
 def test_nan_beams_are_skipped_and_counted():
@@ -257,7 +265,7 @@ def test_nan_beams_are_skipped_and_counted():
     beams[0, 1] = np.nan  # a no-return
     beams[2, 3, 0] = np.nan  # marked valid but NaN: skipped too, never propagated as NaN
     valid[3, 0] = False  # invalid but finite: respected
-    ui = U.propagate_beams(poses, _realistic_W(rng, poses), beams, valid)
+    ui = S.propagate_beams(poses, _realistic_W(rng, poses), beams, valid)
     assert ui.stats["n_skipped_nan"] == 3 and len(ui) == T * B - 3
     assert np.all(np.isfinite(ui.mean)) and np.all(np.isfinite(ui.cov))
     got = set(zip(ui.ping_index.tolist(), ui.beam_index.tolist()))
@@ -272,42 +280,40 @@ def test_shape_mismatches_raise_clear_errors():
     W = _realistic_W(rng, poses)
     beams = _beams(rng, 3, 4)
     with pytest.raises(ValueError, match=r"beams_sensor must have shape \(T, B, 3\)"):
-        U.propagate_beams(poses, W, beams[:2])
+        S.propagate_beams(poses, W, beams[:2])
     with pytest.raises(ValueError, match=r"W must have shape \(T, 6, 6\)"):
-        U.propagate_beams(poses, W[:, :5, :5], beams)
+        S.propagate_beams(poses, W[:, :5, :5], beams)
     with pytest.raises(ValueError, match="valid must have shape"):
-        U.propagate_beams(poses, W, beams, np.ones((3, 5), bool))
+        S.propagate_beams(poses, W, beams, np.ones((3, 5), bool))
     with pytest.raises(ValueError, match="Omega must have shape"):
-        U.propagate_beams(poses, W, beams, Omega=np.eye(2))
+        S.propagate_beams(poses, W, beams, Omega=np.eye(2))
     with pytest.raises(ValueError, match="Xi must have shape"):
-        U.propagate_beams(poses, None, beams, Xi=np.zeros((3, 6, 6)))
+        S.propagate_beams(poses, None, beams, Xi=np.zeros((3, 6, 6)))
     with pytest.raises(ValueError, match="poses must have shape"):
-        U.propagate_beams(poses[:, :5], W, beams)
+        S.propagate_beams(poses[:, :5], W, beams)
     with pytest.raises(ValueError, match="method"):
-        U.propagate_beams(poses, W, beams, method="slow")
+        S.propagate_beams(poses, W, beams, method="slow")
     with pytest.raises(ValueError, match="give the pose covariance"):
-        U.propagate_beams(poses, None, beams)
+        S.propagate_beams(poses, None, beams)
 
 
 def test_beam_noise_covariance_is_range_along_and_angular_across():
     b = np.array([[0.0, 30.0, -40.0]])  # range 50 m
-    Om = U.beam_noise_covariance(b, (0, 0, 0), range_std=0.05, angular_std=1e-3)[0]
+    Om = S.beam_noise_covariance(b, (0, 0, 0), range_std=0.05, angular_std=1e-3)[0]
     u = b[0] / 50.0
     assert u @ Om @ u == pytest.approx(0.05**2)
     lam = np.linalg.eigvalsh(Om)
     np.testing.assert_allclose(lam, [0.05**2, 0.05**2, 0.05**2], rtol=1e-12)  # 1e-3 rad * 50 m = 0.05 m
-    Om2 = U.beam_noise_covariance(b, (0, 0, 0), range_std=0.05, angular_std=2e-3)[0]
+    Om2 = S.beam_noise_covariance(b, (0, 0, 0), range_std=0.05, angular_std=2e-3)[0]
     np.testing.assert_allclose(np.linalg.eigvalsh(Om2), [0.05**2, 0.1**2, 0.1**2], rtol=1e-12)
     # the mounting rotates the direction into the base frame
-    Om3 = U.beam_noise_covariance(b, (0.0, 0.0, np.pi / 2), 0.05, 2e-3)[0]
+    Om3 = S.beam_noise_covariance(b, (0.0, 0.0, np.pi / 2), 0.05, 2e-3)[0]
     ub = rotation_matrix(0.0, 0.0, np.pi / 2) @ u
     assert ub @ Om3 @ ub == pytest.approx(0.05**2)
 
 
 def _track(T=300, B=16, yaw_rate_std=2e-3, seed=0):
     """A synthetic straight survey leg: GT, noisy odometry, DR and flat-seabed beams."""
-    from auvgp_env.sim.dead_reckoning import corrupt_odometry, integrate_odometry, odometry_from_poses
-
     rng = np.random.default_rng(seed)
     t = np.arange(T, dtype=float)
     gt = np.zeros((T, 6))
@@ -327,7 +333,7 @@ def _track(T=300, B=16, yaw_rate_std=2e-3, seed=0):
 def test_sigma_grows_along_the_survey_as_dr_drift_grows():
     t, gt, _, odom, dr, beams = _track()
     W = ekf.ekf_dr_covariance(dr, odom, t, ekf.odometry_noise_covariance(2e-3), P0=np.full(6, 1e-8))
-    ui = U.propagate_beams(dr, W, beams, range_std=0.05)
+    ui = S.propagate_beams(dr, W, beams, range_std=0.05)
     sig = ui.sigma_xy.reshape(t.size, -1).mean(axis=1)
     quarters = sig.reshape(4, -1).mean(axis=1)
     assert np.all(np.diff(quarters) > 0)
@@ -336,10 +342,6 @@ def test_sigma_grows_along_the_survey_as_dr_drift_grows():
 
 
 def _mission(tmp_path, yaw_rate_std=2e-3, with_yaw=True):
-    mission_mod = pytest.importorskip("auvgp_env.sim.mission")
-    from auvgp_env.sim.dead_reckoning import DRNoise
-    from auvgp_env.sim.sonar import SonarConfig
-
     t, gt, odom_true, odom, dr, beams = _track(T=120, B=8, yaw_rate_std=yaw_rate_std)
     T, B = beams.shape[:2]
     valid = np.ones((T, B), bool)
@@ -349,7 +351,7 @@ def _mission(tmp_path, yaw_rate_std=2e-3, with_yaw=True):
     md = {"kind": "survey"}
     if with_yaw:
         md.update(yaw_rate_std=yaw_rate_std, dr_noise=DRNoise(yaw_rate_std=yaw_rate_std).to_dict())
-    m = mission_mod.Mission(
+    m = Mission(
         t=t, poses_gt=gt, poses_dr=dr, odometry=odom, odometry_true=odom_true, depth_attitude=gt[:, 2:5],
         beams=beams, ranges=ranges, valid=valid, section=np.zeros(T, np.int8),
         sonar=SonarConfig(n_beams=B, swath_deg=120.0, mount_xyz=MOUNT_XYZ), metadata=md,
@@ -379,18 +381,18 @@ def test_ui_dataset_roundtrip_and_bad_files(tmp_path):
     ui = U.propagate_mission(m)
     path = tmp_path / "ui.npz"
     ui.save(path)
-    back = U.UncertainInputs.load(path)
+    back = UncertainInputs.load(path)
     for name in ("mean", "cov", "dr_points", "gt_points", "ping_index", "beam_index"):
         np.testing.assert_array_equal(getattr(back, name), getattr(ui, name))
     np.testing.assert_array_equal(back.cov_xy, ui.cov[:, :2, :2])
     assert back.stats == ui.stats and back.metadata["config"]["kappa"] == 0.0
 
     with pytest.raises(FileNotFoundError):
-        U.UncertainInputs.load(tmp_path / "missing.npz")
+        UncertainInputs.load(tmp_path / "missing.npz")
     trunc = tmp_path / "trunc.npz"
     trunc.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     with pytest.raises(ValueError, match="corrupted or truncated"):
-        U.UncertainInputs.load(trunc)
+        UncertainInputs.load(trunc)
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
     header = json.loads(str(arrays["ui_json"][()]))
@@ -398,38 +400,36 @@ def test_ui_dataset_roundtrip_and_bad_files(tmp_path):
     wrong = tmp_path / "wrong.npz"
     np.savez(wrong, **{**arrays, "ui_json": np.array(json.dumps(header))})
     with pytest.raises(ValueError, match="schema version 99"):
-        U.UncertainInputs.load(wrong)
+        UncertainInputs.load(wrong)
     mism = tmp_path / "mism.npz"
     np.savez(mism, **{**arrays, "cov": arrays["cov"][:-1]})
     with pytest.raises(ValueError, match="shape"):
-        U.UncertainInputs.load(mism)
+        UncertainInputs.load(mism)
     other = tmp_path / "other.npz"
     np.savez(other, a=np.zeros(3))
     with pytest.raises(ValueError, match="not a UI dataset"):
-        U.UncertainInputs.load(other)
+        UncertainInputs.load(other)
     plain = tmp_path / "plain.npy"
     np.save(plain, np.zeros(3))
     with pytest.raises(ValueError, match="plain .npy"):
-        U.UncertainInputs.load(plain)
+        UncertainInputs.load(plain)
     lacking = tmp_path / "lacking.npz"
     np.savez(lacking, **{k: v for k, v in arrays.items() if k != "beam_index"})
     with pytest.raises(ValueError, match="lacks arrays"):
-        U.UncertainInputs.load(lacking)
+        UncertainInputs.load(lacking)
 
 
 def test_cli_propagate(tmp_path, capsys):
-    from auvgp_env.cli import main
-
     m, path = _mission(tmp_path)
     out = tmp_path / "out.npz"
     assert main(["propagate", str(path), "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert f"beams: {m.n_valid} propagated" in text and "sigma_xy: mean" in text and "time:" in text
-    ui = U.UncertainInputs.load(out)
+    ui = UncertainInputs.load(out)
     assert len(ui) == m.n_valid
     # default output beside the mission
     assert main(["propagate", str(path), "--kappa", "1.0"]) == 0
-    assert U.UncertainInputs.load(U.default_ui_path(path)).stats["kappa"] == 1.0
+    assert UncertainInputs.load(default_ui_path(path)).stats["kappa"] == 1.0
     # bad input: one clear line, exit code 2
     assert main(["propagate", str(tmp_path / "nope.npz")]) == 2
     assert "does not exist" in capsys.readouterr().err

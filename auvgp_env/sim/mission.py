@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from auvgp_env.sim.dead_reckoning import DRNoise
-from auvgp_env.sim.npz_archive import read_archive, write_archive
+from auvgp_env.sim.npz_archive import jsonable, read_archive, write_archive
 from auvgp_env.sim.sonar import SonarConfig, mbes_model
 
 __all__ = ["MISSION_SCHEMA_VERSION", "Mission", "SECTION_OUTER", "SECTION_CENTRE"]
@@ -42,19 +42,6 @@ _ARRAYS: dict[str, tuple[str, Any]] = {
 
 def _shape(code: str, T: int, B: int) -> tuple[int, ...]:
     return {"T": (T,), "T6": (T, 6), "T3": (T, 3), "TB3": (T, B, 3), "TB": (T, B)}[code]
-
-
-def _jsonable(obj: Any) -> Any:
-    """Convert numpy scalars/arrays and tuples inside ``obj`` into plain JSON types."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
 
 
 @dataclass
@@ -103,7 +90,7 @@ class Mission:
                 a = a.astype(dtype)
             setattr(self, name, a)
         try:
-            self.metadata = _jsonable(dict(self.metadata))
+            self.metadata = jsonable(dict(self.metadata))
             json.dumps(self.metadata)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"mission metadata must be JSON-serialisable: {exc}") from None

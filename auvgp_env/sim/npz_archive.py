@@ -5,7 +5,8 @@ An archive is an uncompressed ``numpy.savez`` file holding named arrays plus one
 needs. ``read_archive`` turns every way such a file can be wrong (missing, not a zip, a plain
 ``.npy``, another npz, another schema version, missing members, a damaged member) into one
 ``FileNotFoundError`` or ``ValueError`` that names the file, the problem and the fix; nothing
-leaks from inside numpy or zipfile. ``auvgp_env.sim.mission`` and ``auvgp_env.uncertainty.propagate`` use it.
+leaks from inside numpy or zipfile. ``auvgp_env.sim.mission`` and ``auvgp_env.uncertainty.inputs`` use it;
+:func:`jsonable` makes their headers' metadata JSON-safe.
 """
 
 from __future__ import annotations
@@ -19,9 +20,22 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["write_archive", "read_archive"]
+__all__ = ["write_archive", "read_archive", "jsonable"]
 
 _NPY_MAGIC = b"\x93NUMPY"
+
+
+def jsonable(obj: Any) -> Any:
+    """``obj`` with numpy scalars/arrays and tuples (inside dicts and lists) turned into plain JSON types."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
 
 
 class _FormatError(ValueError):
