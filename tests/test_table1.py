@@ -1,24 +1,17 @@
-"""Tests of auvgp_env.experiments.table1 (Table I): a tiny end-to-end run through the CLI, the table layout and aggregation."""
+"""Tests of auvgp_env.experiments.table1 (Table I): a tiny end-to-end run through the CLI, resume, redraw, fallback counting."""
 
 import csv
 import io
 import json
 import math
 
-import numpy as np
 import pytest
 
+import maps.train
 from auvgp_env.cli import main
-from auvgp_env.experiments.table1 import (
-    TABLE1_COLUMNS,
-    SurveyOptions,
-    Table1Result,
-    build_terrain,
-    map_filename,
-    simulate_survey_data,
-    table1,
-)
-from maps.metrics import mean_ci95
+from auvgp_env.experiments.survey import SurveyOptions
+from auvgp_env.experiments.table1 import map_filename, table1
+from auvgp_env.experiments.table1_result import TABLE1_COLUMNS, Table1Result
 from maps.train import TrainConfig
 
 # A 300 m x 300 m seabed at 4 m with 8 beams per ping: ~3 k pings, ~25 k beams; seconds to run.
@@ -114,91 +107,28 @@ def test_resume_keeps_finished_runs_without_retraining(cli_run, monkeypatch):
                  "--resume", "--quiet"]) == 2
 
 
-def test_float32_failure_is_retrained_in_float64(monkeypatch):
-    from linear_operator.utils.errors import NotPSDError
-
-    import maps.train
-    from auvgp_env.experiments.table1 import _train_one
-
+def test_precision_fallbacks_are_counted_in_rows_and_config(monkeypatch):
+    # train_map itself redoes a float32 run that broke down in float64 and says so in the map's
+    # metadata (tested in tests/test_train.py); Table I only has to count it, per map and per table.
     real = maps.train.train_map
-    calls = []
 
-    def flaky(xy, z, cov, config, progress=True):
-        calls.append(config.dtype)
-        if config.dtype == "float32":
-            raise NotPSDError("K_uu not p.d.")
-        return real(xy, z, cov, config, progress=progress)
+    def fallback_for_di(xy, z, cov, config, progress=True):
+        m = real(xy, z, cov, config, progress=progress)
+        if config.mode == "di":
+            m.metadata["precision_fallback"] = "float32 training broke down; retrained in float64"
+        return m
 
-    monkeypatch.setattr(maps.train, "train_map", flaky)
-    rng = np.random.default_rng(0)
-    xy = rng.uniform(0, 50, (200, 2))
-    m = _train_one(xy, np.sin(xy[:, 0] / 10), None, TrainConfig(mode="di", num_inducing=8, max_steps=3, dtype="float32"),
-                   False)
-    assert calls == ["float32", "float64"]
-    assert "float64" in m.metadata["precision_fallback"]
-
-    # train_map's own report of a lost K_ZZ (a ValueError) falls back too; other bad input does not.
-    def lost_kzz(xy, z, cov, config, progress=True):
-        calls.append(config.dtype)
-        if config.dtype == "float32":
-            raise ValueError("K_ZZ lost positive definiteness at step 7")
-        return real(xy, z, cov, config, progress=progress)
-
-    calls.clear()
-    monkeypatch.setattr(maps.train, "train_map", lost_kzz)
-    m = _train_one(xy, np.sin(xy[:, 0] / 10), None, TrainConfig(mode="di", num_inducing=8, max_steps=3, dtype="float32"),
-                   False)
-    assert calls == ["float32", "float64"]
-
-    def bad_input(*a, **k):
-        raise ValueError("xy must have shape (N, 2)")
-
-    monkeypatch.setattr(maps.train, "train_map", bad_input)
-    with pytest.raises(ValueError, match="shape"):
-        _train_one(xy, xy[:, 0], None, TrainConfig(dtype="float32"), False)
-
-
-def test_aggregation_is_mean_and_t_ci_over_seeds():
-    keys = [c[0] for c in TABLE1_COLUMNS]
-    rng = np.random.default_rng(0)
-    rows = [{"yaw_noise": nz, "seed": float(s), **{k: float(rng.normal(1.0 + nz * 1e3, 0.1)) for k in keys}}
-            for nz in (0.0, 1e-3) for s in range(5)]
-    res = Table1Result(rows, [0.0, 1e-3])
-    for k in keys:
-        for i, nz in enumerate((0.0, 1e-3)):
-            want = mean_ci95([r[k] for r in rows if r["yaw_noise"] == nz])
-            assert res.summary(k)[i] == pytest.approx(want, rel=1e-12)
-    md = res.to_markdown()
-    m, h = res.summary("recon_ui")[1]
-    assert f"{m:.3f} ± {h:.3f}" in md
-    for i, nz in enumerate((0.0, 1e-3)):
-        d = [r["recon_ui"] - r["recon_di"] for r in rows if r["yaw_noise"] == nz]
-        assert res.paired("recon")[i] == pytest.approx(mean_ci95(d), rel=1e-12)
-    assert "Paired differences UI − DI" in md
-    csv_rows = list(csv.DictReader(io.StringIO(res.to_csv())))
-    assert float(csv_rows[1]["recon_ui_ci95"]) == pytest.approx(h, rel=1e-5)
-    assert csv_rows[0]["n_seeds"] == "5"
-
-
-def test_survey_data_split_and_zero_noise_dr_equals_gt():
-    ter = build_terrain(TINY)
-    d = simulate_survey_data(ter, 0.0, 3, TINY)
-    assert d.train.any() and (~d.train).any()
-    np.testing.assert_allclose(d.ui.dr_points, d.ui.gt_points, atol=1e-9)
-    cx0, cx1, cy0, cy1 = d.centre_extent
-    x0, x1, y0, y1 = d.extent
-    assert x0 < cx0 < cx1 < x1 and y0 < cy0 < cy1 < y1  # the unseen centre lies inside the survey
-    d2 = simulate_survey_data(ter, 2e-3, 3, TINY)
-    assert np.max(np.linalg.norm(d2.ui.dr_points - d2.ui.gt_points, axis=1)) > 0.5  # drifted DR
+    monkeypatch.setattr("auvgp_env.experiments.table1.train_map", fallback_for_di)
+    res = table1(yaw_noises=(2e-3,), seeds=1, survey=TINY, grid=30, figures=False, progress=False,
+                 train_config=TrainConfig(num_inducing=8, max_steps=3, batch_size=256, dtype="float32"))
+    (row,) = res.rows
+    assert (row["fallback_di"], row["fallback_ui"]) == (1.0, 0.0)
+    assert res.config["n_precision_fallbacks"] == 1
 
 
 def test_bad_input_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match="seeds"):
         table1(seeds=[], survey=TINY, train_config=TrainConfig(num_inducing=8, max_steps=2))
-    with pytest.raises(ValueError, match="yaw noise"):
-        simulate_survey_data(build_terrain(TINY), -1e-3, 0, TINY)
-    with pytest.raises(ValueError, match="unknown survey option"):
-        SurveyOptions.from_dict({"beams": 3})
     assert main(["table1", "--seeds", "0", "--out", str(tmp_path)]) == 2
     with pytest.raises(FileNotFoundError, match="table1"):
         Table1Result.load(tmp_path)

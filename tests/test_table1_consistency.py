@@ -5,7 +5,9 @@ import math
 
 import pytest
 
-from auvgp_env.experiments.table1 import EXTRA_COLUMNS, TABLE1_COLUMNS, SurveyOptions, Table1Result, table1
+from auvgp_env.experiments.survey import SurveyOptions
+from auvgp_env.experiments.table1 import table1
+from auvgp_env.experiments.table1_result import EXTRA_COLUMNS, TABLE1_COLUMNS, Table1Result
 from maps.train import TrainConfig
 
 # The tiny survey of tests/test_table1.py: 300 m x 300 m at 4 m, 8 beams per ping (~25 k

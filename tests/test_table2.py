@@ -1,5 +1,6 @@
 """Tests of auvgp_env.experiments.table2 (Table II): tiny runs training their own maps and reusing a table1 folder."""
 
+import argparse
 import csv
 import io
 import json
@@ -8,9 +9,14 @@ import math
 import numpy as np
 import pytest
 
+from agents.pf_agent import PFSettings
+from agents.resampling import resampler_names
 from auvgp_env.cli import main
-from auvgp_env.experiments.table1 import SurveyOptions, Table1Result, map_filename
-from auvgp_env.experiments.table2 import METHODS, PFSettings, Table2Result, table2, transect_geometry
+from auvgp_env.experiments.survey import SurveyOptions
+from auvgp_env.experiments.table1 import map_filename
+from auvgp_env.experiments.table1_result import Table1Result
+from auvgp_env.experiments.table2 import METHODS, Table2Result, add_cli_arguments, table2, transect_geometry
+from maps.predictor import predictor_names
 from maps.train import TrainConfig
 
 TINY = SurveyOptions(terrain_size_m=(300.0, 300.0), terrain_resolution_m=4.0, n_beams=8)
@@ -132,3 +138,17 @@ def test_markdown_of_known_runs():
     res.runs += [{"map_seed": -1, "pf_seed": 0, "method": "PF on true seabed", "rmse_xyz": 1.0, "rmse_heading": 0.0,
                   "final_error": 1.0}]
     assert "over 1 map(s) × 2 filter seed(s)" in res.to_markdown()  # the true-seabed runs are no map
+
+
+
+def test_cli_choices_come_from_the_registries():
+    parser = argparse.ArgumentParser()
+    add_cli_arguments(parser)
+    for name in predictor_names():
+        assert parser.parse_args(["--out", "x", "--predictor", name]).predictor == name
+    for name in resampler_names():
+        assert parser.parse_args(["--out", "x", "--resampler", name]).resampler == name
+    assert parser.parse_args(["--out", "x"]).resampler == PFSettings().resampler
+    for flag in ("--predictor", "--resampler"):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["--out", "x", flag, "nope"])

@@ -134,7 +134,7 @@ class DemoConfig:
 
     def survey(self) -> Any:
         """The ``auvgp_env.experiments.table1.SurveyOptions`` of the demo's survey (the default terrain)."""
-        from auvgp_env.experiments.table1 import SurveyOptions
+        from auvgp_env.experiments.survey import SurveyOptions
 
         return SurveyOptions(terrain="default", terrain_seed=0, terrain_size_m=self.terrain_size_m,
                              terrain_resolution_m=self.terrain_resolution_m, n_beams=int(self.n_beams))
@@ -150,7 +150,7 @@ class DemoConfig:
 
     def pf_settings(self) -> Any:
         """The ``auvgp_env.experiments.table2.PFSettings`` of Table II (first measurement-noise candidate)."""
-        from auvgp_env.experiments.table2 import PFSettings
+        from agents.pf_agent import PFSettings
 
         return PFSettings(particles=int(self.particles), measurement_noise_std=float(self.measurement_noise[0]),
                           beams_per_ping=int(self.pf_beams), raster_resolution=float(self.raster_resolution_m))
@@ -430,14 +430,9 @@ def run_demo(config: DemoConfig | None = None, out_dir: str | Path = "demo_out",
 def _pipeline(cfg: DemoConfig, out: Path, seed: int, do_envs: bool, progress: bool, say: Callable[[str], None],
               stage: _Stages) -> DemoResult:
     """Stages 1-6 (see the module docstring); the report is written by the caller."""
-    from auvgp_env.experiments.table1 import (
-        Table1Result,
-        build_terrain,
-        evaluate_pair,
-        map_filename,
-        simulate_survey_data,
-        train_pair,
-    )
+    from auvgp_env.experiments.survey import build_terrain, simulate_survey_data
+    from auvgp_env.experiments.table1 import evaluate_pair, map_filename, train_pair
+    from auvgp_env.experiments.table1_result import Table1Result
     from auvgp_env.experiments.table2 import table2
     from maps.figures import table1_figures
 

@@ -1,4 +1,4 @@
-"""A small Markdown report writer (used by ``auvgp demo``).
+"""A small Markdown report writer (used by ``auvgp demo``) and the table-cell formats of Tables I and II.
 
 A report is an ordered list of sections, each a heading plus blocks of Markdown (paragraphs,
 tables, images). Images are linked by paths relative to the report file, so the output folder
@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["format_value", "markdown_table", "Report"]
+__all__ = ["format_value", "format_mean_ci", "markdown_table", "Report"]
 
 
 def format_value(v: Any, digits: int = 3) -> str:
@@ -26,6 +26,15 @@ def format_value(v: Any, digits: int = 3) -> str:
             return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
         return f"{v:.{digits}f}"
     return str(v)
+
+
+def format_mean_ci(mean: float, half: float, digits: int) -> str:
+    """``"mean ± half"`` with ``digits`` decimals; ``nan`` for a non-finite mean, the mean alone without a CI."""
+    if not math.isfinite(mean):
+        return "nan"
+    if not math.isfinite(half):
+        return f"{mean:.{digits}f}"
+    return f"{mean:.{digits}f} ± {half:.{digits}f}"
 
 
 def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[Any]], digits: int = 3,

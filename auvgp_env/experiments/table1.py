@@ -3,7 +3,8 @@
 Protocol (paper Sec. V-C and VI-A), per DR yaw-noise level and seed:
 
 1. simulate the survey of the paper over one fixed terrain (the seed changes the DR corruption
-   and the sonar noise, never the seabed: one "real" survey corrupted several times);
+   and the sonar noise, never the seabed: one "real" survey corrupted several times;
+   ``auvgp_env.experiments.survey``);
 2. propagate the DR and sonar uncertainty to every beam (``auvgp_env.uncertainty.propagate``);
 3. train a DI map on the DR point cloud of the training (outer-loop) beams and a UI map on the
    same beams with their horizontal covariance Σ_xy (same training seed, so the two runs see the
@@ -29,6 +30,7 @@ Columns (see docs/results.md for the full definitions):
 - Learning steps until the ExpMA stopping criterion (or the step cap).
 - Tr(K_ss): ``maps.metrics.trace_kss`` (prior kernel trace over the inducing points, m²).
 
+The columns and the aggregation over seeds are ``auvgp_env.experiments.table1_result``.
 ``auvgp table1`` runs it from the command line and writes table1.md, table1.csv, table1.json,
 the trained maps (reused by ``auvgp table2``) and the figures.
 """
@@ -36,198 +38,75 @@ the trained maps (reused by ``auvgp table2``) and the figures.
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import json
-import math
 import sys
 import time
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, fields, replace
+from collections.abc import Iterator, Sequence
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from numpy.typing import NDArray
 
+from auvgp_env.experiments.survey import (
+    SurveyData,
+    SurveyOptions,
+    add_survey_arguments,
+    build_terrain,
+    simulate_survey_data,
+    survey_from_args,
+)
+from auvgp_env.experiments.table1_result import NEEDS_REEVAL, Table1Result
+from auvgp_env.sim.terrain import Terrain
+from maps.figures import table1_figures
+from maps.ground_truth import GroundTruthPredictor
 from maps.metrics import (
+    ConsistencyResult,
     consistency_error,
     evaluate_on_grid,
-    mean_ci95,
     posterior_point_cloud_at,
     rmse,
     trace_kss,
 )
+from maps.svgp_map import SVGPMap
+from maps.train import TrainConfig, train_map
 
 __all__ = [
-    "SurveyOptions",
-    "SurveyData",
-    "Table1Result",
-    "TABLE1_COLUMNS",
-    "build_terrain",
-    "simulate_survey_data",
     "train_pair",
     "evaluate_pair",
     "map_filename",
     "redraw_figures",
     "table1",
+    "add_train_arguments",
+    "train_config_from_args",
     "add_cli_arguments",
     "cli_main",
 ]
 
 
-# ---------------------------------------------------------------------------------------------- options
-@dataclass(frozen=True)
-class SurveyOptions:
-    """Terrain and survey settings of the experiment (m, m/s, deg, Hz).
+# ---------------------------------------------------------------------------------------------- maps
+def train_pair(data: SurveyData, config: TrainConfig, progress: bool = False) -> tuple[SVGPMap, SVGPMap]:
+    """Train the DI and the UI map of one survey (same ``config`` and seed) → ``(di_map, ui_map)``.
 
-    Attributes:
-        terrain: terrain generator name (``auvgp_env.sim.terrain_gen``; ``"default"`` is the embedded
-            default seabed) or a grid file path (``auvgp_env.sim.terrain_io``).
-        terrain_seed: seed of a procedural terrain (fixed across the seeds of the table).
-        terrain_size_m: ``(sx, sy)`` size of a procedural terrain (m); None = generator default.
-        terrain_resolution_m: grid spacing of a procedural terrain (m); None = generator default.
-        n_beams: MBES beams per ping (the paper's Kongsberg EM2040 has 400+; reduced for speed).
-        swath_deg: full MBES opening angle (deg).
-        ping_rate_hz: pings per second (sets the simulation time step).
-        speed: vehicle speed (m/s).
-        altitude: survey altitude above the seabed (m).
-        overlap: swath overlap between neighbouring lines (fraction).
-        centre_fraction: side of the unseen centre rectangle as a fraction of the survey side.
+    A float32 run that breaks down numerically is redone in float64 by ``train_map`` itself; the
+    map's ``metadata["precision_fallback"]`` then says so and Table I rows count it (``fallback_*``).
     """
-
-    terrain: str = "default"
-    terrain_seed: int = 0
-    terrain_size_m: tuple[float, float] | None = None
-    terrain_resolution_m: float | None = None
-    n_beams: int = 32
-    swath_deg: float = 120.0
-    ping_rate_hz: float = 1.0
-    speed: float = 1.5
-    altitude: float = 20.0
-    overlap: float = 0.2
-    centre_fraction: float = 0.5
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-able dict."""
-        d = asdict(self)
-        if d["terrain_size_m"] is not None:
-            d["terrain_size_m"] = [float(v) for v in d["terrain_size_m"]]
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> SurveyOptions:
-        """Inverse of :meth:`to_dict` (unknown keys rejected with a ValueError)."""
-        names = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - names)
-        if bad:
-            raise ValueError(f"unknown survey option(s) {bad}; valid: {sorted(names)}")
-        d = dict(d)
-        if d.get("terrain_size_m") is not None:
-            d["terrain_size_m"] = tuple(float(v) for v in d["terrain_size_m"])
-        return cls(**d)
-
-
-def build_terrain(opts: SurveyOptions) -> Any:
-    """The seabed of ``opts``: a procedural generator by name, else a grid file (``get_terrain``)."""
-    from auvgp_env.sim.terrain_gen import make_terrain, terrain_names
-
-    kw: dict[str, Any] = {}
-    if opts.terrain_size_m is not None:
-        kw["size_m"] = tuple(float(v) for v in opts.terrain_size_m)
-    if opts.terrain_resolution_m is not None:
-        kw["resolution_m"] = float(opts.terrain_resolution_m)
-    if opts.terrain in terrain_names():
-        return make_terrain(opts.terrain, seed=int(opts.terrain_seed), **kw)
-    if kw:
-        raise ValueError("terrain_size_m / terrain_resolution_m apply to procedural terrains only, "
-                         f"not to the file {opts.terrain!r}")
-    from auvgp_env.sim.terrain_io import get_terrain
-
-    return get_terrain(opts.terrain)
-
-
-def _sonar(opts: SurveyOptions) -> Any:
-    from auvgp_env.sim.sonar import SonarConfig
-
-    return SonarConfig(n_beams=int(opts.n_beams), swath_deg=float(opts.swath_deg), ping_rate_hz=float(opts.ping_rate_hz))
-
-
-# ---------------------------------------------------------------------------------------------- data
-@dataclass
-class SurveyData:
-    """One corrupted survey and its uncertain inputs, split into training and centre beams.
-
-    Attributes:
-        mission: the simulated :class:`auvgp_env.sim.mission.Mission`.
-        ui: the :class:`auvgp_env.uncertainty.propagate.UncertainInputs` of every valid beam.
-        train: ``(N,)`` bool, beams of the outer loops (training section).
-        extent: ``(xmin, xmax, ymin, ymax)`` survey area (m, map frame): the evaluation grid.
-        centre_extent: bounding box of the centre (validation) lawnmower's GT poses (m).
-    """
-
-    mission: Any
-    ui: Any
-    train: NDArray[np.bool_]
-    extent: tuple[float, float, float, float]
-    centre_extent: tuple[float, float, float, float]
-
-
-def simulate_survey_data(terrain: Any, yaw_noise: float, seed: int, opts: SurveyOptions) -> SurveyData:
-    """Simulate the survey with DR yaw-rate noise ``yaw_noise`` (rad/s) under ``seed``, propagate UIs."""
-    from auvgp_env.sim.simulate import simulate_survey
-    from auvgp_env.uncertainty.propagate import PropagationConfig, propagate_mission
-
-    if not (math.isfinite(yaw_noise) and yaw_noise >= 0):
-        raise ValueError(f"yaw noise must be a finite rate >= 0 (rad/s), got {yaw_noise}")
-    mission = simulate_survey(
-        terrain, seed=int(seed), yaw_rate_std=float(yaw_noise), speed=float(opts.speed), altitude=float(opts.altitude),
-        sonar=_sonar(opts), overlap=float(opts.overlap), centre_fraction=float(opts.centre_fraction),
-    )
-    # The EKF's W follows the yaw-noise level (paper: "adapted proportionally"), read from the metadata.
-    ui = propagate_mission(mission, PropagationConfig())
-    train = mission.section[ui.ping_index] == 0
-    if not train.any() or train.all():
-        raise ValueError("the survey has no training or no centre beams; enlarge the terrain or lower the altitude")
-    ext = tuple(float(v) for v in mission.metadata.get("survey_extent", terrain.extent))
-    c = mission.poses_gt[mission.section == 1, :2]
-    cext = (float(c[:, 0].min()), float(c[:, 0].max()), float(c[:, 1].min()), float(c[:, 1].max()))
-    return SurveyData(mission, ui, train, ext, cext)  # type: ignore[arg-type]
-
-
-def _train_one(xy: NDArray[np.float64], z: NDArray[np.float64], cov: NDArray[np.float64] | None, config: Any,
-               progress: bool) -> Any:
-    """``train_map`` with one documented fallback: a float32 run that fails numerically is redone in float64.
-
-    float32 halves the CPU time but a Cholesky of K_uu can fail once inducing points crowd
-    together; the map's metadata then records ``precision_fallback`` (counted in Table I rows).
-    """
-    from linear_operator.utils.errors import NotPSDError
-
-    from maps.train import train_map
-
-    try:
-        return train_map(xy, z, cov, config, progress=progress)
-    except (NotPSDError, FloatingPointError, ValueError) as exc:
-        # train_map reports a lost K_ZZ as a ValueError naming positive definiteness.
-        numeric = not isinstance(exc, ValueError) or "positive definite" in str(exc)
-        if config.dtype != "float32" or not numeric:
-            raise
-        m = train_map(xy, z, cov, replace(config, dtype="float64"), progress=progress)
-        m.metadata["precision_fallback"] = f"float32 failed ({type(exc).__name__}); retrained in float64"
-        return m
-
-
-def train_pair(data: SurveyData, config: Any, progress: bool = False) -> tuple[Any, Any]:
-    """Train the DI and the UI map of one survey (same ``config`` and seed) → ``(di_map, ui_map)``."""
     tr = data.train
     di_pts = data.ui.dr_points[tr]
     ui_pts = data.ui.mean[tr]
-    di = _train_one(di_pts[:, :2], di_pts[:, 2], None, replace(config, mode="di"), progress)
-    ui = _train_one(ui_pts[:, :2], ui_pts[:, 2], data.ui.cov_xy[tr], replace(config, mode="ui"), progress)
+    di = train_map(di_pts[:, :2], di_pts[:, 2], None, replace(config, mode="di"), progress=progress)
+    ui = train_map(ui_pts[:, :2], ui_pts[:, 2], data.ui.cov_xy[tr], replace(config, mode="ui"), progress=progress)
     return di, ui
 
 
+def map_filename(kind: str, yaw_noise: float, seed: int) -> str:
+    """File name of a trained map inside ``<out>/maps``: ``{di|ui}_yaw{noise:g}_seed{seed}.map``."""
+    return f"{kind}_yaw{yaw_noise:g}_seed{int(seed)}.map"
+
+
+# ---------------------------------------------------------------------------------------------- evaluation
 def _cells_with_points(points: NDArray[np.float64], extent: Sequence[float], shape: tuple[int, int]) -> NDArray[np.bool_]:
     x0, x1, y0, y1 = extent
     ny, nx = shape
@@ -239,8 +118,46 @@ def _cells_with_points(points: NDArray[np.float64], extent: Sequence[float], sha
     return occ.reshape(ny, nx)
 
 
+def _score_cloud(row: dict[str, float], data: SurveyData, gt_all: NDArray[np.float64], shape: tuple[int, int],
+                 cloud_all: NDArray[np.float64], cloud_grid: NDArray[np.float64], prefix: str,
+                 gens: Iterator[np.random.Generator],
+                 grid_gens: Iterator[np.random.Generator]) -> tuple[ConsistencyResult, ConsistencyResult]:
+    """Reconstruction/full/centre errors of one map in both samplings; returns the full-area results.
+
+    ``cloud_all`` is the map sampled at the GT soundings (row k ↔ sounding k, matched form),
+    ``cloud_grid`` on the evaluation grid (the paper's form); each comparison draws one generator.
+    """
+    ext = data.extent
+    gt_tr, gt_c = gt_all[data.train], gt_all[~data.train]
+    matched = [consistency_error([g, cloud_all[sel]], ext, shape, rng=next(gens))
+               for g, sel in ((gt_tr, data.train), (gt_all, slice(None)), (gt_c, ~data.train))]
+    paper = [consistency_error([g, cloud_grid], ext, shape, rng=next(grid_gens)) for g in (gt_tr, gt_all, gt_c)]
+    for form, (rec, full, cen) in (("", matched), ("_grid", paper)):
+        row[f"recon{form}_{prefix}"] = rec.rms
+        row[f"full{form}_{prefix}"] = full.rms
+        row[f"pred{form}_{prefix}"] = full.rms - rec.rms  # the paper's definition (Sec. V-C)
+        row[f"centre{form}_{prefix}"] = cen.rms
+    return matched[1], paper[1]
+
+
+def _score_truth(row: dict[str, float], data: SurveyData, terrain: Terrain, gt_all: NDArray[np.float64],
+                 xy: NDArray[np.float64], shape: tuple[int, int], gens: Iterator[np.random.Generator]) -> NDArray[np.float64]:
+    """The true seabed as a map, scored like the SVGP maps: the floor of each form; returns it on the grid (m).
+
+    Reconstruction and full area; its matched score is the sonar range noise of the GT soundings, not sampling.
+    """
+    ext = data.extent
+    truth = np.asarray(terrain.height(xy[..., 0], xy[..., 1]), dtype=np.float64)
+    truth_at_gt = posterior_point_cloud_at(GroundTruthPredictor(terrain), gt_all)
+    truth_grid = np.concatenate([xy.reshape(-1, 2), truth.reshape(-1, 1)], axis=1)
+    for part, g, sel in (("recon", gt_all[data.train], data.train), ("full", gt_all, slice(None))):
+        row[f"truth_{part}"] = consistency_error([g, truth_at_gt[sel]], ext, shape, rng=next(gens)).rms
+        row[f"truth_{part}_grid"] = consistency_error([g, truth_grid], ext, shape, rng=next(gens)).rms
+    return truth
+
+
 def evaluate_pair(
-    data: SurveyData, terrain: Any, di_map: Any, ui_map: Any, grid: int = 100, seed: int = 0
+    data: SurveyData, terrain: Terrain, di_map: SVGPMap, ui_map: SVGPMap, grid: int = 100, seed: int = 0
 ) -> tuple[dict[str, float], dict[str, NDArray[np.float64]]]:
     """All Table I figures of one survey → ``(row, grids)``.
 
@@ -250,15 +167,12 @@ def evaluate_pair(
     holds the grid posterior means/variances, the true seabed and the consistency-error maps
     (``error_*`` matched, ``error_grid_*`` paper sampling), for the figures.
     """
-    from maps.ground_truth import GroundTruthPredictor
-
     shape = (int(grid), int(grid))
     ext = data.extent
     gt_all = data.ui.gt_points
     if gt_all is None:
         raise ValueError("the uncertain inputs carry no ground-truth points; propagate with gt_poses")
-    gt_tr, gt_c = gt_all[data.train], gt_all[~data.train]
-    dr_tr = data.ui.dr_points[data.train]
+    gt_tr = gt_all[data.train]
     row: dict[str, float] = {}
     grids: dict[str, NDArray[np.float64]] = {}
     # One generator per comparison so every number is reproducible on its own. The paper-sampling
@@ -266,28 +180,14 @@ def evaluate_pair(
     # same maps); the matched and true-seabed ones draw from a stream of their own.
     rngs = iter(np.random.default_rng(np.random.SeedSequence([int(seed), 7])).spawn(8))
     rngs_m = iter(np.random.default_rng(np.random.SeedSequence([int(seed), 8])).spawn(10))
-    row["recon_dr_pcl"] = consistency_error([gt_tr, dr_tr], ext, shape, rng=next(rngs)).rms
-
-    def score(cloud_all: NDArray[np.float64], cloud_grid: NDArray[np.float64], prefix: str,
-              gens: Any, grid_gens: Any) -> tuple[Any, Any]:
-        """Reconstruction/full/centre errors of one map in both samplings; returns the full-area results."""
-        matched = [consistency_error([g, cloud_all[sel]], ext, shape, rng=next(gens))
-                   for g, sel in ((gt_tr, data.train), (gt_all, slice(None)), (gt_c, ~data.train))]
-        paper = [consistency_error([g, cloud_grid], ext, shape, rng=next(grid_gens)) for g in (gt_tr, gt_all, gt_c)]
-        for form, (rec, full, cen) in (("", matched), ("_grid", paper)):
-            row[f"recon{form}_{prefix}"] = rec.rms
-            row[f"full{form}_{prefix}"] = full.rms
-            row[f"pred{form}_{prefix}"] = full.rms - rec.rms  # the paper's definition (Sec. V-C)
-            row[f"centre{form}_{prefix}"] = cen.rms
-        return matched[1], paper[1]
-
+    row["recon_dr_pcl"] = consistency_error([gt_tr, data.ui.dr_points[data.train]], ext, shape, rng=next(rngs)).rms
     xy = None
     for name, m in (("di", di_map), ("ui", ui_map)):
         comp = m.compiled()
         xy, mean, var = evaluate_on_grid(comp, ext, shape)
         post_grid = np.concatenate([xy.reshape(-1, 2), mean.reshape(-1, 1)], axis=1)
         post_at_gt = posterior_point_cloud_at(comp, gt_all)  # row k ↔ GT sounding k
-        full_m, full_g = score(post_at_gt, post_grid, name, rngs_m, rngs)
+        full_m, full_g = _score_cloud(row, data, gt_all, shape, post_at_gt, post_grid, name, rngs_m, rngs)
         row[f"steps_{name}"] = float(m.metadata.get("steps", float("nan")))
         row[f"trkss_{name}"] = trace_kss(m)
         row[f"train_s_{name}"] = float(m.metadata.get("wall_s", float("nan")))
@@ -297,15 +197,7 @@ def evaluate_pair(
         grids[f"error_{name}"] = full_m.error_map
         grids[f"error_grid_{name}"] = full_g.error_map
     assert xy is not None
-    truth = terrain.height(xy[..., 0], xy[..., 1])
-    # The true seabed as a map, scored like the SVGP maps: the floor of each form (reconstruction
-    # and full area; its matched score is the sonar range noise of the GT soundings, not sampling).
-    oracle = GroundTruthPredictor(terrain)
-    truth_at_gt = posterior_point_cloud_at(oracle, gt_all)
-    truth_grid = np.concatenate([xy.reshape(-1, 2), np.asarray(truth, dtype=np.float64).reshape(-1, 1)], axis=1)
-    for part, g, sel in (("recon", gt_tr, data.train), ("full", gt_all, slice(None))):
-        row[f"truth_{part}"] = consistency_error([g, truth_at_gt[sel]], ext, shape, rng=next(rngs_m)).rms
-        row[f"truth_{part}_grid"] = consistency_error([g, truth_grid], ext, shape, rng=next(rngs_m)).rms
+    truth = _score_truth(row, data, terrain, gt_all, xy, shape, rngs_m)
     train_cells = _cells_with_points(gt_tr, ext, shape)
     cx0, cx1, cy0, cy1 = data.centre_extent
     centre_cells = (xy[..., 0] >= cx0) & (xy[..., 0] <= cx1) & (xy[..., 1] >= cy0) & (xy[..., 1] <= cy1)
@@ -321,229 +213,121 @@ def evaluate_pair(
     return row, grids
 
 
-def map_filename(kind: str, yaw_noise: float, seed: int) -> str:
-    """File name of a trained map inside ``<out>/maps``: ``{di|ui}_yaw{noise:g}_seed{seed}.map``."""
-    return f"{kind}_yaw{yaw_noise:g}_seed{int(seed)}.map"
-
-
-# ---------------------------------------------------------------------------------------------- result
-# (csv key, markdown header group, markdown sub-header). The main columns use the matched
-# consistency error (posterior sampled at the GT soundings); see the module docstring.
-TABLE1_COLUMNS: list[tuple[str, str, str]] = [
-    ("recon_dr_pcl", "Reconstruction RMSE (m)", "DR PCL"),
-    ("recon_di", "Reconstruction RMSE (m)", "SVGP DI"),
-    ("recon_ui", "Reconstruction RMSE (m)", "SVGP UI"),
-    ("pred_di", "Prediction RMSE (m)", "SVGP DI"),
-    ("pred_ui", "Prediction RMSE (m)", "SVGP UI"),
-    ("steps_di", "Learning steps", "SVGP DI"),
-    ("steps_ui", "Learning steps", "SVGP UI"),
-    ("trkss_di", "Tr(K_ss) (m²)", "SVGP DI"),
-    ("trkss_ui", "Tr(K_ss) (m²)", "SVGP UI"),
-]
-# Supplementary columns (not in the paper's table): the direct centre error (matched), the
-# paper-literal grid-sampled versions of the consistency columns, the true seabed scored as a map
-# (each form's floor), and the ones only a simulation can compute (gt_*).
-_GRID = "paper sampling (grid)"
-EXTRA_COLUMNS: list[tuple[str, str, str]] = [
-    ("centre_di", "Centre consistency RMSE, matched (m)", "SVGP DI"),
-    ("centre_ui", "Centre consistency RMSE, matched (m)", "SVGP UI"),
-    ("recon_grid_di", f"Reconstruction RMSE, {_GRID} (m)", "SVGP DI"),
-    ("recon_grid_ui", f"Reconstruction RMSE, {_GRID} (m)", "SVGP UI"),
-    ("pred_grid_di", f"Prediction RMSE, {_GRID} (m)", "SVGP DI"),
-    ("pred_grid_ui", f"Prediction RMSE, {_GRID} (m)", "SVGP UI"),
-    ("centre_grid_di", f"Centre consistency RMSE, {_GRID} (m)", "SVGP DI"),
-    ("centre_grid_ui", f"Centre consistency RMSE, {_GRID} (m)", "SVGP UI"),
-    ("truth_recon", "True seabed as the map, reconstruction RMSE (m)", "matched"),
-    ("truth_recon_grid", "True seabed as the map, reconstruction RMSE (m)", _GRID),
-    ("gt_train_di", "RMSE vs true seabed, training area (m)", "SVGP DI"),
-    ("gt_train_ui", "RMSE vs true seabed, training area (m)", "SVGP UI"),
-    ("gt_centre_di", "RMSE vs true seabed, centre (m)", "SVGP DI"),
-    ("gt_centre_ui", "RMSE vs true seabed, centre (m)", "SVGP UI"),
-    ("var_centre_di", "Mean posterior variance, centre (m²)", "SVGP DI"),
-    ("var_centre_ui", "Mean posterior variance, centre (m²)", "SVGP UI"),
-]
-_ROW_KEYS = ["yaw_noise", "seed"] + [c[0] for c in TABLE1_COLUMNS + EXTRA_COLUMNS] + [
-    "full_di", "full_ui", "full_grid_di", "full_grid_ui", "truth_full", "truth_full_grid",
-    "train_s_di", "train_s_ui", "fallback_di", "fallback_ui", "dr_drift_max_m", "n_train_beams", "n_centre_beams",
-]
-# Rows saved before the matched form existed held the grid-sampled numbers under the names the
-# matched ones have now. ``Table1Result.load`` renames them (so no number is read under the
-# wrong definition) and marks the row for re-evaluation (``table1(resume=True)`` does it from
-# the saved maps, without retraining).
-_PRE_MATCHED_RENAMES = {f"{m}_{k}": f"{m}_grid_{k}" for m in ("recon", "full", "pred", "centre") for k in ("di", "ui")}
-_NEEDS_REEVAL = "needs_reevaluation"
-
-
-def _fmt(mean: float, half: float, digits: int) -> str:
-    if not math.isfinite(mean):
-        return "nan"
-    if not math.isfinite(half):
-        return f"{mean:.{digits}f}"
-    return f"{mean:.{digits}f} ± {half:.{digits}f}"
-
-
-def _digits(key: str) -> int:
-    return 1 if key.startswith(("steps", "trkss")) else 3
-
-
+# ---------------------------------------------------------------------------------------------- driver
 @dataclass
-class Table1Result:
-    """Per-run rows and the aggregated Table I.
+class _Run:
+    """The state of one :func:`table1` call: finished rows, saved maps and figures, the survey geometry."""
 
-    Attributes:
-        rows: one dict per (yaw noise, seed) with the keys of ``TABLE1_COLUMNS``/``EXTRA_COLUMNS``
-            plus ``full_*`` (consistency error vs the full GT point cloud), timings and sizes.
-        yaw_noises: the DR yaw-rate noise levels (rad/s), in table order.
-        config: the run's settings (survey, training, grid, seeds) as a JSON-able dict.
-        map_files: ``{"di"|"ui": {"<noise>": {"<seed>": path}}}`` of the saved maps ('' if not saved).
-        seconds: total wall time (s).
-    """
+    noises: list[float]
+    seeds: list[int]
+    config: dict[str, Any]
+    out: Path | None
+    save_maps: bool
+    t_start: float
+    rows: list[dict[str, float]] = field(default_factory=list)
+    map_files: dict[str, dict[str, dict[str, str]]] = field(default_factory=lambda: {"di": {}, "ui": {}})
+    fig_files: list[str] = field(default_factory=list)
+    geometry: dict[str, list[float]] = field(default_factory=dict)
+    done: set[tuple[float, int]] = field(default_factory=set)
 
-    rows: list[dict[str, float]]
-    yaw_noises: list[float]
-    config: dict[str, Any] = field(default_factory=dict)
-    map_files: dict[str, dict[str, dict[str, str]]] = field(default_factory=dict)
-    seconds: float = 0.0
+    def result(self, complete: bool) -> Table1Result:
+        """The table so far, rows in (noise, seed) order."""
+        cfg_out = {**self.config, **self.geometry, "figures": self.fig_files, "complete": complete,
+                   "n_precision_fallbacks": int(sum(r.get("fallback_di", 0) + r.get("fallback_ui", 0)
+                                                    for r in self.rows))}
+        order = {(nz, s): i for i, (nz, s) in enumerate((nz, s) for nz in self.noises for s in self.seeds)}
+        rs = sorted(self.rows, key=lambda r: order[(r["yaw_noise"], int(r["seed"]))])
+        return Table1Result(rs, self.noises, cfg_out, self.map_files if self.save_maps and self.out is not None else {},
+                            time.perf_counter() - self.t_start)
 
-    def summary(self, key: str) -> list[tuple[float, float]]:
-        """``(mean, 95 % CI half-width)`` of column ``key`` per noise level (Student t over seeds)."""
-        out = []
-        for nz in self.yaw_noises:
-            vals = [r.get(key, float("nan")) for r in self.rows if r["yaw_noise"] == nz]
-            out.append(mean_ci95(vals))
-        return out
 
-    def _markdown(self, columns: list[tuple[str, str, str]]) -> str:
-        groups: list[tuple[str, int]] = []
-        for _, g, _ in columns:
-            if groups and groups[-1][0] == g:
-                groups[-1] = (g, groups[-1][1] + 1)
-            else:
-                groups.append((g, 1))
-        head1 = "| DR iid yaw noise (rad/s) | " + " | ".join(
-            f"{g}: {s}" for (_, g, s) in columns) + " |"
-        sep = "|---|" + "---:|" * len(columns)
-        lines = [head1, sep]
-        stats = {k: self.summary(k) for k, _, _ in columns}
-        for i, nz in enumerate(self.yaw_noises):
-            cells = [_fmt(*stats[k][i], _digits(k)) for k, _, _ in columns]
-            lines.append(f"| {nz:g} | " + " | ".join(cells) + " |")
-        return "\n".join(lines)
+def _check_resumable(prev: Table1Result, config: dict[str, Any], path: Path) -> None:
+    """ValueError unless the saved run ``prev`` had the survey/training/grid settings of ``config``."""
+    want = json.loads(json.dumps({k: config[k] for k in ("survey", "train", "grid")}))
+    saved = {k: prev.config.get(k) for k in ("survey", "train", "grid")}
+    if isinstance(saved["train"], dict):
+        # TrainConfig options added after that run did not exist for it: they match if the
+        # current run leaves them at their defaults (the behaviour the old run had).
+        defaults = json.loads(json.dumps(asdict(TrainConfig())))
+        saved["train"] = {**{k: defaults[k] for k in want["train"] if k not in saved["train"] and k in defaults},
+                          **saved["train"]}
+    if saved != want:
+        raise ValueError(f"cannot resume: {path} was made with other survey/training/grid "
+                         "settings; use another --out or the same options")
 
-    def paired(self, metric: str) -> list[tuple[float, float]]:
-        """Mean ± 95 % CI of ``<metric>_ui − <metric>_di`` over the seeds, per noise level.
 
-        DI and UI maps of one seed share the survey, the training seed and the minibatches, so
-        the paired difference removes the survey-to-survey spread that dominates the CIs of the
-        columns themselves.
-        """
-        out = []
-        for nz in self.yaw_noises:
-            d = [r.get(f"{metric}_ui", float("nan")) - r.get(f"{metric}_di", float("nan"))
-                 for r in self.rows if r["yaw_noise"] == nz]
-            out.append(mean_ci95(d))
-        return out
+def _resume(run: _Run, out: Path, ter: Terrain, opts: SurveyOptions, grid: int, figures: bool, progress: bool) -> None:
+    """Take the finished runs of ``<out>/table1.json`` into ``run``; re-evaluate outdated ones from their maps."""
+    prev = Table1Result.load(out)
+    _check_resumable(prev, run.config, out / "table1.json")
+    rows = [r for r in prev.rows if r["yaw_noise"] in run.noises and int(r["seed"]) in run.seeds]
+    # Runs saved before the matched consistency error: re-evaluated below from their saved
+    # maps (same maps, no retraining), or recomputed from scratch where no map was saved.
+    stale = [r for r in rows if r.get(NEEDS_REEVAL)]
+    run.rows = [r for r in rows if not r.get(NEEDS_REEVAL)]
+    run.done = {(r["yaw_noise"], int(r["seed"])) for r in run.rows}
+    run.map_files = prev.map_files or run.map_files
+    run.fig_files = list(prev.config.get("figures", []))
+    run.geometry = {k: prev.config[k] for k in ("extent", "centre_extent") if k in prev.config}
+    if progress and run.done:
+        print(f"[table1] resuming: {len(run.done)} (noise, seed) runs already in {out / 'table1.json'}", flush=True)
+    for old in stale:
+        nz, s = old["yaw_noise"], int(old["seed"])
+        rel = [run.map_files.get(k, {}).get(f"{nz:g}", {}).get(str(s)) for k in ("di", "ui")]
+        if not all(rel) or not all((out / str(r)).exists() for r in rel):
+            continue  # no saved maps: the main loop retrains this run
+        t0 = time.perf_counter()
+        data = simulate_survey_data(ter, nz, s, opts)
+        di, ui = (SVGPMap.load(out / str(r)) for r in rel)
+        row, grids = evaluate_pair(data, ter, di, ui, grid=grid, seed=s)
+        run.rows.append({"yaw_noise": nz, "seed": float(s), **row})
+        run.done.add((nz, s))
+        if figures and s == run.seeds[0]:
+            table1_figures(data, grids, out, tag=f"yaw{nz:g}_seed{s}")
+        if progress:
+            print(f"[table1] yaw {nz:g} rad/s seed {s}: re-evaluated from the saved maps (saved before the "
+                  f"matched consistency error) in {time.perf_counter() - t0:.1f} s", flush=True)
 
-    def outdated(self) -> list[tuple[float, int]]:
-        """``(yaw noise, seed)`` of the rows saved before the matched consistency error (see ``load``)."""
-        return [(r["yaw_noise"], int(r["seed"])) for r in self.rows if r.get(_NEEDS_REEVAL)]
 
-    def to_markdown(self) -> str:
-        """Table I in the paper's layout (mean ± 95 % CI over seeds), the supplementary table and paired UI − DI."""
-        n = sorted({int(r["seed"]) for r in self.rows})
-        metrics = [("recon", "Reconstruction RMSE, matched"), ("pred", "Prediction RMSE, matched"),
-                   ("centre", "Centre consistency RMSE, matched"), ("pred_grid", f"Prediction RMSE, {_GRID}"),
-                   ("gt_train", "RMSE vs true seabed, training area"),
-                   ("gt_centre", "RMSE vs true seabed, centre"), ("var_centre", "Mean posterior variance, centre (m²)")]
-        head = "| DR iid yaw noise (rad/s) | " + " | ".join(f"{t}: UI − DI" for _, t in metrics) + " |"
-        lines = [head, "|---|" + "---:|" * len(metrics)]
-        stats = {k: self.paired(k) for k, _ in metrics}
-        for i, nz in enumerate(self.yaw_noises):
-            lines.append(f"| {nz:g} | " + " | ".join(_fmt(*stats[k][i], 3) for k, _ in metrics) + " |")
-        g = self.config.get("grid")
-        grid_txt = f"{int(g)} × {int(g)}" if g is not None else "a regular"
-        old = self.outdated()
-        note = (f"**{len(old)} run(s) were saved before the matched consistency error and have no matched numbers "
-                "(nan); `auvgp table1 --resume --out <this folder>` re-evaluates them from the saved maps.**\n\n"
-                if old else "")
-        return (
-            note + f"Table I: SVGP maps with deterministic (DI) vs uncertain (UI) inputs; mean ± 95 % CI over "
-            f"{len(n)} seed(s). Consistency errors with the posterior mean sampled at the GT soundings "
-            "(matched, no sampling floor).\n\n" + self._markdown(TABLE1_COLUMNS)
-            + f"\n\nSupplementary (same runs; \"{_GRID}\" = the paper's literal form, posterior mean on the "
-              f"{grid_txt} grid of cell centres):\n\n" + self._markdown(EXTRA_COLUMNS)
-            + "\n\nPaired differences UI − DI (same survey and training seed; m unless stated; negative = UI "
-              "lower):\n\n" + "\n".join(lines) + "\n"
+def _run_one(run: _Run, ter: Terrain, opts: SurveyOptions, cfg: TrainConfig, nz: float, s: int, grid: int,
+             figures: bool, progress: bool) -> None:
+    """Simulate, train and evaluate the (noise ``nz``, seed ``s``) run; save its maps, figures and the table so far."""
+    out = run.out
+    t0 = time.perf_counter()
+    data = simulate_survey_data(ter, nz, s, opts)
+    t_sim = time.perf_counter() - t0
+    # The plan and the GT trajectory do not depend on the seed: one geometry for the table.
+    run.geometry = {"extent": list(data.extent), "centre_extent": list(data.centre_extent)}
+    di, ui = train_pair(data, replace(cfg, seed=int(s)), progress=False)
+    row, grids = evaluate_pair(data, ter, di, ui, grid=grid, seed=s)
+    row = {"yaw_noise": nz, "seed": float(s), **row}
+    run.rows.append(row)
+    if out is not None and run.save_maps:
+        for kind, m in (("di", di), ("ui", ui)):
+            p = out / "maps" / map_filename(kind, nz, s)
+            m.save(p)
+            run.map_files[kind].setdefault(f"{nz:g}", {})[str(s)] = str(p.relative_to(out))
+    if out is not None and figures and s == run.seeds[0]:
+        run.fig_files += [str(p) for p in table1_figures(data, grids, out, tag=f"yaw{nz:g}_seed{s}")]
+    if out is not None:
+        run.result(False).save(out)  # a crash or Ctrl-C later loses nothing: rerun with resume
+    if progress:
+        fb = " (float64 fallback)" if row["fallback_di"] or row["fallback_ui"] else ""
+        print(
+            f"[table1] yaw {nz:g} rad/s seed {s}: recon DR {row['recon_dr_pcl']:.3f} DI {row['recon_di']:.3f} "
+            f"UI {row['recon_ui']:.3f} m | pred DI {row['pred_di']:.3f} UI {row['pred_ui']:.3f} m (matched; "
+            f"grid: {row['pred_grid_di']:.3f}/{row['pred_grid_ui']:.3f}) | "
+            f"steps {row['steps_di']:.0f}/{row['steps_ui']:.0f} | sim {t_sim:.1f} s, train "
+            f"{row['train_s_di']:.1f}+{row['train_s_ui']:.1f} s{fb}, total {time.perf_counter() - t0:.1f} s",
+            flush=True,
         )
 
-    def to_csv(self) -> str:
-        """One line per noise level: ``<key>_mean`` and ``<key>_ci95`` for every column."""
-        keys = [c[0] for c in TABLE1_COLUMNS + EXTRA_COLUMNS] + [
-            "full_di", "full_ui", "full_grid_di", "full_grid_ui", "truth_full", "truth_full_grid"]
-        buf = io.StringIO()
-        w = csv.writer(buf, lineterminator="\n")
-        w.writerow(["yaw_noise_rad_s", "n_seeds"] + [f"{k}_{s}" for k in keys for s in ("mean", "ci95")])
-        stats = {k: self.summary(k) for k in keys}
-        for i, nz in enumerate(self.yaw_noises):
-            ns = sum(1 for r in self.rows if r["yaw_noise"] == nz)
-            w.writerow([f"{nz:g}", ns] + [f"{v:.6g}" for k in keys for v in stats[k][i]])
-        return buf.getvalue()
 
-    def rows_csv(self) -> str:
-        """Every (noise, seed) row."""
-        buf = io.StringIO()
-        w = csv.writer(buf, lineterminator="\n")
-        w.writerow(_ROW_KEYS)
-        for r in self.rows:
-            w.writerow([f"{r.get(k, float('nan')):.6g}" for k in _ROW_KEYS])
-        return buf.getvalue()
-
-    def save(self, out_dir: str | Path) -> list[Path]:
-        """Write table1.md, table1.csv, table1_runs.csv and table1.json into ``out_dir``."""
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        files = [out / "table1.md", out / "table1.csv", out / "table1_runs.csv", out / "table1.json"]
-        files[0].write_text(self.to_markdown())
-        files[1].write_text(self.to_csv())
-        files[2].write_text(self.rows_csv())
-        files[3].write_text(json.dumps({
-            "yaw_noises": self.yaw_noises, "config": self.config, "map_files": self.map_files,
-            "rows": self.rows, "seconds": self.seconds,
-        }, indent=1, allow_nan=True))
-        return files
-
-    @classmethod
-    def load(cls, out_dir: str | Path) -> Table1Result:
-        """Read ``<out_dir>/table1.json`` written by :meth:`save`.
-
-        Rows saved before the matched consistency error (no ``recon_grid_di``) have their
-        grid-sampled numbers renamed to the ``*_grid_*`` keys and are listed by :meth:`outdated`;
-        their matched columns read NaN until ``table1(..., resume=True)`` re-evaluates them.
-        """
-        p = Path(out_dir) / "table1.json"
-        if not p.exists():
-            raise FileNotFoundError(f"{p} not found; run `auvgp table1 --out {out_dir}` first")
-        try:
-            d = json.loads(p.read_text())
-            res = cls(rows=d["rows"], yaw_noises=[float(v) for v in d["yaw_noises"]], config=d["config"],
-                      map_files=d.get("map_files", {}), seconds=float(d.get("seconds", 0.0)))
-        except (json.JSONDecodeError, KeyError, TypeError) as exc:
-            raise ValueError(f"{p} is not a table1 result file ({exc}); rerun `auvgp table1`") from None
-        for r in res.rows:
-            if "recon_grid_di" not in r and "recon_di" in r:
-                for old, new in _PRE_MATCHED_RENAMES.items():
-                    if old in r:
-                        r[new] = r.pop(old)
-                r[_NEEDS_REEVAL] = 1.0
-        return res
-
-
-# ---------------------------------------------------------------------------------------------- driver
 def table1(
     terrain: str = "default",
     yaw_noises: Sequence[float] = (0.0, 1e-3, 2e-3),
     seeds: int | Sequence[int] = 5,
-    train_config: Any = None,
+    train_config: TrainConfig | None = None,
     survey: SurveyOptions | None = None,
     grid: int = 100,
     out_dir: str | Path | None = None,
@@ -558,9 +342,9 @@ def table1(
         terrain: terrain name or file (overrides ``survey.terrain``).
         yaw_noises: DR yaw-rate noise levels (rad/s).
         seeds: number of seeds (0 … n−1) or the explicit seeds; each corrupts the same survey anew.
-        train_config: a ``maps.train.TrainConfig`` (mode is set per map); default the paper's
+        train_config: the training settings (mode is set per map); default the paper's
             settings, which are slow on a CPU.
-        survey: terrain/sonar/vehicle settings (:class:`SurveyOptions`).
+        survey: terrain/sonar/vehicle settings.
         grid: side of the evaluation grid (paper: 100 → 100 × 100 posterior samples and cells).
         out_dir: output folder (tables, ``maps/``, figures); None writes nothing.
         figures: write the map figures of the first seed of each noise level.
@@ -569,8 +353,6 @@ def table1(
             every run) and compute only the missing ones; the settings must match.
         progress: print one line per trained pair.
     """
-    from maps.train import TrainConfig
-
     t_start = time.perf_counter()
     opts = replace(survey if survey is not None else SurveyOptions(), terrain=terrain)
     cfg = train_config if train_config is not None else TrainConfig()
@@ -588,10 +370,6 @@ def table1(
         out.mkdir(parents=True, exist_ok=True)
         if save_maps:
             (out / "maps").mkdir(exist_ok=True)
-    rows: list[dict[str, float]] = []
-    map_files: dict[str, dict[str, dict[str, str]]] = {"di": {}, "ui": {}}
-    fig_files: list[str] = []
-    geometry: dict[str, list[float]] = {}
     config = {
         "survey": opts.to_dict(),
         "train": {k: v for k, v in asdict(cfg).items() if k not in ("mode", "seed")},
@@ -599,95 +377,14 @@ def table1(
         "grid": int(grid),
         "seeds": seed_list,
     }
-    done: set[tuple[float, int]] = set()
+    run = _Run(noises, seed_list, config, out, save_maps, t_start)
     if resume and out is not None and (out / "table1.json").exists():
-        prev = Table1Result.load(out)
-        want = json.loads(json.dumps({k: config[k] for k in ("survey", "train", "grid")}))
-        saved = {k: prev.config.get(k) for k in ("survey", "train", "grid")}
-        if isinstance(saved["train"], dict):
-            # TrainConfig options added after that run did not exist for it: they match if the
-            # current run leaves them at their defaults (the behaviour the old run had).
-            defaults = json.loads(json.dumps(asdict(TrainConfig())))
-            saved["train"] = {**{k: defaults[k] for k in want["train"] if k not in saved["train"] and k in defaults},
-                              **saved["train"]}
-        if saved != want:
-            raise ValueError(f"cannot resume: {out / 'table1.json'} was made with other survey/training/grid "
-                             "settings; use another --out or the same options")
-        rows = [r for r in prev.rows if r["yaw_noise"] in noises and int(r["seed"]) in seed_list]
-        # Runs saved before the matched consistency error: re-evaluated below from their saved
-        # maps (same maps, no retraining), or recomputed from scratch where no map was saved.
-        stale = [r for r in rows if r.get(_NEEDS_REEVAL)]
-        rows = [r for r in rows if not r.get(_NEEDS_REEVAL)]
-        done = {(r["yaw_noise"], int(r["seed"])) for r in rows}
-        map_files = prev.map_files or map_files
-        fig_files = list(prev.config.get("figures", []))
-        geometry = {k: prev.config[k] for k in ("extent", "centre_extent") if k in prev.config}
-        if progress and done:
-            print(f"[table1] resuming: {len(done)} (noise, seed) runs already in {out / 'table1.json'}", flush=True)
-        for old in stale:
-            nz, s = old["yaw_noise"], int(old["seed"])
-            rel = [map_files.get(k, {}).get(f"{nz:g}", {}).get(str(s)) for k in ("di", "ui")]
-            if not all(rel) or not all((out / str(r)).exists() for r in rel):
-                continue  # no saved maps: the loop below retrains this run
-            from maps.svgp_map import SVGPMap
-
-            t0 = time.perf_counter()
-            data = simulate_survey_data(ter, nz, s, opts)
-            di, ui = (SVGPMap.load(out / str(r)) for r in rel)
-            row, grids = evaluate_pair(data, ter, di, ui, grid=grid, seed=s)
-            rows.append({"yaw_noise": nz, "seed": float(s), **row})
-            done.add((nz, s))
-            if figures and s == seed_list[0]:
-                from maps.figures import table1_figures
-
-                table1_figures(data, grids, out, tag=f"yaw{nz:g}_seed{s}")
-            if progress:
-                print(f"[table1] yaw {nz:g} rad/s seed {s}: re-evaluated from the saved maps (saved before the "
-                      f"matched consistency error) in {time.perf_counter() - t0:.1f} s", flush=True)
-
-    def result(complete: bool) -> Table1Result:
-        cfg_out = {**config, **geometry, "figures": fig_files, "complete": complete,
-                   "n_precision_fallbacks": int(sum(r.get("fallback_di", 0) + r.get("fallback_ui", 0) for r in rows))}
-        order = {(nz, s): i for i, (nz, s) in enumerate((nz, s) for nz in noises for s in seed_list)}
-        rs = sorted(rows, key=lambda r: order[(r["yaw_noise"], int(r["seed"]))])
-        return Table1Result(rs, noises, cfg_out, map_files if save_maps and out is not None else {},
-                            time.perf_counter() - t_start)
-
+        _resume(run, out, ter, opts, grid, figures, progress)
     for nz in noises:
         for s in seed_list:
-            if (nz, s) in done:
-                continue
-            t0 = time.perf_counter()
-            data = simulate_survey_data(ter, nz, s, opts)
-            t_sim = time.perf_counter() - t0
-            # The plan and the GT trajectory do not depend on the seed: one geometry for the table.
-            geometry = {"extent": list(data.extent), "centre_extent": list(data.centre_extent)}
-            di, ui = train_pair(data, replace(cfg, seed=int(s)), progress=False)
-            row, grids = evaluate_pair(data, ter, di, ui, grid=grid, seed=s)
-            row = {"yaw_noise": nz, "seed": float(s), **row}
-            rows.append(row)
-            if out is not None and save_maps:
-                for kind, m in (("di", di), ("ui", ui)):
-                    p = out / "maps" / map_filename(kind, nz, s)
-                    m.save(p)
-                    map_files[kind].setdefault(f"{nz:g}", {})[str(s)] = str(p.relative_to(out))
-            if out is not None and figures and s == seed_list[0]:
-                from maps.figures import table1_figures
-
-                fig_files += [str(p) for p in table1_figures(data, grids, out, tag=f"yaw{nz:g}_seed{s}")]
-            if out is not None:
-                result(False).save(out)  # a crash or Ctrl-C later loses nothing: rerun with resume
-            if progress:
-                fb = " (float64 fallback)" if row["fallback_di"] or row["fallback_ui"] else ""
-                print(
-                    f"[table1] yaw {nz:g} rad/s seed {s}: recon DR {row['recon_dr_pcl']:.3f} DI {row['recon_di']:.3f} "
-                    f"UI {row['recon_ui']:.3f} m | pred DI {row['pred_di']:.3f} UI {row['pred_ui']:.3f} m (matched; "
-                    f"grid: {row['pred_grid_di']:.3f}/{row['pred_grid_ui']:.3f}) | "
-                    f"steps {row['steps_di']:.0f}/{row['steps_ui']:.0f} | sim {t_sim:.1f} s, train "
-                    f"{row['train_s_di']:.1f}+{row['train_s_ui']:.1f} s{fb}, total {time.perf_counter() - t0:.1f} s",
-                    flush=True,
-                )
-    res = result(True)
+            if (nz, s) not in run.done:
+                _run_one(run, ter, opts, cfg, nz, s, grid, figures, progress)
+    res = run.result(True)
     if out is not None:
         res.save(out)
     return res
@@ -699,9 +396,6 @@ def redraw_figures(out_dir: str | Path, seed: int | None = None) -> list[Path]:
     The survey of each noise level is re-simulated (deterministic under its seed) and the
     maps of ``seed`` (default: the run's first seed) are loaded from ``<out_dir>/maps``.
     """
-    from maps.figures import table1_figures
-    from maps.svgp_map import SVGPMap
-
     out = Path(out_dir)
     res = Table1Result.load(out)
     opts = SurveyOptions.from_dict(res.config["survey"])
@@ -721,32 +415,8 @@ def redraw_figures(out_dir: str | Path, seed: int | None = None) -> list[Path]:
 
 
 # ---------------------------------------------------------------------------------------------- CLI
-def add_survey_arguments(parser: argparse.ArgumentParser) -> None:
-    """Terrain/survey options shared with ``auvgp table2``."""
-    parser.add_argument("--terrain", default="default", help="terrain generator name ('default' = embedded default) or grid file")
-    parser.add_argument("--terrain-seed", type=int, default=0, help="seed of a procedural terrain (fixed across seeds)")
-    parser.add_argument("--terrain-size", type=float, nargs=2, default=None, metavar=("SX", "SY"),
-                        help="size of a procedural terrain (m); default the generator's 1000 x 1000 m")
-    parser.add_argument("--terrain-resolution", type=float, default=None, help="grid spacing of a procedural terrain (m)")
-    parser.add_argument("--beams", type=int, default=32, help="MBES beams per ping in the simulated survey")
-    parser.add_argument("--swath-deg", type=float, default=120.0, help="MBES full opening angle (deg)")
-    parser.add_argument("--ping-rate", type=float, default=1.0, help="pings per second (Hz)")
-    parser.add_argument("--speed", type=float, default=1.5, help="vehicle speed (m/s)")
-    parser.add_argument("--altitude", type=float, default=20.0, help="survey altitude above the seabed (m)")
-
-
-def survey_from_args(args: argparse.Namespace) -> SurveyOptions:
-    """:class:`SurveyOptions` from the options of :func:`add_survey_arguments`."""
-    return SurveyOptions(
-        terrain=args.terrain, terrain_seed=args.terrain_seed,
-        terrain_size_m=tuple(args.terrain_size) if args.terrain_size else None,
-        terrain_resolution_m=args.terrain_resolution, n_beams=args.beams, swath_deg=args.swath_deg,
-        ping_rate_hz=args.ping_rate, speed=args.speed, altitude=args.altitude,
-    )
-
-
 def add_train_arguments(parser: argparse.ArgumentParser) -> None:
-    """SVGP training options shared with ``auvgp table2``."""
+    """SVGP training options of ``auvgp table1``, shared with ``auvgp table2``."""
     parser.add_argument("--inducing", type=int, default=1000, help="inducing points S (paper: 1000)")
     parser.add_argument("--steps", type=int, default=10000, help="cap on optimisation steps per map")
     parser.add_argument("--batch", type=int, default=4000, help="minibatch size m (points per step; paper: 4000)")
@@ -760,14 +430,10 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
                         help="torch CPU threads (1 is fastest for S of a few hundred on a shared machine)")
 
 
-def train_config_from_args(args: argparse.Namespace) -> Any:
-    """A ``maps.train.TrainConfig`` from :func:`add_train_arguments`'s options."""
-    from maps.train import TrainConfig
-
+def train_config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """The training settings of :func:`add_train_arguments`'s options (and torch's CPU thread count)."""
     if args.threads < 1:
         raise ValueError(f"--threads must be >= 1, got {args.threads}")
-    import torch
-
     torch.set_num_threads(int(args.threads))
     cfg = TrainConfig(num_inducing=args.inducing, max_steps=args.steps, batch_size=args.batch, lr=args.lr,
                       dtype=args.dtype, use_stopping=not args.no_stopping, stop_rel_tol=args.stop_rtol,

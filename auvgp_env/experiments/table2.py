@@ -18,7 +18,7 @@ Rows:
   (``maps.ground_truth.GroundTruthPredictor``, zero map variance), once per filter seed: what the
   filter achieves with a perfect map, separating filter limits from map limits.
 
-Filter settings: ``PFSettings``; the tuned ones (measurement noise, process noises) are chosen
+Filter settings: ``agents.pf_agent.PFSettings``; the tuned ones (measurement noise, process noises) are chosen
 once from candidate grids on separate tuning seeds by the mean RMSE_xyz over DI *and* UI maps
 together, then kept for both (see docs/results.md).
 """
@@ -41,14 +41,36 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.dr_agent import DeadReckoningAgent
+from agents.figures import trajectory_figure_from_runs
+from agents.localize import LocalizationResult, run_localization
+from agents.pf_agent import PFSettings, make_pf_agent
+from agents.resampling import resampler_names
+from auvgp_env.experiments.report import format_mean_ci
+from auvgp_env.experiments.survey import (
+    SurveyOptions,
+    add_survey_arguments,
+    build_terrain,
+    simulate_survey_data,
+    survey_from_args,
+    survey_sonar,
+)
+from auvgp_env.experiments.table1 import add_train_arguments, map_filename, train_config_from_args, train_pair
+from auvgp_env.experiments.table1_result import Table1Result
+from auvgp_env.sim.mission import Mission
+from auvgp_env.sim.simulate import simulate_transect
+from auvgp_env.sim.terrain import Terrain
+from maps.ground_truth import GroundTruthPredictor
 from maps.metrics import mean_ci95
+from maps.predictor import MapPredictor, make_predictor, predictor_names
+from maps.svgp_map import SVGPMap
+from maps.train import TrainConfig
 
 __all__ = [
-    "PFSettings",
+    "METHODS",
     "Table2Result",
     "transect_geometry",
     "simulate_transects",
-    "make_pf_agent",
     "table2",
     "add_cli_arguments",
     "cli_main",
@@ -58,74 +80,7 @@ METHODS = ("DR", "DR (true start)", "DI SVGP-PF", "UI SVGP-PF", "PF on true seab
 TUNE_SEED_OFFSET = 1000  # tuning filter/transect seeds are disjoint from the evaluation seeds
 TRANSECT_SEED_OFFSET = 10_000
 
-
-@dataclass(frozen=True)
-class PFSettings:
-    """Particle-filter settings shared by the DI and the UI map (m, rad, s).
-
-    Attributes:
-        particles: J (paper: 60).
-        measurement_noise_std: sqrt(Q_z), std of one beam's measured depth (m).
-        beams_per_ping: beams used per update, evenly across the swath.
-        xy_noise: x/y random-walk std per sqrt-second (m/√s).
-        yaw_noise: yaw random-walk std per sqrt-second (rad/√s); 0.01 ≙ the paper's yaw
-            variance 1e-4 at 1 Hz.
-        init_std: std of the initial particle cloud in x and y (m).
-        init_yaw_std_deg: std of the initial cloud in yaw (deg).
-        resampler: ``residual`` (paper), ``systematic``, ``stratified`` or ``multinomial``.
-        predictor: ``raster`` (precomputed grid, default) or ``compiled`` (exact SVGP predictive).
-        raster_resolution: raster grid spacing (m).
-        depth_bias_std: std (m) of a per-ping depth offset integrated out of the likelihood
-            (0: the paper's likelihood; beyond the paper, see ``agents.measurement_model``).
-    """
-
-    particles: int = 60
-    measurement_noise_std: float = 0.5
-    beams_per_ping: int = 32
-    xy_noise: float = 0.1
-    yaw_noise: float = 0.01
-    init_std: float = 15.0
-    init_yaw_std_deg: float = 3.0
-    resampler: str = "residual"
-    predictor: str = "raster"
-    raster_resolution: float = 1.0
-    depth_bias_std: float = 0.0
-
-    def validate(self) -> None:
-        """ValueError naming the first bad field."""
-        if int(self.particles) < 1:
-            raise ValueError(f"particles must be >= 1, got {self.particles}")
-        if self.predictor not in ("raster", "compiled"):
-            raise ValueError(f"predictor must be 'raster' or 'compiled', got {self.predictor!r}")
-        for name in ("measurement_noise_std", "raster_resolution", "init_std"):
-            v = float(getattr(self, name))
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive number, got {v}")
-        if int(self.beams_per_ping) < 1:
-            raise ValueError(f"beams_per_ping must be >= 1, got {self.beams_per_ping}")
-        b = float(self.depth_bias_std)
-        if not (math.isfinite(b) and b >= 0):
-            raise ValueError(f"depth_bias_std must be a finite std >= 0 (m; 0 = off), got {b}")
-
-
-def make_pf_agent(svgp_map: Any, settings: PFSettings, sonar: Any, predictor: Any = None) -> Any:
-    """An ``SVGPPFAgent`` on ``svgp_map`` (``predictor`` reuses an already built raster/compiled one)."""
-    from agents.particle_filter import FilterConfig
-    from agents.pf_agent import PFAgentConfig, SVGPPFAgent
-
-    if predictor is None:
-        predictor = (svgp_map.raster(resolution_m=settings.raster_resolution) if settings.predictor == "raster"
-                     else svgp_map.compiled())
-    cfg = PFAgentConfig.from_sonar(
-        sonar,
-        filter=FilterConfig(n_particles=int(settings.particles), resampler=settings.resampler),
-        measurement_noise_std=float(settings.measurement_noise_std),
-        beams_per_ping=int(settings.beams_per_ping),
-        process_noise_std=(settings.xy_noise, settings.xy_noise, 0.0, 0.0, 0.0, settings.yaw_noise),
-        initial_std=(settings.init_std, settings.init_std, 0.1, 0.01, 0.01, float(np.radians(settings.init_yaw_std_deg))),
-        depth_bias_std=float(settings.depth_bias_std),
-    )
-    return SVGPPFAgent(predictor, cfg)
+MapPairs = dict[int, tuple[SVGPMap, SVGPMap]]  # survey seed -> (DI map, UI map)
 
 
 def transect_geometry(centre_extent: Sequence[float], length_m: float) -> tuple[NDArray[np.float64], float, float]:
@@ -145,55 +100,52 @@ def transect_geometry(centre_extent: Sequence[float], length_m: float) -> tuple[
     return start, heading, length
 
 
-def simulate_transects(terrain: Any, centre_extent: Sequence[float], survey: Any, seeds: Sequence[int],
-                       length_m: float = 500.0, yaw_noise: float = 1e-3) -> list[Any]:
+def simulate_transects(terrain: Terrain, centre_extent: Sequence[float], survey: SurveyOptions, seeds: Sequence[int],
+                       length_m: float = 500.0, yaw_noise: float = 1e-3) -> list[Mission]:
     """One transect mission per seed over the centre (transect seed = ``TRANSECT_SEED_OFFSET + seed``)."""
-    from auvgp_env.experiments.table1 import _sonar
-    from auvgp_env.sim.simulate import simulate_transect
-
     start, heading, length = transect_geometry(centre_extent, length_m)
     return [
         simulate_transect(terrain, start, heading, length, seed=TRANSECT_SEED_OFFSET + int(s), yaw_rate_std=yaw_noise,
-                          speed=float(survey.speed), altitude=float(survey.altitude), sonar=_sonar(survey))
+                          speed=float(survey.speed), altitude=float(survey.altitude), sonar=survey_sonar(survey))
         for s in seeds
     ]
 
 
-def _run_all(maps_by_seed: dict[int, tuple[Any, Any]], preds: dict[tuple[int, str], Any], missions: list[Any],
+def _row(map_seed: int, pf_seed: int, method: str, rmse_xyz: float, rmse_heading: float, final_error: float,
+         seconds: float, res: LocalizationResult | None, **extra: float) -> dict[str, Any]:
+    """One run of the table (m, rad, s); ``_res`` keeps the trajectory for the figure (not saved)."""
+    return {"map_seed": map_seed, "pf_seed": pf_seed, "method": method, "rmse_xyz": rmse_xyz,
+            "rmse_heading": rmse_heading, "final_error": final_error, "seconds": seconds, **extra, "_res": res}
+
+
+def _run_all(map_seeds: Sequence[int], preds: dict[tuple[int, str], MapPredictor], missions: list[Mission],
              pf_seeds: Sequence[int], settings: PFSettings, init_offset: float,
-             oracle: Any = None) -> list[dict[str, Any]]:
+             oracle: MapPredictor | None = None) -> list[dict[str, Any]]:
     """Every (map seed, filter seed, method) run → list of row dicts (+ trajectories under ``_res``).
 
-    ``oracle``: a predictor of the true seabed; adds one "PF on true seabed" run per filter seed
-    (``map_seed`` −1), the filter's upper bound with a perfect map.
+    ``preds[(map seed, "DI" | "UI")]`` is the filter's map. ``oracle``: a predictor of the true
+    seabed; adds one "PF on true seabed" run per filter seed (``map_seed`` −1), the filter's upper
+    bound with a perfect map.
     """
-    from agents.dr_agent import DeadReckoningAgent
-    from agents.localize import run_localization
-
     rows: list[dict[str, Any]] = []
     for r, mission in zip(pf_seeds, missions):
         dr = run_localization(mission, DeadReckoningAgent(), init_offset=init_offset, seed=int(r))
         if oracle is not None:
-            res = run_localization(mission, make_pf_agent(None, settings, mission.sonar, oracle),
+            res = run_localization(mission, make_pf_agent(oracle, settings, mission.sonar),
                                    init_offset=init_offset, seed=int(r))
-            rows.append({"map_seed": -1, "pf_seed": int(r), "method": "PF on true seabed", "rmse_xyz": res.rmse_xyz,
-                         "rmse_heading": res.rmse_heading, "final_error": float(res.position_error[-1]),
-                         "seconds": res.seconds, "_res": None})
-        for ms, (di, ui) in maps_by_seed.items():
-            rows.append({"map_seed": ms, "pf_seed": int(r), "method": "DR", "rmse_xyz": dr.rmse_xyz,
-                         "rmse_heading": dr.rmse_heading, "final_error": float(dr.position_error[-1]),
-                         "seconds": dr.seconds, "_res": dr})
-            rows.append({"map_seed": ms, "pf_seed": int(r), "method": "DR (true start)", "rmse_xyz": dr.dr_rmse_xyz,
-                         "rmse_heading": dr.dr_rmse_heading, "final_error": float(dr.dr_position_error[-1]),
-                         "seconds": 0.0, "_res": None})
-            for kind, m in (("DI", di), ("UI", ui)):
-                agent = make_pf_agent(m, settings, mission.sonar, preds[(ms, kind)])
-                res = run_localization(mission, agent, init_offset=init_offset, seed=int(r))
-                rows.append({"map_seed": ms, "pf_seed": int(r), "method": f"{kind} SVGP-PF", "rmse_xyz": res.rmse_xyz,
-                             "rmse_heading": res.rmse_heading, "final_error": float(res.position_error[-1]),
-                             "seconds": res.seconds,
-                             "failed_updates": float(res.diagnostics.get("n_failed_updates", float("nan"))),
-                             "_res": res})
+            rows.append(_row(-1, int(r), "PF on true seabed", res.rmse_xyz, res.rmse_heading,
+                             float(res.position_error[-1]), res.seconds, None))
+        for ms in map_seeds:
+            rows.append(_row(ms, int(r), "DR", dr.rmse_xyz, dr.rmse_heading, float(dr.position_error[-1]),
+                             dr.seconds, dr))
+            rows.append(_row(ms, int(r), "DR (true start)", dr.dr_rmse_xyz, dr.dr_rmse_heading,
+                             float(dr.dr_position_error[-1]), 0.0, None))
+            for kind in ("DI", "UI"):
+                res = run_localization(mission, make_pf_agent(preds[(ms, kind)], settings, mission.sonar),
+                                       init_offset=init_offset, seed=int(r))
+                rows.append(_row(ms, int(r), f"{kind} SVGP-PF", res.rmse_xyz, res.rmse_heading,
+                                 float(res.position_error[-1]), res.seconds, res,
+                                 failed_updates=float(res.diagnostics.get("n_failed_updates", float("nan")))))
     return rows
 
 
@@ -204,7 +156,7 @@ class Table2Result:
     Attributes:
         runs: one dict per (map seed, filter seed, method): ``rmse_xyz`` (m), ``rmse_heading``
             (rad), ``final_error`` (m), ``seconds``.
-        settings: the :class:`PFSettings` used for every run (after tuning).
+        settings: the ``PFSettings`` used for every run (after tuning).
         tuning: measurement-noise candidates → mean tuning RMSE_xyz (m) over DI and UI maps.
         config: the experiment's settings (seeds, transect, maps source).
         seconds: total wall time (s).
@@ -238,9 +190,9 @@ class Table2Result:
         ]
         for m in METHODS:
             a, b, c = self.stats(m, "rmse_xyz"), self.stats(m, "rmse_heading"), self.stats(m, "final_error")
-            lines.append(f"| {m} | {_fmt(*a, 3)} | {_fmt(*b, 4)} | {_fmt(*c, 3)} |")
+            lines.append(f"| {m} | {format_mean_ci(*a, 3)} | {format_mean_ci(*b, 4)} | {format_mean_ci(*c, 3)} |")
         dx, dh = self.paired_difference("rmse_xyz"), self.paired_difference("rmse_heading")
-        lines += ["", f"Paired UI − DI: RMSE_xyz {_fmt(*dx, 3)} m, RMSE_θ {_fmt(*dh, 4)} rad "
+        lines += ["", f"Paired UI − DI: RMSE_xyz {format_mean_ci(*dx, 3)} m, RMSE_θ {format_mean_ci(*dh, 4)} rad "
                       "(negative = UI better).", ""]
         return "\n".join(lines)
 
@@ -272,19 +224,11 @@ class Table2Result:
         return files
 
 
-def _fmt(mean: float, half: float, digits: int) -> str:
-    if not math.isfinite(mean):
-        return "nan"
-    return f"{mean:.{digits}f}" if not math.isfinite(half) else f"{mean:.{digits}f} ± {half:.{digits}f}"
-
-
-def _load_or_train_maps(from_dir: str | Path | None, terrain: Any, survey: Any, train_config: Any, map_seeds: Sequence[int],
-                        yaw_noise: float, out: Path | None, progress: bool) -> tuple[dict[int, tuple[Any, Any]], list[float]]:
+def _load_or_train_maps(from_dir: str | Path | None, terrain: Terrain, survey: SurveyOptions, train_config: TrainConfig,
+                        map_seeds: Sequence[int], yaw_noise: float, out: Path | None,
+                        progress: bool) -> tuple[MapPairs, list[float]]:
     """Map pairs by seed and the centre extent: read from a table1 folder or trained here."""
-    from auvgp_env.experiments.table1 import Table1Result, map_filename, simulate_survey_data, train_pair
-    from maps.svgp_map import SVGPMap
-
-    maps: dict[int, tuple[Any, Any]] = {}
+    maps: MapPairs = {}
     centre: list[float] | None = None
     if from_dir is not None:
         t1 = Table1Result.load(from_dir)
@@ -319,10 +263,41 @@ def _load_or_train_maps(from_dir: str | Path | None, terrain: Any, survey: Any, 
     return maps, [float(v) for v in centre]
 
 
+def _tune(maps: MapPairs, preds: dict[tuple[int, str], MapPredictor], missions: list[Mission], seeds: list[int],
+          settings: PFSettings, grid_axes: dict[str, list[float]], tuned_axes: list[str], init_offset: float,
+          progress: bool) -> tuple[PFSettings, dict[str, float]]:
+    """The candidate of ``grid_axes`` (Cartesian product) with the lowest mean RMSE_xyz over DI and UI maps.
+
+    Returns ``(settings, tuning)``: the best settings for both maps and candidate key → mean tuning RMSE_xyz (m).
+    """
+    tuning: dict[str, float] = {}
+    best_key, best_val, best_st = None, math.inf, settings
+    for q, yw, xyn in itertools.product(*grid_axes.values()):
+        cand = replace(settings, measurement_noise_std=q, yaw_noise=yw, xy_noise=xyn)
+        cand.validate()
+        # Only the measurement noise tuned: the key is its value (m), as the table prints it.
+        key = f"{q:g}" if tuned_axes == ["measurement_noise_std"] else (
+            f"sqrt_Qz={q:g} m, yaw={yw:g} rad/sqrt(s), xy={xyn:g} m/sqrt(s)")
+        rows = _run_all(list(maps), preds, missions, seeds, cand, init_offset)
+        tuning[key] = float(np.mean([r["rmse_xyz"] for r in rows if r["method"].endswith("SVGP-PF")]))
+        if tuning[key] < best_val:
+            best_key, best_val, best_st = key, tuning[key], cand
+        if progress:
+            print(f"[table2] tuning {key}: mean RMSE_xyz over DI+UI {tuning[key]:.3f} m", flush=True)
+    if progress:
+        print(f"[table2] tuned: {best_key} (kept for DI and UI)", flush=True)
+    return best_st, tuning
+
+
+def _seeds(n_or_list: int | Sequence[int]) -> list[int]:
+    """``0 … n−1`` for a count, else the given seeds."""
+    return list(range(int(n_or_list))) if isinstance(n_or_list, (int, np.integer)) else [int(s) for s in n_or_list]
+
+
 def table2(
     from_dir: str | Path | None = None,
-    survey: Any = None,
-    train_config: Any = None,
+    survey: SurveyOptions | None = None,
+    train_config: TrainConfig | None = None,
     map_seeds: int | Sequence[int] = 5,
     pf_seeds: int | Sequence[int] = 3,
     yaw_noise: float = 1e-3,
@@ -342,8 +317,8 @@ def table2(
     Args:
         from_dir: a ``table1`` output folder whose maps (and terrain/survey settings) are reused;
             None trains the maps here with ``survey`` and ``train_config``.
-        survey: ``auvgp_env.experiments.table1.SurveyOptions`` (ignored with ``from_dir``: read from table1.json).
-        train_config: ``maps.train.TrainConfig`` when training here.
+        survey: the survey settings (ignored with ``from_dir``: read from table1.json).
+        train_config: the training settings when training here.
         map_seeds: number of survey seeds (0 … n−1) or explicit seeds: one DI/UI map pair each.
         pf_seeds: number of filter seeds (0 … n−1) or explicit seeds; seed r sets the transect's
             DR/sonar noise, the initial-offset direction and the filter's randomness.
@@ -360,14 +335,10 @@ def table2(
         figures: write the trajectory figure (first map seed and filter seed).
         progress: print progress lines.
     """
-    from auvgp_env.experiments.table1 import SurveyOptions, Table1Result, build_terrain
-    from maps.train import TrainConfig
-
     t_start = time.perf_counter()
     st = settings if settings is not None else PFSettings()
     st.validate()
-    ms_list = list(range(int(map_seeds))) if isinstance(map_seeds, (int, np.integer)) else [int(s) for s in map_seeds]
-    pf_list = list(range(int(pf_seeds))) if isinstance(pf_seeds, (int, np.integer)) else [int(s) for s in pf_seeds]
+    ms_list, pf_list = _seeds(map_seeds), _seeds(pf_seeds)
     if not ms_list or not pf_list:
         raise ValueError("map_seeds and pf_seeds must be positive counts or non-empty lists")
     if not (math.isfinite(init_offset) and init_offset >= 0):
@@ -381,44 +352,24 @@ def table2(
     cfg = train_config if train_config is not None else TrainConfig()
     maps, centre = _load_or_train_maps(from_dir, ter, opts, cfg, ms_list, yaw_noise, out, progress)
     t0 = time.perf_counter()
-    preds: dict[tuple[int, str], Any] = {}
-    for s, (di, ui) in maps.items():
-        for kind, m in (("DI", di), ("UI", ui)):
-            preds[(s, kind)] = (m.raster(resolution_m=st.raster_resolution) if st.predictor == "raster" else m.compiled())
+    preds = {(s, kind): make_predictor(st.predictor, m, resolution_m=st.raster_resolution)
+             for s, pair in maps.items() for kind, m in zip(("DI", "UI"), pair)}
     if progress:
         print(f"[table2] {len(preds)} {st.predictor} predictors in {time.perf_counter() - t0:.1f} s", flush=True)
-
-    tuning: dict[str, float] = {}
     grid_axes = {
         "measurement_noise_std": [float(v) for v in tune_measurement_noise] or [st.measurement_noise_std],
         "yaw_noise": [float(v) for v in tune_yaw_noise] or [st.yaw_noise],
         "xy_noise": [float(v) for v in tune_xy_noise] or [st.xy_noise],
     }
     tuned_axes = [k for k, v in grid_axes.items() if len(v) > 1 or (k == "measurement_noise_std" and tune_measurement_noise)]
+    tuning: dict[str, float] = {}
+    tseeds = [TUNE_SEED_OFFSET + i for i in range(max(1, int(tune_seeds)))]
     if tuned_axes:
-        tseeds = [TUNE_SEED_OFFSET + i for i in range(max(1, int(tune_seeds)))]
         tmissions = simulate_transects(ter, centre, opts, tseeds, length_m, yaw_noise)
-        best_key, best_val, best_st = None, math.inf, st
-        for q, yw, xyn in itertools.product(*grid_axes.values()):
-            cand = replace(st, measurement_noise_std=q, yaw_noise=yw, xy_noise=xyn)
-            cand.validate()
-            # Only the measurement noise tuned: the key is its value (m), as the table prints it.
-            key = f"{q:g}" if tuned_axes == ["measurement_noise_std"] else (
-                f"sqrt_Qz={q:g} m, yaw={yw:g} rad/sqrt(s), xy={xyn:g} m/sqrt(s)")
-            rows = _run_all(maps, preds, tmissions, tseeds, cand, init_offset)
-            tuning[key] = float(np.mean([r["rmse_xyz"] for r in rows if r["method"].endswith("SVGP-PF")]))
-            if tuning[key] < best_val:
-                best_key, best_val, best_st = key, tuning[key], cand
-            if progress:
-                print(f"[table2] tuning {key}: mean RMSE_xyz over DI+UI {tuning[key]:.3f} m", flush=True)
-        st = best_st
-        if progress:
-            print(f"[table2] tuned: {best_key} (kept for DI and UI)", flush=True)
+        st, tuning = _tune(maps, preds, tmissions, tseeds, st, grid_axes, tuned_axes, init_offset, progress)
     t0 = time.perf_counter()
     missions = simulate_transects(ter, centre, opts, pf_list, length_m, yaw_noise)
-    from maps.ground_truth import GroundTruthPredictor
-
-    runs = _run_all(maps, preds, missions, pf_list, st, init_offset, oracle=GroundTruthPredictor(ter))
+    runs = _run_all(list(maps), preds, missions, pf_list, st, init_offset, oracle=GroundTruthPredictor(ter))
     if progress:
         print(f"[table2] {len(runs)} runs in {time.perf_counter() - t0:.1f} s", flush=True)
     start, heading, length = transect_geometry(centre, length_m)
@@ -430,14 +381,12 @@ def table2(
         "transect": {"start_xy": start.tolist(), "heading_rad": heading, "length_m": length,
                      "n_pings": int(missions[0].n_pings), "seed": f"{TRANSECT_SEED_OFFSET} + filter seed"},
         "init_offset_m": float(init_offset), "centre_extent": centre,
-        "tuning_seeds": [TUNE_SEED_OFFSET + i for i in range(max(1, int(tune_seeds)))] if tuning else [],
+        "tuning_seeds": tseeds if tuning else [],
     }
     res = Table2Result(runs, st, tuning, config, time.perf_counter() - t_start)
     if out is not None:
         res.save(out)
         if figures:
-            from agents.figures import trajectory_figure_from_runs
-
             trajectory_figure_from_runs(res, maps, out / "trajectory.png")
     return res
 
@@ -445,8 +394,6 @@ def table2(
 # ---------------------------------------------------------------------------------------------- CLI
 def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``auvgp table2``."""
-    from auvgp_env.experiments.table1 import add_survey_arguments, add_train_arguments
-
     parser.add_argument("--from", dest="from_dir", default=None,
                         help="a `auvgp table1` output folder: reuse its yaw-noise maps and its terrain/survey settings")
     add_survey_arguments(parser)
@@ -469,7 +416,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--init-std", type=float, default=d.init_std, help="initial particle spread in x and y (m)")
     parser.add_argument("--depth-bias-std", type=float, default=d.depth_bias_std,
                         help="std of a per-ping depth offset integrated out of the likelihood (m; 0 = the paper's)")
-    parser.add_argument("--predictor", choices=("raster", "compiled"), default=d.predictor, help="map query path")
+    parser.add_argument("--predictor", choices=predictor_names(), default=d.predictor, help="map query path")
+    parser.add_argument("--resampler", choices=resampler_names(), default=d.resampler,
+                        help="particle resampling scheme (the paper's: residual)")
     parser.add_argument("--raster-resolution", type=float, default=d.raster_resolution, help="raster grid spacing (m)")
     parser.add_argument("--no-figures", action="store_true", help="skip the trajectory figure")
     parser.add_argument("--out", required=True, help="output folder: table2.md/.csv/.json, trajectory.png")
@@ -478,8 +427,6 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
 
 def cli_main(args: argparse.Namespace) -> int:
     """Run Table II, print it and write the files."""
-    from auvgp_env.experiments.table1 import survey_from_args, train_config_from_args
-
     for name in ("seeds", "pf_seeds", "particles"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
@@ -487,7 +434,8 @@ def cli_main(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"--from folder not found: {args.from_dir}")
     st = PFSettings(particles=args.particles, measurement_noise_std=args.measurement_noise[0],
                     beams_per_ping=args.pf_beams, xy_noise=args.xy_noise[0], yaw_noise=args.yaw_process_noise[0],
-                    init_std=args.init_std, predictor=args.predictor, raster_resolution=args.raster_resolution,
+                    init_std=args.init_std, resampler=args.resampler, predictor=args.predictor,
+                    raster_resolution=args.raster_resolution,
                     depth_bias_std=args.depth_bias_std)
     res = table2(
         from_dir=args.from_dir, survey=survey_from_args(args), train_config=train_config_from_args(args),
