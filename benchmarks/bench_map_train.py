@@ -44,6 +44,8 @@ from auvgp_env.sim.terrain_gen import make_terrain  # noqa: E402
 from maps.inducing import init_inducing  # noqa: E402
 from maps.svgp_model import init_hyperparameters, make_model  # noqa: E402
 from maps.train import TrainConfig, train_map  # noqa: E402
+from maps.train_data import input_scaling  # noqa: E402
+from maps.train_result import to_metres  # noqa: E402
 
 
 def make_data(n: int, area: float, seed: int = 0):
@@ -170,10 +172,8 @@ def main() -> int:
     ref_model, ref_lik, ref_wall = plain_gpytorch_loop(xy, z, cfg, ov_steps)
     ours = train_map(xy, z, config=cfg, progress=False)
     # train_map returns the map converted to metres: compare with the reference converted alike
-    from maps.train import _input_scaling, _to_metres
-
-    mu, sc = _input_scaling(xy)
-    ref_m = _to_metres(ref_model.double(), mu, sc, False, torch.float64, torch.device("cpu"))
+    mu, sc = input_scaling(xy)
+    ref_m = to_metres(ref_model.double(), mu, sc, False, torch.float64, torch.device("cpu"))
     pairs = list(zip(ref_m.state_dict().values(), ours.model.state_dict().values()))
     same = all(torch.equal(a, b) for a, b in pairs)
     maxrel = max(float((a.double() - b.double()).abs().max() / b.double().abs().max().clamp_min(1e-300))

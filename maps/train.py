@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
+import json
 import logging
 import math
 import os
@@ -28,26 +28,22 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
-import gpytorch
 import numpy as np
 import torch
 from linear_operator.utils.errors import NotPSDError
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-from maps.hyper_init import fit_collapsed_hyperparameters
-from maps.inducing import INDUCING_INITS, init_inducing
+from maps.inducing import INDUCING_INITS
 from maps.points_io import PointSet, load_points
-from maps.stopping import ExpMAStoppingCriterion
 from maps.svgp_map import SVGPMap
-from maps.svgp_model import init_hyperparameters, make_model
+from maps.train_data import Minibatches, setup_data
+from maps.train_loop import LoopSettings, NumericalBreakdown, full_elbo, run_loop
+from maps.train_result import finish_model, map_metadata
+from maps.train_setup import build_model, make_optimisers, start_hyperparameters
 
-__all__ = ["TrainConfig", "train_map", "train_map_from_points", "prepare_data", "add_cli_arguments", "cli_main"]
+__all__ = ["TrainConfig", "train_map", "train_map_from_points", "add_cli_arguments", "cli_main"]
 
 log = logging.getLogger("maps.train")
-
-# Relative size of a negative covariance eigenvalue that is treated as round-off and clamped
-# (counted in metadata) rather than rejected.
-_COV_REPAIR_RTOL = 1e-6
 
 
 @dataclass
@@ -172,153 +168,7 @@ class TrainConfig:
                 raise ValueError("full_elbo_target needs full_elbo_every > 0 (the full ELBO is only evaluated then)")
 
 
-# ---------------------------------------------------------------------------- data checks
-@dataclass
-class PreparedData:
-    """Training data after validation: finite rows only, float64, and the xy Cholesky factors for UI."""
-
-    xy: NDArray[np.float64]
-    z: NDArray[np.float64]
-    cov_xy: NDArray[np.float64] | None
-    chol_xy: NDArray[np.float64] | None
-    n_input: int
-    n_dropped_nonfinite: int
-    n_cov_repaired: int
-
-
-def _chol2x2(cov: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Lower Cholesky factors of ``(N, 2, 2)`` PSD matrices, exact zeros for zero (or singular) rows."""
-    a, b, d = cov[:, 0, 0], 0.5 * (cov[:, 0, 1] + cov[:, 1, 0]), cov[:, 1, 1]
-    l00 = np.sqrt(np.maximum(a, 0.0))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        l10 = np.where(l00 > 0, b / np.where(l00 > 0, l00, 1.0), 0.0)
-    l11 = np.sqrt(np.maximum(d - l10 * l10, 0.0))
-    L = np.zeros_like(cov)
-    L[:, 0, 0], L[:, 1, 0], L[:, 1, 1] = l00, l10, l11
-    return L
-
-
-def prepare_data(
-    xy: ArrayLike, z: ArrayLike, cov_xy: ArrayLike | None = None
-) -> PreparedData:
-    """Validate shapes, drop non-finite rows (counted) and check/repair the input covariances.
-
-    Args:
-        xy: ``(N, 2)`` inputs (m, map frame).
-        z: ``(N,)`` targets (m, up).
-        cov_xy: None or ``(N, 2, 2)`` xy covariances (m²). Rows must be symmetric PSD; a
-            negative eigenvalue smaller than 1e-6 of the largest is round-off and clamped to 0
-            (counted as ``n_cov_repaired``); anything worse raises ValueError.
-    """
-    try:
-        xy_a = np.asarray(xy, dtype=np.float64)
-        z_a = np.asarray(z, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"xy and z must be numeric arrays: {exc}") from None
-    if xy_a.ndim != 2 or xy_a.shape[1] != 2:
-        raise ValueError(f"xy must have shape (N, 2) (map-frame x, y in m), got {xy_a.shape}")
-    n = xy_a.shape[0]
-    if z_a.ndim == 2 and z_a.shape[1] == 1:
-        z_a = z_a[:, 0]
-    if z_a.shape != (n,):
-        raise ValueError(f"z must have shape ({n},) to match xy {xy_a.shape}, got {z_a.shape}")
-    cov_a = None
-    if cov_xy is not None:
-        try:
-            cov_a = np.asarray(cov_xy, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"cov_xy must be a numeric array: {exc}") from None
-        if cov_a.shape == (n, 3):  # packed [sxx, sxy, syy] rows are accepted too
-            cov_a = np.stack([cov_a[:, [0, 1]], cov_a[:, [1, 2]]], axis=1)
-        if cov_a.shape != (n, 2, 2):
-            raise ValueError(f"cov_xy must have shape ({n}, 2, 2) (m²), got {cov_a.shape}")
-    ok = np.isfinite(xy_a).all(1) & np.isfinite(z_a)
-    if cov_a is not None:
-        ok &= np.isfinite(cov_a).all((1, 2))
-    n_bad = int(n - ok.sum())
-    if n_bad:
-        xy_a, z_a = xy_a[ok], z_a[ok]
-        cov_a = cov_a[ok] if cov_a is not None else None
-    if xy_a.shape[0] == 0:
-        raise ValueError(f"no finite training points: all {n} rows have NaN/inf in xy, z or cov_xy")
-    chol = None
-    n_rep = 0
-    if cov_a is not None:
-        a, b, c, d = cov_a[:, 0, 0], cov_a[:, 0, 1], cov_a[:, 1, 0], cov_a[:, 1, 1]
-        scale = np.abs(a) + np.abs(d)
-        asym = np.abs(b - c) > 1e-9 * scale + 1e-12
-        if asym.any():
-            i = int(np.flatnonzero(asym)[0])
-            raise ValueError(
-                f"cov_xy is not symmetric in {int(asym.sum())} rows (first: row {i}, sxy={b[i]} vs syx={c[i]}); "
-                "pass symmetric 2x2 covariances"
-            )
-        half_tr = 0.5 * (a + d)
-        rad = np.sqrt(0.25 * (a - d) ** 2 + b * b)
-        lmin, lmax = half_tr - rad, half_tr + rad
-        bad = lmin < -_COV_REPAIR_RTOL * np.maximum(lmax, 0.0) - 1e-12
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise ValueError(
-                f"cov_xy is not positive semi-definite in {int(bad.sum())} rows (first: row {i}, smallest "
-                f"eigenvalue {lmin[i]:.3g} m²); check the covariance columns (sxx, sxy, syy in m²)"
-            )
-        n_rep = int((lmin < 0).sum())
-        chol = _chol2x2(cov_a)
-    return PreparedData(
-        xy=np.ascontiguousarray(xy_a),
-        z=np.ascontiguousarray(z_a),
-        cov_xy=None if cov_a is None else np.ascontiguousarray(cov_a),
-        chol_xy=chol,
-        n_input=n,
-        n_dropped_nonfinite=n_bad,
-        n_cov_repaired=n_rep,
-    )
-
-
-def _fingerprint(xy: NDArray[np.float64], z: NDArray[np.float64], cov: NDArray[np.float64] | None) -> str:
-    """sha256 of the float64 training arrays as used (after dropping non-finite rows)."""
-    h = hashlib.sha256()
-    for arr in (xy, z) + ((cov,) if cov is not None else ()):
-        a = np.ascontiguousarray(arr, dtype=np.float64)
-        h.update(str(a.shape).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
-
-
-class _BatchSampler:
-    """Minibatch indices without replacement: consecutive slices of seeded random permutations.
-
-    A fresh permutation starts whenever fewer than m indices are left (the remainder is skipped),
-    so each step sees m distinct points and every point is seen about once per N/m steps.
-    """
-
-    def __init__(self, n: int, m: int, generator: torch.Generator) -> None:
-        self.n, self.m, self.gen = n, m, generator
-        self.perm = torch.randperm(n, generator=generator)
-        self.pos = 0
-
-    def next(self) -> torch.Tensor:
-        if self.m >= self.n:
-            return self.perm  # full batch: the same set each step (order is irrelevant to the ELBO)
-        if self.pos + self.m > self.n:
-            self.perm = torch.randperm(self.n, generator=self.gen)
-            self.pos = 0
-        idx = self.perm[self.pos : self.pos + self.m]
-        self.pos += self.m
-        return idx
-
-
-def _say(msg: str, messages: list[str]) -> None:
-    messages.append(msg)
-    log.warning(msg)
-
-
 # ---------------------------------------------------------------------------- training
-class _NumericalBreakdown(ValueError):
-    """K_ZZ lost positive definiteness or the ELBO became non-finite (message says which)."""
-
-
 def train_map(
     xy: ArrayLike,
     z: ArrayLike,
@@ -342,18 +192,23 @@ def train_map(
     ``callback(step, elbo, smoothed_elbo)`` (ELBO per datum) is called after every step; returning
     True stops training (``stopped_by="callback"``), e.g. on reaching a target ELBO.
 
-    A float32 run that breaks down numerically (K_ZZ not positive definite, non-finite ELBO) is
+    A float32 run that breaks down numerically anywhere in training (K_ZZ not positive definite:
+    ``NotPSDError``, in the loop or the start; a non-finite ELBO; a ``FloatingPointError``) is
     retrained from scratch in float64 when ``config.float64_fallback`` (default), with
-    ``metadata["precision_fallback"]`` saying so; otherwise, or in float64, a ValueError.
+    ``metadata["precision_fallback"]`` saying so. This is the one place of that fallback. Without
+    it, or in float64, a breakdown in the loop is a ValueError naming positive definiteness or the
+    non-finite ELBO; ``NotPSDError`` / ``FloatingPointError`` from elsewhere propagate unchanged.
     """
     cfg = config if config is not None else TrainConfig()
     cfg.validate()
     try:
         return _train_map(xy, z, cov_xy, cfg, progress, callback)
-    except _NumericalBreakdown as exc:
+    except (NumericalBreakdown, NotPSDError, FloatingPointError) as exc:
         if cfg.dtype != "float32" or not cfg.float64_fallback:
-            raise ValueError(str(exc)) from None
-        note = f"float32 training broke down ({exc}); retrained in float64"
+            if isinstance(exc, NumericalBreakdown):
+                raise ValueError(str(exc)) from None
+            raise
+        note = f"float32 training broke down ({type(exc).__name__}: {exc}); retrained in float64"
         log.warning(note)
         smap = _train_map(xy, z, cov_xy, dataclasses.replace(cfg, dtype="float64"), progress, callback)
         smap.metadata["precision_fallback"] = note
@@ -369,311 +224,41 @@ def _train_map(
     progress: bool,
     callback: Callable[[int, float, float], bool] | None,
 ) -> SVGPMap:
+    """One training run in ``cfg.dtype`` (``train_map`` without the float64 fallback)."""
     messages: list[str] = []
     t0 = time.perf_counter()
-    data = prepare_data(xy, z, cov_xy)
-    if data.n_dropped_nonfinite:
-        _say(
-            f"dropped {data.n_dropped_nonfinite} of {data.n_input} training points with NaN/inf in xy, z or cov_xy",
-            messages,
-        )
-    if data.n_cov_repaired:
-        _say(f"clamped round-off negative eigenvalues of {data.n_cov_repaired} input covariances to 0", messages)
-    ui = cfg.mode == "ui" and data.cov_xy is not None
-    if cfg.mode == "ui" and data.cov_xy is None:
-        log.info("no input covariances given: training with deterministic inputs (DI)")
-    N = data.xy.shape[0]
-    S = int(cfg.num_inducing)
-    if N < S:
-        _say(f"only {N} training points for {S} inducing points: reducing S to {N}", messages)
-        S = N
-    m = min(int(cfg.batch_size), N)
-    if m < cfg.batch_size:
-        log.info("batch size %d > %d points: using full batches", cfg.batch_size, N)
+    td = setup_data(xy, z, cov_xy, mode=cfg.mode, num_inducing=cfg.num_inducing, batch_size=cfg.batch_size,
+                    standardize=cfg.standardize_inputs, messages=messages)
     dtype = torch.float64 if cfg.dtype == "float64" else torch.float32
     device = torch.device(cfg.device)
-
+    natural = cfg.optimizer == "ngd"
     with torch.random.fork_rng(devices=[]):
         # Global seeding only for GPyTorch's own random variational init; forked so that the
-        # caller's torch RNG state is untouched.
+        # caller's torch RNG state is untouched. The order of the draws below is part of the
+        # "same seed -> same map" contract: inducing init, hyperparameter start, minibatches.
         torch.manual_seed(cfg.seed)
         rng = np.random.default_rng(cfg.seed)
-        # The paper's code trains on standardised inputs; Adam's lr 0.1 means 0.1 σ per step for
-        # the inducing locations and lengthscales there, but only 0.1 m in raw metres (hundreds of
-        # times slower on a km-sized survey). One scale for both axes keeps the map exactly
-        # convertible back to metres (Z = μ + σ Z', ℓ = σ ℓ') at the end.
-        mu_xy, sc_xy = _input_scaling(data.xy) if cfg.standardize_inputs else (np.zeros(2), 1.0)
-        xs = (data.xy - mu_xy) / sc_xy
-        Z0 = init_inducing(xs, S, cfg.inducing_init, seed=rng, nu=cfg.nu)
-        natural = cfg.optimizer == "ngd"
-        model, lik = make_model(torch.as_tensor(Z0), nu=cfg.nu, ard=cfg.ard, natural=natural, dtype=dtype)
-        model, lik = model.to(device), lik.to(device)
-        xy_t = torch.as_tensor(xs, dtype=dtype, device=device)
-        z_t = torch.as_tensor(data.z, dtype=dtype, device=device)
-        init_hyperparameters(model, lik, xy_t, z_t)
-        hyper_info: dict[str, Any] = {"method": "scaled"}
-        if cfg.hyper_init == "collapsed":
-            n_hyper = cfg.hyper_init_points if cfg.hyper_init_points is not None else max(2000, 8 * S)
-            hyper_info = fit_collapsed_hyperparameters(model, lik, xy_t, z_t, n_points=n_hyper,
-                                                       max_iter=cfg.hyper_init_iters, seed=rng)
-            if hyper_info["fallback"]:
-                _say(hyper_info["fallback"], messages)
-        L_t = torch.as_tensor(data.chol_xy / sc_xy, dtype=dtype, device=device) if ui else None
-
-        batch_gen = torch.Generator().manual_seed(cfg.seed)
-        # UI samples come from their own stream so the minibatch sequence is the same as in DI.
-        sample_gen = torch.Generator().manual_seed(cfg.seed + 0x5EED)
-        sampler = _BatchSampler(N, m, batch_gen)
-
-        model.train()
-        lik.train()
-        mll = gpytorch.mlls.VariationalELBO(lik, model, num_data=N)
-        if natural:
-            # NGD only on the natural parameters: GPyTorch's variational_parameters() also holds
-            # the inducing locations, for which the NGD update (grad × N × lr) is a plain, far too
-            # large gradient step; they stay with Adam as in the paper.
-            var_params = list(model.variational_strategy._variational_distribution.parameters())
-            var_ids = {id(p) for p in var_params}
-            rest = [p for p in list(model.parameters()) + list(lik.parameters()) if id(p) not in var_ids]
-            ngd = gpytorch.optim.NGD(var_params, num_data=N, lr=cfg.ngd_lr)
-            adam = torch.optim.Adam(rest, lr=cfg.lr)
-            optims: list[torch.optim.Optimizer] = [ngd, adam]
-        else:
-            adam = torch.optim.Adam(list(model.parameters()) + list(lik.parameters()), lr=cfg.lr)
-            optims = [adam]
-        crit = ExpMAStoppingCriterion(
-            maxiter=cfg.max_steps if cfg.use_stopping else 2**62,
-            minimize=True,
-            n_window=cfg.stop_n_window,
-            eta=cfg.stop_eta,
-            rel_tol=cfg.stop_rel_tol,
-        )
-
-        trace_step: list[int] = []
-        trace_elbo: list[float] = []
-        trace_smooth: list[float] = []
-        trace_wall: list[float] = []
-        full_step: list[int] = []
-        full_elbo: list[float] = []
-        full_wall: list[float] = []
-        eval_spent = 0.0  # seconds spent on full-ELBO evaluations, kept out of the wall traces
-
-        def record(at: int, elbo: float, smoothed: float) -> None:
-            """Append step ``at`` to the ELBO trace (once, however many reasons ask for it)."""
-            if not trace_step or trace_step[-1] != at:
-                trace_step.append(at)
-                trace_elbo.append(elbo)
-                trace_smooth.append(smoothed)
-                trace_wall.append(time.perf_counter() - t_loop - eval_spent)
-        best_loss = math.inf
-        best_step = 0
-        best_state: tuple[dict, dict] | None = None
-        stopped_by = "max_steps"
-        step = 0
-        last_elbo = float("nan")
-        t_loop = time.perf_counter()
-        bar = _progress_bar(cfg.max_steps, progress)
-        try:
-            while step < cfg.max_steps:
-                idx = sampler.next()
-                x = xy_t[idx]
-                if ui:
-                    # The one line where UI differs from DI: one sample per input, x ~ N(p̄, Σ).
-                    eps = torch.randn(idx.shape[0], 2, 1, generator=sample_gen, dtype=dtype).to(device)
-                    x = x + (L_t[idx] @ eps)[..., 0]
-                y = z_t[idx]
-                for opt in optims:
-                    opt.zero_grad(set_to_none=True)
-                try:
-                    loss = -mll(model(x), y)
-                except NotPSDError as exc:
-                    raise _NumericalBreakdown(
-                        f"K_ZZ lost positive definiteness at step {step + 1} ({exc}); train with dtype='float64' "
-                        "or fewer inducing points"
-                    ) from None
-                loss.backward()
-                if natural and cfg.ngd_decay_steps is not None:
-                    ngd.param_groups[0]["lr"] = cfg.ngd_lr / (1.0 + (step + 1) / cfg.ngd_decay_steps)
-                for opt in optims:
-                    opt.step()
-                step += 1
-                lval = float(loss.detach())
-                if not math.isfinite(lval):
-                    raise _NumericalBreakdown(
-                        f"ELBO became {lval} at step {step}; lower lr, use dtype='float64' or check the data scale"
-                    )
-                last_elbo = -lval
-                stop = crit.evaluate(lval)
-                sm = float(crit.smoothed()[0])
-                if sm < best_loss:
-                    best_loss, best_step = sm, step
-                    best_state = (_copy_state(model), _copy_state(lik))
-                if step % cfg.trace_every == 0 or stop:
-                    record(step, -lval, -sm)
-                    if bar is not None:
-                        bar.set_postfix(elbo=f"{-lval:.4f}", smoothed=f"{-sm:.4f}", refresh=False)
-                if cfg.full_elbo_every and (step % cfg.full_elbo_every == 0 or stop):
-                    te = time.perf_counter()
-                    full_step.append(step)
-                    full_wall.append(te - t_loop - eval_spent)
-                    full_elbo.append(_full_elbo(model, lik, xy_t, z_t))
-                    eval_spent += time.perf_counter() - te
-                    if cfg.full_elbo_target is not None and full_elbo[-1] >= cfg.full_elbo_target:
-                        stopped_by = "target"
-                        record(step, -lval, -sm)
-                        # The returned map is this step's, not the best smoothed one.
-                        best_state = (_copy_state(model), _copy_state(lik))
-                        best_step = step
-                        if bar is not None:
-                            bar.update(1)
-                        break
-                if bar is not None:
-                    bar.update(1)
-                if stop and cfg.use_stopping:
-                    stopped_by = "criterion" if crit.stopped_by == "criterion" else "max_steps"
-                    break
-                if callback is not None and callback(step, -lval, -sm):
-                    stopped_by = "callback"
-                    record(step, -lval, -sm)
-                    break
-        except KeyboardInterrupt:
-            stopped_by = "interrupted"
-            _say(f"training interrupted at step {step}: keeping the best map so far (step {best_step})", messages)
-        finally:
-            if bar is not None:
-                bar.close()
-        wall = time.perf_counter() - t0 - eval_spent
-        if best_state is not None:
-            model.load_state_dict(best_state[0])
-            lik.load_state_dict(best_state[1])
-        final_full = _full_elbo(model, lik, xy_t, z_t) if cfg.full_elbo_every else None
-        # The map is always float64: float32 is a training-speed choice only, and map-frame
-        # coordinates (possibly large, e.g. UTM) need float64 resolution once back in metres.
-        model, lik = model.double(), lik.double()
-        if cfg.standardize_inputs:
-            model = _to_metres(model, mu_xy, sc_xy, natural, torch.float64, device)
-        model.eval()
-        lik.eval()
-
-    final_sm = -float(crit.smoothed()[0]) if crit.smoothed() is not None else float("nan")
-    md: dict[str, Any] = {
-        "kernel": "matern",
-        "nu": float(cfg.nu),
-        "ard": bool(cfg.ard),
-        "num_inducing": int(S),
-        "num_inducing_requested": int(cfg.num_inducing),
-        "extent": [
-            float(data.xy[:, 0].min()),
-            float(data.xy[:, 0].max()),
-            float(data.xy[:, 1].min()),
-            float(data.xy[:, 1].max()),
-        ],
-        "input_mode": "ui" if ui else "di",
-        "data_fingerprint": _fingerprint(data.xy, data.z, data.cov_xy if ui else None),
-        "n_train": int(N),
-        "n_input": int(data.n_input),
-        "n_dropped_nonfinite": int(data.n_dropped_nonfinite),
-        "n_cov_repaired": int(data.n_cov_repaired),
-        "batch_size": int(m),
-        "lr": float(cfg.lr),
-        "steps": int(step),
-        "final_elbo": float(final_sm),
-        "final_minibatch_elbo": float(last_elbo),
-        "final_full_elbo": final_full,
-        "best_elbo": float(-best_loss) if math.isfinite(best_loss) else float("nan"),
-        "best_step": int(best_step),
-        "wall_s": float(wall),
-        "optimizer": cfg.optimizer,
-        "ngd_lr": float(cfg.ngd_lr) if natural else None,
-        "ngd_decay_steps": (float(cfg.ngd_decay_steps) if cfg.ngd_decay_steps is not None else None) if natural else None,
-        "inducing_init": cfg.inducing_init,
-        "hyper_init": hyper_info,
-        "seed": int(cfg.seed),
-        "dtype": cfg.dtype,
-        "precision_fallback": None,
-        "input_standardization": (
-            {"mean_m": [float(v) for v in mu_xy], "scale_m": float(sc_xy)} if cfg.standardize_inputs else None
-        ),
-        "stopped_by": stopped_by,
-        "stopping": {
-            "rule": "botorch.ExpMAStoppingCriterion",
-            "on": "negative ELBO per datum",
-            "n_window": int(cfg.stop_n_window),
-            "eta": float(cfg.stop_eta),
-            "rel_tol": float(cfg.stop_rel_tol),
-            "max_steps": int(cfg.max_steps),
-            "enabled": bool(cfg.use_stopping),
-        },
-        "elbo_trace": {
-            "every": int(cfg.trace_every),
-            "step": trace_step,
-            "elbo": trace_elbo,
-            "smoothed": trace_smooth,
-            "wall_s": trace_wall,
-            "full_every": int(cfg.full_elbo_every),
-            "full_step": full_step,
-            "full_elbo": full_elbo,
-            "full_wall_s": full_wall,
-        },
-        "messages": messages,
-    }
+        model, lik = build_model(td.xs, td.num_inducing, inducing_init=cfg.inducing_init, nu=cfg.nu, ard=cfg.ard,
+                                 natural=natural, dtype=dtype, device=device, rng=rng)
+        xy_t = torch.as_tensor(td.xs, dtype=dtype, device=device)
+        z_t = torch.as_tensor(td.data.z, dtype=dtype, device=device)
+        hyper_info = start_hyperparameters(model, lik, xy_t, z_t, method=cfg.hyper_init,
+                                           n_points=cfg.hyper_init_points, iters=cfg.hyper_init_iters,
+                                           rng=rng, messages=messages)
+        batches = Minibatches(td, xy_t, z_t, cfg.seed)
+        opt = make_optimisers(model, lik, num_data=td.n, natural=natural, lr=cfg.lr, ngd_lr=cfg.ngd_lr)
+        settings = LoopSettings(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(LoopSettings)})
+        loop = run_loop(model, lik, opt, batches, settings, progress=progress, callback=callback, messages=messages)
+        wall = time.perf_counter() - t0 - loop.trace.eval_spent
+        if loop.best_state is not None:
+            model.load_state_dict(loop.best_state[0])
+            lik.load_state_dict(loop.best_state[1])
+        final_full = full_elbo(model, lik, xy_t, z_t) if cfg.full_elbo_every else None
+        model, lik = finish_model(model, lik, td, standardized=cfg.standardize_inputs, natural=natural,
+                                  device=device)
+    md = map_metadata(dataclasses.asdict(cfg), td, loop, hyper_info=hyper_info, wall_s=wall,
+                      final_full_elbo=final_full, messages=messages)
     return SVGPMap(model, lik, md)
-
-
-def _full_elbo(model: Any, lik: Any, x: torch.Tensor, y: torch.Tensor, chunk: int = 8192) -> float:
-    """Exact ELBO per datum over all N training points: (Σ_i E_q[log p(y_i | f_i)] − KL(q(u) ‖ p(u))) / N.
-
-    The same objective that ``VariationalELBO`` estimates on a minibatch (GPyTorch scales the
-    minibatch term by N / m); here every point enters once, in chunks, with no autograd. The
-    model's train/eval mode is left as it was (train mode: the training-time predictive).
-    """
-    n = x.shape[0]
-    with torch.no_grad():
-        ell = torch.zeros((), dtype=torch.float64, device=x.device)
-        for s0 in range(0, n, chunk):
-            f = model(x[s0 : s0 + chunk])
-            ell += lik.expected_log_prob(y[s0 : s0 + chunk], f).sum().double()
-        kl = model.variational_strategy.kl_divergence().sum().double()
-    return float((ell - kl) / n)
-
-
-def _input_scaling(xy: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
-    """Centre (m) and one isotropic scale (m, RMS of the per-axis standard deviations) of the inputs."""
-    mu = xy.mean(0)
-    sc = float(np.sqrt(np.mean(xy.var(0))))
-    return mu, (sc if sc > 0 and math.isfinite(sc) else 1.0)
-
-
-def _to_metres(
-    model: torch.nn.Module, mu: NDArray[np.float64], sc: float, natural: bool, dtype: torch.dtype, device: torch.device
-) -> torch.nn.Module:
-    """The same GP in metres: Z = μ + σ Z', ℓ = σ ℓ'; the whitened q(u), mean and scales are unchanged."""
-    state = model.state_dict()
-    Zs = model.variational_strategy.inducing_points.detach()
-    ls = model.cov.base_kernel.lengthscale.detach()
-    Z = torch.as_tensor(mu, dtype=dtype, device=device) + sc * Zs
-    out, _ = make_model(Z, nu=model.nu, ard=model.ard, natural=natural, dtype=dtype)
-    out = out.to(device)
-    state = {k: v for k, v in state.items() if k != "variational_strategy.inducing_points"}
-    missing, unexpected = out.load_state_dict(state, strict=False)
-    if unexpected or set(missing) - {"variational_strategy.inducing_points"}:
-        raise RuntimeError(f"internal: state mismatch converting to metres ({missing}, {unexpected})")
-    with torch.no_grad():
-        out.variational_strategy.inducing_points.copy_(Z)
-        out.cov.base_kernel.lengthscale = sc * ls
-    return out
-
-
-def _copy_state(module: torch.nn.Module) -> dict[str, torch.Tensor]:
-    return {k: v.detach().clone() for k, v in module.state_dict().items()}
-
-
-def _progress_bar(total: int, enabled: bool) -> Any:
-    if not enabled:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc="train-map", unit="step", dynamic_ncols=True, leave=True)
 
 
 def train_map_from_points(points: PointSet, config: TrainConfig | None = None, progress: bool = True) -> SVGPMap:
@@ -687,8 +272,6 @@ def train_map_from_points(points: PointSet, config: TrainConfig | None = None, p
 
 
 def _jsonable(v: Any) -> bool:
-    import json
-
     try:
         json.dumps(v)
         return True
@@ -800,6 +383,3 @@ def cli_main(args: argparse.Namespace) -> int:
     )
     return 0
 
-
-def _config_fields() -> list[str]:
-    return [f.name for f in dataclasses.fields(TrainConfig)]

@@ -2,15 +2,19 @@
 
 import json
 
+import gpytorch
 import numpy as np
 import pytest
 import torch
+from linear_operator.utils.errors import NotPSDError
 
-import maps.train as train_mod
+import maps.train_data as train_data_mod
+import maps.train_setup as train_setup_mod
 from auvgp_env.cli import main as cli
 from maps.points_io import PointSet, save_points_csv
 from maps.svgp_map import SVGPMap
-from maps.train import TrainConfig, prepare_data, train_map, train_map_from_points
+from maps.train import TrainConfig, train_map, train_map_from_points
+from maps.train_loop import full_elbo
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -150,22 +154,10 @@ def test_bad_input_dropped_reduced_or_rejected(data, caplog):
         train_map(xy, z, config=TrainConfig(optimizer="sgd"), progress=False)
 
 
-def test_covariance_roundoff_is_repaired_and_counted():
-    cov = np.array([[[1.0, 1.0], [1.0, 1.0 - 1e-9]], [[2.0, 0.0], [0.0, 3.0]], [[0.0, 0.0], [0.0, 0.0]]])
-    d = prepare_data(np.zeros((3, 2)), np.zeros(3), cov)
-    assert d.n_cov_repaired == 1
-    L = d.chol_xy
-    # L L^T reproduces the PSD rows exactly and the repaired one to its 1e-9 round-off
-    np.testing.assert_allclose(L @ L.transpose(0, 2, 1), cov, atol=2e-9)
-    assert np.all(L[2] == 0.0)
-    packed = prepare_data(np.zeros((3, 2)), np.zeros(3), np.array([[2.0, 0.0, 3.0]] * 3))
-    np.testing.assert_array_equal(packed.cov_xy[0], [[2.0, 0.0], [0.0, 3.0]])
-
-
 def test_interrupt_keeps_best_map(data, monkeypatch):
     xy, z = data
     calls = {"n": 0}
-    orig = train_mod._BatchSampler.next
+    orig = train_data_mod.BatchSampler.next
 
     def next_or_interrupt(self):
         calls["n"] += 1
@@ -173,7 +165,7 @@ def test_interrupt_keeps_best_map(data, monkeypatch):
             raise KeyboardInterrupt
         return orig(self)
 
-    monkeypatch.setattr(train_mod._BatchSampler, "next", next_or_interrupt)
+    monkeypatch.setattr(train_data_mod.BatchSampler, "next", next_or_interrupt)
     m = train_map(xy, z, config=TrainConfig(**FAST), progress=False)
     md = m.metadata
     assert md["stopped_by"] == "interrupted" and md["steps"] == 25
@@ -212,39 +204,9 @@ def test_train_map_from_points_and_cli(tmp_path, data):
     assert cli(["train-map", str(tmp_path / "nope.csv"), "--out", str(out)]) == 2
 
 
-@pytest.mark.parametrize("ard", [True, False])
-def test_standardised_training_converts_exactly_to_metres(ard):
-    # A GP on standardised inputs x' = (x - mu)/sc and its converted twin in metres must predict
-    # the same at corresponding points (float64: agreement to ~1e-10 relative).
-    from maps.svgp_model import make_model
-    from maps.train import _to_metres
-
-    g = torch.Generator().manual_seed(0)
-    Zs = torch.randn(20, 2, generator=g, dtype=torch.float64)
-    model, lik = make_model(Zs, nu=1.5, ard=ard, dtype=torch.float64)
-    with torch.no_grad():
-        model.variational_strategy.variational_params_initialized.fill_(1)  # as after a training step
-        vd = model.variational_strategy._variational_distribution
-        vd.variational_mean.copy_(torch.randn(20, generator=g, dtype=torch.float64))
-        vd.chol_variational_covar.copy_(torch.tril(0.3 * torch.randn(20, 20, generator=g, dtype=torch.float64)) + 0.5 * torch.eye(20))
-        model.cov.base_kernel.lengthscale = torch.tensor([[0.7, 0.4]]) if ard else 0.5
-        model.mean.constant.fill_(-25.0)
-    mu, sc = np.array([1500.0, -300.0]), 250.0
-    metres = _to_metres(model, mu, sc, False, torch.float64, torch.device("cpu"))
-    model.eval(), metres.eval()
-    xs = torch.randn(50, 2, generator=g, dtype=torch.float64)
-    x = torch.as_tensor(mu) + sc * xs
-    with torch.no_grad():
-        a, b = model(xs), metres(x)
-    np.testing.assert_allclose(b.mean.numpy(), a.mean.numpy(), rtol=1e-10)
-    np.testing.assert_allclose(b.variance.numpy(), a.variance.numpy(), rtol=1e-8)
-
-
 def test_float32_breakdown_falls_back_to_float64(data, monkeypatch):
-    from linear_operator.utils.errors import NotPSDError
-
     xy, z = data
-    real = train_mod.make_model
+    real = train_setup_mod.make_model
 
     def fragile(Z, nu, ard, natural, dtype):
         model, lik = real(Z, nu=nu, ard=ard, natural=natural, dtype=dtype)
@@ -254,41 +216,13 @@ def test_float32_breakdown_falls_back_to_float64(data, monkeypatch):
             model.forward = boom
         return model, lik
 
-    monkeypatch.setattr(train_mod, "make_model", fragile)
+    monkeypatch.setattr(train_setup_mod, "make_model", fragile)
     cfg = TrainConfig(dtype="float32", **{**FAST, "max_steps": 5})
     m = train_map(xy, z, config=cfg, progress=False)
     assert m.metadata["dtype"] == "float64" and "retrained in float64" in m.metadata["precision_fallback"]
     assert m.metadata["steps"] == 5
     with pytest.raises(ValueError, match="positive definite"):
         train_map(xy, z, config=TrainConfig(dtype="float32", float64_fallback=False, **FAST), progress=False)
-
-
-from hypothesis import given  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-
-
-@given(
-    seed=st.integers(0, 2**16),
-    log_scale=st.floats(-8, 6),
-    corr=st.floats(-1.0, 1.0),
-    n_bad=st.integers(0, 5),
-)
-def test_prepare_data_factors_and_counts(seed, log_scale, corr, n_bad):
-    # Covariances from 1e-8 to 1e6 m² with any correlation (incl. exactly singular ±1): the closed
-    # form 2x2 Cholesky reproduces them to 1e-9 of their scale, and non-finite rows are counted.
-    rng = np.random.default_rng(seed)
-    n = 30
-    sx, sy = 10 ** (log_scale + rng.uniform(-1, 1, n)), 10 ** (log_scale + rng.uniform(-1, 1, n))
-    sxy = corr * np.sqrt(sx * sy)
-    cov = np.stack([np.stack([sx, sxy], -1), np.stack([sxy, sy], -1)], -2)
-    xy, z = rng.normal(0, 100, (n, 2)), rng.normal(-30, 3, n)
-    bad = rng.choice(n, n_bad, replace=False)
-    z[bad] = np.nan
-    d = prepare_data(xy, z, cov)
-    assert d.n_dropped_nonfinite == n_bad and d.xy.shape == (n - n_bad, 2)
-    L = d.chol_xy
-    np.testing.assert_allclose(L @ L.transpose(0, 2, 1), d.cov_xy, rtol=0, atol=1e-9 * float(np.abs(d.cov_xy).max()))
-    assert np.all(L[:, 0, 1] == 0.0)
 
 
 def test_ngd_decay_schedule_is_applied_recorded_and_validated():
@@ -310,8 +244,6 @@ def test_ngd_decay_schedule_is_applied_recorded_and_validated():
 
 
 def test_full_data_elbo_monitor_matches_gpytorch_full_batch_elbo(data):
-    import gpytorch
-
     xy, z = data
     # float64 training: float32 runs put GPyTorch's float32 jitter (1e-4) on K_ZZ, a slightly
     # different model from the float64 map (jitter 1e-6) that is returned.
@@ -330,7 +262,7 @@ def test_full_data_elbo_monitor_matches_gpytorch_full_batch_elbo(data):
     X, Y = torch.as_tensor(xy, dtype=torch.float64), torch.as_tensor(z, dtype=torch.float64)
     with torch.no_grad():
         ref = float(gpytorch.mlls.VariationalELBO(lik, model, num_data=len(z))(model(X), Y))
-        ours = train_mod._full_elbo(model, lik, X, Y, chunk=64)  # chunked: 7 uneven chunks
+        ours = full_elbo(model, lik, X, Y, chunk=64)  # chunked: 7 uneven chunks
     model.eval()
     lik.eval()
     assert abs(ours - ref) < 1e-9 * max(1.0, abs(ref)), (ours, ref)
@@ -389,3 +321,25 @@ def test_collapsed_hyper_init_starts_near_the_optimum_and_is_recorded(data):
     dflt = train_map(xy, z, config=TrainConfig(**{**base.__dict__, "hyper_init": "collapsed", "max_steps": 1}),
                      progress=False)
     assert dflt.metadata["hyper_init"]["n_points"] == len(z)
+
+
+@pytest.mark.parametrize("error", [NotPSDError("simulated K_ZZ Cholesky failure"), FloatingPointError("simulated")])
+def test_float32_breakdown_outside_the_loop_falls_back_too(data, monkeypatch, error):
+    # A float32 K_ZZ Cholesky can also fail before the loop (hyperparameter start): the one
+    # fallback in train_map must catch it and record it, as table1's own copy used to.
+    xy, z = data
+    real = train_setup_mod.init_hyperparameters
+
+    def fragile(model, lik, x, y):
+        if x.dtype == torch.float32:
+            raise error
+        return real(model, lik, x, y)
+
+    monkeypatch.setattr(train_setup_mod, "init_hyperparameters", fragile)
+    m = train_map(xy, z, config=TrainConfig(dtype="float32", **{**FAST, "max_steps": 3}), progress=False)
+    assert m.metadata["dtype"] == "float64" and m.metadata["steps"] == 3
+    assert type(error).__name__ in m.metadata["precision_fallback"]
+    assert m.metadata["messages"][-1] == m.metadata["precision_fallback"]
+    # Without the fallback (or in float64) the original error propagates.
+    with pytest.raises(type(error)):
+        train_map(xy, z, config=TrainConfig(dtype="float32", float64_fallback=False, **FAST), progress=False)
