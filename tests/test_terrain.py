@@ -1,4 +1,4 @@
-"""Tests for auvgp_env.sim.terrain.Terrain: validation, bilinear queries and ray casting."""
+"""Tests for auvgp_env.sim.terrain.Terrain: validation, bilinear queries and ray casting (auvgp_env.sim.raycast)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from auvgp_env.sim import raycast as raycast_mod
 from auvgp_env.sim.terrain import Terrain
 
 # Both ray-casting paths: 0 forces the marcher, 1 << 40 the dense small-batch path.
@@ -326,9 +327,7 @@ def test_raycast_throughput():
 
 @_BOTH_PATHS
 def test_raycast_matches_dense_reference_including_outside_origins(monkeypatch, budget):
-    import auvgp_env.sim.terrain as terrain_mod
-
-    monkeypatch.setattr(terrain_mod, "_DENSE_BUDGET", budget)
+    monkeypatch.setattr(raycast_mod, "_DENSE_BUDGET", budget)
     # Smooth multi-scale bed; reference = first sign change on a 1 cm sampling of each ray.
     x = np.arange(0.0, 201.0, 2.0)
     X, Y = np.meshgrid(x, x)
@@ -361,9 +360,7 @@ def test_raycast_matches_dense_reference_including_outside_origins(monkeypatch, 
 
 @_BOTH_PATHS
 def test_raycast_never_skips_past_a_thin_pillar(monkeypatch, budget):
-    import auvgp_env.sim.terrain as terrain_mod
-
-    monkeypatch.setattr(terrain_mod, "_DENSE_BUDGET", budget)
+    monkeypatch.setattr(raycast_mod, "_DENSE_BUDGET", budget)
     # Flat bed at -40 m with one node raised 30 m: a 4 m wide bilinear spike (slope 15).
     x = np.arange(0.0, 101.0, 2.0)
     z = np.full((x.size, x.size), -40.0)
@@ -386,9 +383,7 @@ def test_raycast_never_skips_past_a_thin_pillar(monkeypatch, budget):
 
 @_BOTH_PATHS
 def test_raycast_first_hit_on_a_narrow_ridge_from_many_distances(monkeypatch, budget):
-    import auvgp_env.sim.terrain as terrain_mod
-
-    monkeypatch.setattr(terrain_mod, "_DENSE_BUDGET", budget)
+    monkeypatch.setattr(raycast_mod, "_DENSE_BUDGET", budget)
     # A 4 m wide, 20 m high ridge along x = 50 m on a flat bed; shallow rays from various
     # distances aimed just below its crest must stop on it, not on the bed behind it.
     x = np.arange(0.0, 201.0, 2.0)
@@ -410,18 +405,14 @@ def test_raycast_first_hit_on_a_narrow_ridge_from_many_distances(monkeypatch, bu
 # ----------------------------------------------------------------------------- small-batch path
 def _cast_with_budget(monkeypatch, t, o, d, rmax, budget):
     """Cast with the dense small-batch path enabled (huge budget) or disabled (budget 0)."""
-    import auvgp_env.sim.terrain as terrain_mod
-
-    monkeypatch.setattr(terrain_mod, "_DENSE_BUDGET", budget)
+    monkeypatch.setattr(raycast_mod, "_DENSE_BUDGET", budget)
     return t.raycast(o, d, rmax)
 
 
 def test_dense_path_is_chosen_for_one_ping_and_marcher_for_surveys(monkeypatch):
-    import auvgp_env.sim.terrain as terrain_mod
-
     t = _rough(n=101)
     calls = {"dense": 0, "march": 0}
-    dense, march = terrain_mod.Terrain._raycast_dense, terrain_mod.Terrain._raycast_chunk
+    dense, march = Terrain._raycast_dense, Terrain._raycast_chunk
 
     def spy_dense(self, *a):
         calls["dense"] += 1
@@ -431,8 +422,8 @@ def test_dense_path_is_chosen_for_one_ping_and_marcher_for_surveys(monkeypatch):
         calls["march"] += 1
         return march(self, *a)
 
-    monkeypatch.setattr(terrain_mod.Terrain, "_raycast_dense", spy_dense)
-    monkeypatch.setattr(terrain_mod.Terrain, "_raycast_chunk", spy_march)
+    monkeypatch.setattr(Terrain, "_raycast_dense", spy_dense)
+    monkeypatch.setattr(Terrain, "_raycast_chunk", spy_march)
     th = np.radians(np.linspace(-60, 60, 32))
     d = np.column_stack([np.zeros(32), np.sin(th), -np.cos(th)])
     t.raycast(np.tile([100.0, 100.0, -20.0], (32, 1)), d, 200.0)
