@@ -20,6 +20,7 @@ O(n) per particle. τ → 0 recovers the paper's likelihood; large τ keeps only
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -27,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from auvgp_env.sim.geometry import rotation_matrix
 from maps.predictor import MapPredictor
 
-__all__ = ["GPMeasurementModel", "PingLikelihood", "select_beams"]
+__all__ = ["MeasurementModel", "GPMeasurementModel", "PingLikelihood", "select_beams"]
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -71,6 +72,26 @@ class PingLikelihood:
     def n_beams(self) -> int:
         """Number of beams that entered the likelihood."""
         return int(self.beam_index.size)
+
+
+@runtime_checkable
+class MeasurementModel(Protocol):
+    """The update step :class:`agents.particle_filter.ParticleFilter` needs (swap in your own).
+
+    ``log_likelihood`` scores one ping for ``(J, 6)`` map-frame particle poses: ``beams``
+    ``(B, 3)`` in the sensor frame (m, NaN allowed), ``valid`` ``(B,)`` mask (None: every finite
+    beam), ``noise_inflation`` multiplies the measurement-noise variance (the filter's knob).
+    Returns a :class:`PingLikelihood` (``loglik`` ``(J,)`` may hold ``-inf``; ``norm_sq`` may be
+    None, the filter then derives it from ``residual`` and ``total_var``).
+    """
+
+    def log_likelihood(
+        self,
+        particles: ArrayLike,
+        beams: ArrayLike,
+        valid: ArrayLike | None = None,
+        noise_inflation: float = 1.0,
+    ) -> PingLikelihood: ...
 
 
 class GPMeasurementModel:

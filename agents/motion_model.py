@@ -14,6 +14,7 @@ ping rate the default yaw std 0.01 rad/sqrt(s) is the paper's yaw noise variance
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -21,12 +22,34 @@ from numpy.typing import ArrayLike, NDArray
 from auvgp_env.sim.dead_reckoning import propagate_poses
 from auvgp_env.sim.geometry import wrap_angle
 
-__all__ = ["OdometryMotionModel", "DEFAULT_PROCESS_NOISE_STD", "DEFAULT_ATTITUDE_NOISE_STD"]
+__all__ = ["MotionModel", "OdometryMotionModel", "DEFAULT_PROCESS_NOISE_STD", "DEFAULT_ATTITUDE_NOISE_STD"]
 
 # x, y, z (m/sqrt(s)), roll, pitch, yaw (rad/sqrt(s)); z/roll/pitch are overwritten by the sensors.
 DEFAULT_PROCESS_NOISE_STD: tuple[float, ...] = (0.1, 0.1, 0.0, 0.0, 0.0, 0.01)
 # Per-particle noise on the measured depth (m), roll and pitch (rad).
 DEFAULT_ATTITUDE_NOISE_STD: tuple[float, float, float] = (0.02, 5e-4, 5e-4)
+
+
+@runtime_checkable
+class MotionModel(Protocol):
+    """The prediction step :class:`agents.particle_filter.ParticleFilter` needs (swap in your own).
+
+    ``propagate`` moves ``(J, 6)`` map-frame particle poses ``[x, y, z, roll, pitch, yaw]`` by one
+    odometry row ``[u, v, w, p, q, r]`` (m/s, rad/s) over ``dt`` seconds, drawing any noise from
+    ``rng``; ``noise_scale`` multiplies the process-noise std (the filter's runtime knob) and
+    ``depth_attitude`` is the measured ``[z (m), roll, pitch (rad)]`` or None. Returns new
+    ``(J, 6)`` poses (angles wrapped to ``[-pi, pi)``).
+    """
+
+    def propagate(
+        self,
+        particles: ArrayLike,
+        odometry: ArrayLike,
+        dt: float,
+        rng: np.random.Generator,
+        noise_scale: float = 1.0,
+        depth_attitude: ArrayLike | None = None,
+    ) -> NDArray[np.float64]: ...
 
 
 def _std_vector(value: ArrayLike, n: int, name: str) -> NDArray[np.float64]:

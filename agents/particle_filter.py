@@ -1,9 +1,10 @@
 """The SVGP particle filter (paper section IV, Algorithm 1), composed of swappable parts.
 
-``ParticleFilter(motion_model, measurement_model, resampler, config)``: a predictor
-(:class:`agents.motion_model.OdometryMotionModel`), an updater
-(:class:`agents.measurement_model.GPMeasurementModel`) and a resampler
+``ParticleFilter(motion_model, measurement_model, config, resampler)``: a predictor (any
+:class:`agents.motion_model.MotionModel`, e.g. ``OdometryMotionModel``), an updater (any
+:class:`agents.measurement_model.MeasurementModel`, e.g. ``GPMeasurementModel``) and a resampler
 (:mod:`agents.resampling`), in the spirit of the ``particles`` SMC library and Stone Soup.
+Its counters are an :class:`agents.diagnostics.FilterDiagnostics`.
 Weights live in the log domain and are normalised with log-sum-exp. The filter is meant to be
 stepped millions of times inside RL environments, so it never produces NaN: an update in which
 no particle can explain the ping is skipped and counted, and after ``respread_after``
@@ -13,19 +14,19 @@ over particles and beams; the per-step Python overhead is a few dozen numpy call
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agents.measurement_model import GPMeasurementModel, PingLikelihood
-from agents.motion_model import OdometryMotionModel
+from agents.diagnostics import FilterDiagnostics
+from agents.measurement_model import MeasurementModel, PingLikelihood
+from agents.motion_model import MotionModel
 from agents.resampling import Resampler, get_resampler
 from auvgp_env.sim.geometry import wrap_angle
 
 __all__ = [
     "FilterConfig",
-    "FilterDiagnostics",
     "ParticleFilter",
     "weighted_mean_pose",
     "weighted_covariance",
@@ -82,65 +83,7 @@ class FilterConfig:
         ms = np.asarray(self.respread_min_std, dtype=np.float64).reshape(-1)
         if ms.shape != (3,) or not np.all(np.isfinite(ms)) or np.any(ms < 0):
             raise ValueError(f"respread_min_std needs 3 finite stds >= 0 (x m, y m, yaw rad), got {self.respread_min_std}")
-        self.respread_min_std = tuple(float(s) for s in ms)
-
-
-@dataclass
-class FilterDiagnostics:
-    """Counters and last-update statistics (all finite; 0 before the first update).
-
-    Attributes:
-        n_steps: calls to :meth:`ParticleFilter.step`/``predict``.
-        n_updates: successful measurement updates.
-        n_predict_only: steps whose ping had no valid beam (no update attempted).
-        n_failed_updates: updates skipped because no particle explained the ping.
-        n_respreads: re-spreads after ``respread_after`` consecutive failures.
-        n_resamples: resampling events.
-        consecutive_failures: current run of failed updates.
-        last_update_ok: 1 if the last ping was used, 0 otherwise.
-        last_ess: ESS after the last update (before resampling), particles.
-        last_log_likelihood: log marginal likelihood ``log sum_j w_j p(ping | r_j)`` of the last
-            successful update (nats).
-        total_log_likelihood: sum of those over the run (nats).
-        last_n_beams: beams used in the last update.
-        innovation_mean: posterior-weighted mean of beam residuals z_meas - mu (m).
-        innovation_std: posterior-weighted std of the beam residuals (m).
-        normalized_innovation_rms: posterior-weighted RMS of residual / sqrt(total variance);
-            about 1 when the filter and the noise model are consistent.
-        mean_map_variance: posterior-weighted mean map variance at the beams (m²).
-        last_failure: 0 none, 1 no finite likelihood (off map / NaN), 2 gate exceeded.
-    """
-
-    n_steps: int = 0
-    n_updates: int = 0
-    n_predict_only: int = 0
-    n_failed_updates: int = 0
-    n_respreads: int = 0
-    n_resamples: int = 0
-    consecutive_failures: int = 0
-    last_update_ok: int = 0
-    last_ess: float = 0.0
-    last_log_likelihood: float = 0.0
-    total_log_likelihood: float = 0.0
-    last_n_beams: int = 0
-    innovation_mean: float = 0.0
-    innovation_std: float = 0.0
-    normalized_innovation_rms: float = 0.0
-    mean_map_variance: float = 0.0
-    last_failure: int = 0
-
-    def as_dict(self) -> dict[str, float]:
-        """Plain dict of every field."""
-        return asdict(self)
-
-    def as_array(self) -> NDArray[np.float64]:
-        """All fields as a float64 vector in declaration order (see :meth:`field_names`)."""
-        return np.array([float(getattr(self, f.name)) for f in fields(self)], dtype=np.float64)
-
-    @classmethod
-    def field_names(cls) -> tuple[str, ...]:
-        """Names matching :meth:`as_array`."""
-        return tuple(f.name for f in fields(cls))
+        self.respread_min_std = (float(ms[0]), float(ms[1]), float(ms[2]))
 
 
 def weighted_mean_pose(particles: ArrayLike, weights: ArrayLike) -> NDArray[np.float64]:
@@ -178,8 +121,10 @@ class ParticleFilter:
     """SVGP particle filter over 6-DoF poses ``[x, y, z, roll, pitch, yaw]`` (map frame).
 
     Args:
-        motion_model: predictor with ``propagate(particles, odometry, dt, rng, noise_scale, depth_attitude)``.
-        measurement_model: updater with ``log_likelihood(particles, beams, valid, noise_inflation)``.
+        motion_model: a :class:`agents.motion_model.MotionModel`
+            (``propagate(particles, odometry, dt, rng, noise_scale, depth_attitude)``).
+        measurement_model: a :class:`agents.measurement_model.MeasurementModel`
+            (``log_likelihood(particles, beams, valid, noise_inflation) -> PingLikelihood``).
         config: static settings and initial knob values.
         resampler: overrides ``config.resampler`` with a name or ``f(weights, rng) -> indices``.
         seed: seed or Generator for every random draw of the filter.
@@ -190,8 +135,8 @@ class ParticleFilter:
 
     def __init__(
         self,
-        motion_model: OdometryMotionModel,
-        measurement_model: GPMeasurementModel,
+        motion_model: MotionModel,
+        measurement_model: MeasurementModel,
         config: FilterConfig | None = None,
         resampler: str | Resampler | None = None,
         seed: int | np.random.Generator | None = None,

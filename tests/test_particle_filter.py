@@ -6,11 +6,10 @@ from _pf_fakes import FakePredictor, bumpy_terrain, flat_terrain, transect
 from hypothesis import given
 from hypothesis import strategies as st
 
-from agents.measurement_model import GPMeasurementModel
-from agents.motion_model import OdometryMotionModel
+from agents.measurement_model import GPMeasurementModel, MeasurementModel
+from agents.motion_model import MotionModel, OdometryMotionModel
 from agents.particle_filter import (
     FilterConfig,
-    FilterDiagnostics,
     ParticleFilter,
     weighted_covariance,
     weighted_mean_pose,
@@ -264,13 +263,6 @@ def test_must_reset_first_and_config_validation(bumpy):
     assert pf.particles.shape == (200, 6)
 
 
-def test_diagnostics_vector_is_finite_from_the_start():
-    d = FilterDiagnostics()
-    assert d.as_array().shape == (len(FilterDiagnostics.field_names()),)
-    assert np.all(np.isfinite(d.as_array()))
-    assert set(d.as_dict()) == set(FilterDiagnostics.field_names())
-
-
 _WORLD = {}
 
 
@@ -320,3 +312,21 @@ def test_a_swapped_in_updater_without_norm_sq_is_gated_too(bumpy):
     garbage = m.beams[1].copy()
     garbage[:, 2] -= 1000.0
     assert not pf.update(garbage, m.valid[1]) and pf.diagnostics.last_failure == 2
+
+
+def test_models_satisfy_the_protocols_and_a_custom_motion_model_can_be_swapped_in():
+    ter, _ = _small_world()
+    assert isinstance(OdometryMotionModel(), MotionModel)
+    assert isinstance(GPMeasurementModel(FakePredictor(ter)), MeasurementModel)
+
+    class StandStill:
+        """A user motion model: particles do not move (structural typing, no subclassing)."""
+
+        def propagate(self, particles, odometry, dt, rng, noise_scale=1.0, depth_attitude=None):
+            return np.array(particles, dtype=np.float64)
+
+    pf = ParticleFilter(StandStill(), GPMeasurementModel(FakePredictor(ter)), FilterConfig(n_particles=10), seed=0)
+    pf.reset(np.zeros(6), np.ones(6))
+    before = pf.particles.copy()
+    pf.predict(np.ones(6), 1.0)
+    np.testing.assert_array_equal(pf.particles, before)
