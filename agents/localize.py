@@ -19,9 +19,21 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents.base import Agent, observations_from_mission
+from agents.pf_agent import PFSettings, make_pf_agent
+from agents.resampling import resampler_names
 from auvgp_env.sim.geometry import wrap_angle
+from auvgp_env.sim.mission import Mission
+from maps.predictor import make_predictor, predictor_names
+from maps.svgp_map import SVGPMap
 
-__all__ = ["LocalizationResult", "initial_pose_offset", "run_localization", "add_cli_arguments", "cli_main"]
+__all__ = [
+    "LocalizationResult",
+    "initial_pose_offset",
+    "run_localization",
+    "add_cli_arguments",
+    "settings_from_args",
+    "cli_main",
+]
 
 
 @dataclass
@@ -102,7 +114,11 @@ class LocalizationResult:
 
 
 def initial_pose_offset(pose_gt: ArrayLike, offset_m: float, rng: np.random.Generator) -> NDArray[np.float64]:
-    """``pose_gt`` ``(6,)`` moved ``offset_m`` metres horizontally in a random direction (paper: ~20 m)."""
+    """``pose_gt`` ``(6,)`` moved ``offset_m`` metres horizontally in a random direction (paper: ~20 m).
+
+    Draws exactly one ``rng.uniform(0, 2π)`` (the direction, rad ENU); the environments and
+    ``run_localization`` rely on that single draw for their seeded episodes.
+    """
     p = np.asarray(pose_gt, dtype=np.float64).copy()
     a = rng.uniform(0.0, 2.0 * np.pi)
     p[:2] += float(offset_m) * np.array([np.cos(a), np.sin(a)])
@@ -110,7 +126,7 @@ def initial_pose_offset(pose_gt: ArrayLike, offset_m: float, rng: np.random.Gene
 
 
 def run_localization(
-    mission: Any,
+    mission: Mission,
     agent: Agent,
     initial_pose: ArrayLike | None = None,
     init_offset: float = 20.0,
@@ -170,7 +186,7 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--map", required=True, help="SVGP map file (maps.svgp_map.SVGPMap.save output)")
     parser.add_argument("--mission", required=True, help="mission file (auvgp_env.sim.mission.Mission.save output)")
     parser.add_argument("--particles", type=int, default=60, help="number of particles J")
-    parser.add_argument("--predictor", choices=("raster", "compiled"), default="raster",
+    parser.add_argument("--predictor", choices=predictor_names(), default="raster",
                         help="map query path: precomputed raster grid (fast) or exact compiled SVGP predictive")
     parser.add_argument("--raster-resolution", type=float, default=1.0, help="raster grid spacing (m)")
     parser.add_argument("--init-offset", type=float, default=20.0,
@@ -183,37 +199,35 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--yaw-noise", type=float, default=0.01,
                         help="yaw process noise std per sqrt-second (rad/sqrt(s)); 0.01 = paper's variance 1e-4 at 1 Hz")
     parser.add_argument("--xy-noise", type=float, default=0.1, help="x/y process noise std per sqrt-second (m/sqrt(s))")
-    parser.add_argument("--resampler", choices=("residual", "systematic", "stratified", "multinomial"),
-                        default="residual", help="resampling scheme (the paper uses residual)")
+    parser.add_argument("--resampler", choices=resampler_names(), default="residual",
+                        help="resampling scheme (the paper uses residual)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the initial offset and the filter")
     parser.add_argument("--out", required=True, help="output file: .npz (or .csv) trajectory and errors, plus <stem>.json summary")
 
 
+def settings_from_args(args: argparse.Namespace) -> PFSettings:
+    """The :class:`agents.pf_agent.PFSettings` of ``auvgp localize``'s options (validated)."""
+    st = PFSettings(
+        particles=args.particles, measurement_noise_std=args.measurement_noise, beams_per_ping=args.beams,
+        xy_noise=args.xy_noise, yaw_noise=args.yaw_noise, init_std=args.init_std,
+        init_yaw_std_deg=args.init_yaw_std_deg, resampler=args.resampler, predictor=args.predictor,
+        raster_resolution=args.raster_resolution,
+    )
+    st.validate()
+    return st
+
+
 def cli_main(args: argparse.Namespace) -> int:
     """Load map and mission, run the PF agent, write results, print RMSEs."""
-    from agents.particle_filter import FilterConfig
-    from agents.pf_agent import PFAgentConfig, SVGPPFAgent
-    from auvgp_env.sim.mission import Mission
-    from maps.svgp_map import SVGPMap
-
     for name in ("map", "mission"):
         if not Path(getattr(args, name)).exists():
             raise FileNotFoundError(f"--{name} file not found: {getattr(args, name)}")
-    if args.particles < 1:
-        raise ValueError(f"--particles must be >= 1, got {args.particles}")
+    st = settings_from_args(args)
     svgp = SVGPMap.load(args.map)
     mission = Mission.load(args.mission)
-    pred = svgp.raster(resolution_m=args.raster_resolution) if args.predictor == "raster" else svgp.compiled()
-    yaw_std = np.radians(args.init_yaw_std_deg)
-    cfg = PFAgentConfig.from_sonar(
-        mission.sonar,
-        filter=FilterConfig(n_particles=args.particles, resampler=args.resampler),
-        measurement_noise_std=args.measurement_noise,
-        beams_per_ping=args.beams,
-        process_noise_std=(args.xy_noise, args.xy_noise, 0.0, 0.0, 0.0, args.yaw_noise),
-        initial_std=(args.init_std, args.init_std, 0.1, 0.01, 0.01, yaw_std),
-    )
-    res = run_localization(mission, SVGPPFAgent(pred, cfg), init_offset=args.init_offset, seed=args.seed)
+    pred = make_predictor(st.predictor, svgp, resolution_m=st.raster_resolution)
+    agent = make_pf_agent(pred, st, mission.sonar)
+    res = run_localization(mission, agent, init_offset=args.init_offset, seed=args.seed)
     out, js = res.save(args.out)
     print(f"PF  RMSE position {res.rmse_xyz:.3f} m, heading {np.degrees(res.rmse_heading):.3f} deg "
           f"({res.t.size} pings, {res.seconds:.2f} s)")

@@ -1,7 +1,13 @@
-"""``SVGPPFAgent``: the paper's SVGP particle filter behind the :class:`agents.base.Agent` interface."""
+"""``SVGPPFAgent``: the paper's SVGP particle filter behind the :class:`agents.base.Agent` interface.
+
+Two levels of settings: :class:`PFAgentConfig` holds every knob of the agent (vectors per DoF,
+the sonar mount); :class:`PFSettings` is the flat, JSON-able handful that the CLIs, Table II and
+the environments expose. :func:`make_pf_agent` is the one way from ``PFSettings`` to an agent.
+"""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -9,12 +15,18 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents.base import Observation
+from agents.diagnostics import FilterDiagnostics
 from agents.measurement_model import GPMeasurementModel
 from agents.motion_model import DEFAULT_ATTITUDE_NOISE_STD, DEFAULT_PROCESS_NOISE_STD, OdometryMotionModel
-from agents.particle_filter import FilterConfig, FilterDiagnostics, ParticleFilter
-from maps.predictor import MapPredictor
+from agents.particle_filter import FilterConfig, ParticleFilter
+from agents.resampling import resampler_names
+from auvgp_env.sim.sonar import SonarConfig
+from maps.predictor import MapPredictor, predictor_names
 
-__all__ = ["PFAgentConfig", "SVGPPFAgent"]
+__all__ = ["PFAgentConfig", "PFSettings", "SVGPPFAgent", "make_pf_agent"]
+
+# Initial-cloud std of z (m), roll and pitch (rad): small, those come from the vehicle's sensors.
+_INIT_STD_Z_ROLL_PITCH = (0.1, 0.01, 0.01)
 
 
 @dataclass
@@ -50,11 +62,101 @@ class PFAgentConfig:
     depth_bias_std: float = 0.0
 
     @classmethod
-    def from_sonar(cls, sonar: Any, **overrides: Any) -> PFAgentConfig:
+    def from_sonar(cls, sonar: SonarConfig, **overrides: Any) -> PFAgentConfig:
         """A config whose mount comes from a ``SonarConfig`` (``mount_xyz``, ``mount_rpy``)."""
         base = cls(mount_xyz=tuple(np.asarray(sonar.mount_xyz, dtype=float).tolist()),
                    mount_rpy=tuple(np.asarray(sonar.mount_rpy, dtype=float).tolist()))
         return replace(base, **overrides)
+
+
+@dataclass(frozen=True)
+class PFSettings:
+    """The flat, JSON-able particle-filter settings of the CLIs, Table II and the envs (m, rad, s).
+
+    Attributes:
+        particles: J (paper: 60).
+        measurement_noise_std: sqrt(Q_z), std of one beam's measured depth (m).
+        beams_per_ping: beams used per update, evenly across the swath.
+        xy_noise: x/y random-walk std per sqrt-second (m/√s).
+        yaw_noise: yaw random-walk std per sqrt-second (rad/√s); 0.01 ≙ the paper's yaw
+            variance 1e-4 at 1 Hz.
+        init_std: std of the initial particle cloud in x and y (m).
+        init_yaw_std_deg: std of the initial cloud in yaw (deg).
+        resampler: one of ``agents.resampling.resampler_names()`` (``residual``: the paper).
+        predictor: one of ``maps.predictor.predictor_names()`` (``raster``: precomputed grid;
+            ``compiled``: exact SVGP predictive); the factory's caller builds it.
+        raster_resolution: raster grid spacing (m).
+        depth_bias_std: std (m) of a per-ping depth offset integrated out of the likelihood
+            (0: the paper's likelihood; beyond the paper, see ``agents.measurement_model``).
+        initial_std: ``(6,)`` initial-cloud std (m, rad) replacing the one built from
+            ``init_std`` and ``init_yaw_std_deg`` (None: built from them); the environments
+            use it for their yaw std of 0.05 rad.
+    """
+
+    particles: int = 60
+    measurement_noise_std: float = 0.5
+    beams_per_ping: int = 32
+    xy_noise: float = DEFAULT_PROCESS_NOISE_STD[0]
+    yaw_noise: float = DEFAULT_PROCESS_NOISE_STD[5]
+    init_std: float = 15.0
+    init_yaw_std_deg: float = 3.0
+    resampler: str = "residual"
+    predictor: str = "raster"
+    raster_resolution: float = 1.0
+    depth_bias_std: float = 0.0
+    initial_std: tuple[float, ...] | None = None
+
+    def validate(self) -> None:
+        """ValueError naming the first bad field."""
+        if int(self.particles) < 1:
+            raise ValueError(f"particles must be >= 1, got {self.particles}")
+        if self.predictor not in predictor_names():
+            raise ValueError(f"predictor must be one of {list(predictor_names())}, got {self.predictor!r}")
+        if self.resampler not in resampler_names():
+            raise ValueError(f"resampler must be one of {list(resampler_names())}, got {self.resampler!r}")
+        for name in ("measurement_noise_std", "raster_resolution", "init_std"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number, got {v}")
+        if int(self.beams_per_ping) < 1:
+            raise ValueError(f"beams_per_ping must be >= 1, got {self.beams_per_ping}")
+        b = float(self.depth_bias_std)
+        if not (math.isfinite(b) and b >= 0):
+            raise ValueError(f"depth_bias_std must be a finite std >= 0 (m; 0 = off), got {b}")
+        if self.initial_std is not None:
+            s = np.asarray(self.initial_std, dtype=np.float64)
+            if s.shape != (6,) or not np.all(np.isfinite(s)) or np.any(s < 0):
+                raise ValueError(f"initial_std must be 6 finite stds >= 0 (m, rad) or None, got {self.initial_std}")
+
+    def process_noise(self) -> tuple[float, ...]:
+        """``(6,)`` random-walk std per sqrt-second: x, y from ``xy_noise``, yaw from ``yaw_noise``."""
+        return (self.xy_noise, self.xy_noise, 0.0, 0.0, 0.0, self.yaw_noise)
+
+    def initial_cloud_std(self) -> tuple[float, ...]:
+        """``(6,)`` initial-cloud std (m, rad): ``initial_std``, else from ``init_std`` and ``init_yaw_std_deg``."""
+        if self.initial_std is not None:
+            return tuple(float(v) for v in self.initial_std)
+        return (self.init_std, self.init_std, *_INIT_STD_Z_ROLL_PITCH, float(np.radians(self.init_yaw_std_deg)))
+
+
+def make_pf_agent(predictor: MapPredictor, settings: PFSettings, sonar: SonarConfig) -> SVGPPFAgent:
+    """The SVGP-PF agent of ``settings`` on ``predictor``, with the sonar mount of ``sonar``.
+
+    The one factory from settings to an agent (the CLI, Table II and the environments use it);
+    the caller builds ``predictor`` (``maps.predictor.make_predictor(settings.predictor, ...)``).
+    Raises ValueError on invalid settings.
+    """
+    settings.validate()
+    cfg = PFAgentConfig.from_sonar(
+        sonar,
+        filter=FilterConfig(n_particles=int(settings.particles), resampler=settings.resampler),
+        measurement_noise_std=float(settings.measurement_noise_std),
+        beams_per_ping=int(settings.beams_per_ping),
+        process_noise_std=settings.process_noise(),
+        initial_std=settings.initial_cloud_std(),
+        depth_bias_std=float(settings.depth_bias_std),
+    )
+    return SVGPPFAgent(predictor, cfg)
 
 
 class SVGPPFAgent:

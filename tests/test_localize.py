@@ -1,5 +1,6 @@
 """Tests of agents.localize: run_localization scoring, result files, and the ``auvgp localize`` CLI."""
 
+import argparse
 import json
 
 import numpy as np
@@ -7,10 +8,13 @@ import pytest
 from _pf_fakes import FakePredictor, bumpy_terrain, quick_svgp_map, transect
 
 from agents.dr_agent import DeadReckoningAgent
-from agents.localize import initial_pose_offset, run_localization
+from agents.localize import add_cli_arguments, initial_pose_offset, run_localization, settings_from_args
 from agents.particle_filter import FilterConfig
-from agents.pf_agent import PFAgentConfig, SVGPPFAgent
+from agents.pf_agent import PFAgentConfig, SVGPPFAgent, make_pf_agent
+from agents.resampling import resampler_names
 from auvgp_env.cli import main
+from auvgp_env.sim.simulate import simulate_transect
+from auvgp_env.sim.sonar import SonarConfig
 
 
 @pytest.fixture(scope="module")
@@ -73,8 +77,6 @@ def test_result_files(world, tmp_path, suffix):
 
 
 def test_cli_localize_end_to_end(tmp_path, capsys):
-    from auvgp_env.sim.simulate import simulate_transect
-
     ter = bumpy_terrain(3, size_m=240.0)
     mission = simulate_transect(ter, (60.0, 120.0), 0.0, 90.0, seed=0)
     mission.save(tmp_path / "m.npz")
@@ -93,3 +95,45 @@ def test_cli_localize_end_to_end(tmp_path, capsys):
     rc = main(["localize", "--map", str(tmp_path / "missing.pt"), "--mission", str(tmp_path / "m.npz"),
                "--out", str(tmp_path / "x.npz")])
     assert rc == 2 and "not found" in capsys.readouterr().err
+
+
+def _parse(argv):
+    p = argparse.ArgumentParser()
+    add_cli_arguments(p)
+    return p.parse_args(["--map", "m.pt", "--mission", "m.npz", "--out", "o.npz", *argv])
+
+
+@pytest.mark.parametrize("argv", [[], ["--particles", "33", "--resampler", "stratified", "--init-yaw-std-deg", "5",
+                                       "--xy-noise", "0.3", "--yaw-noise", "0.002", "--beams", "11",
+                                       "--measurement-noise", "0.9", "--init-std", "8", "--predictor", "compiled"]])
+def test_cli_settings_build_the_agent_the_cli_built_before_the_factory(world, argv):
+    ter, _ = world
+    args = _parse(argv)
+    sonar = SonarConfig(mount_xyz=(0.3, 0.0, 0.1))
+    agent = make_pf_agent(FakePredictor(ter, 0.05), settings_from_args(args), sonar)
+    old = PFAgentConfig.from_sonar(
+        sonar, filter=FilterConfig(n_particles=args.particles, resampler=args.resampler),
+        measurement_noise_std=args.measurement_noise, beams_per_ping=args.beams,
+        process_noise_std=(args.xy_noise, args.xy_noise, 0.0, 0.0, 0.0, args.yaw_noise),
+        initial_std=(args.init_std, args.init_std, 0.1, 0.01, 0.01, np.radians(args.init_yaw_std_deg)),
+    )
+    assert agent.config == old
+
+
+def test_cli_choices_come_from_the_registries():
+    assert _parse(["--resampler", resampler_names()[-1]]).resampler == resampler_names()[-1]
+    with pytest.raises(SystemExit):
+        _parse(["--resampler", "nope"])
+    with pytest.raises(ValueError, match="particles"):
+        settings_from_args(_parse(["--particles", "0"]))
+
+
+def test_initial_pose_offset_is_one_uniform_draw_of_the_direction():
+    gt = np.array([10.0, -5.0, -20.0, 0.01, 0.02, 0.3])
+    rng_a, rng_b = np.random.default_rng(9), np.random.default_rng(9)
+    p = initial_pose_offset(gt, 20.0, rng_a)
+    a = rng_b.uniform(0.0, 2.0 * np.pi)
+    expected = gt.copy()
+    expected[:2] += 20.0 * np.array([np.cos(a), np.sin(a)])
+    np.testing.assert_array_equal(p, expected)
+    assert rng_a.random() == rng_b.random()  # both generators are at the same state

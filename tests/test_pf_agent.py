@@ -1,4 +1,4 @@
-"""Tests of agents.pf_agent.SVGPPFAgent and the observation stream of agents.base."""
+"""Tests of agents.pf_agent (SVGPPFAgent, PFSettings, make_pf_agent) and the observation stream of agents.base."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,9 @@ from _pf_fakes import FakePredictor, bumpy_terrain, small_sonar, transect
 
 from agents.base import OBSERVATION_KEYS, Agent, observations_from_mission, swath_subsample
 from agents.particle_filter import FilterConfig
-from agents.pf_agent import PFAgentConfig, SVGPPFAgent
+from agents.pf_agent import PFAgentConfig, PFSettings, SVGPPFAgent, make_pf_agent
+from agents.resampling import resampler_names
+from maps.predictor import predictor_names
 
 
 @pytest.fixture(scope="module")
@@ -80,3 +82,47 @@ def test_misuse_raises(world):
         agent.act(next(observations_from_mission(m)))
     with pytest.raises(ValueError, match="initial"):
         agent.reset(None)
+
+
+def test_make_pf_agent_builds_the_documented_config_from_settings(world):
+    ter, m = world
+    st = PFSettings(particles=25, measurement_noise_std=0.8, beams_per_ping=9, xy_noise=0.2, yaw_noise=0.02,
+                    init_std=7.0, init_yaw_std_deg=4.0, resampler="systematic", depth_bias_std=1.5)
+    pred = FakePredictor(ter, 0.05)
+    agent = make_pf_agent(pred, st, m.sonar)
+    # The construction Table II used before the factory existed, field by field.
+    expected = PFAgentConfig.from_sonar(
+        m.sonar, filter=FilterConfig(n_particles=25, resampler="systematic"), measurement_noise_std=0.8,
+        beams_per_ping=9, process_noise_std=(0.2, 0.2, 0.0, 0.0, 0.0, 0.02),
+        initial_std=(7.0, 7.0, 0.1, 0.01, 0.01, float(np.radians(4.0))), depth_bias_std=1.5,
+    )
+    assert agent.config == expected and agent.predictor is pred
+    assert agent.config.mount_xyz == (0.4, 0.0, -0.3)
+
+
+def test_pf_settings_defaults_are_the_agent_defaults_and_initial_std_overrides():
+    d = PFSettings()
+    assert d.process_noise() == PFAgentConfig().process_noise_std
+    assert d.initial_cloud_std()[:5] == PFAgentConfig().initial_std[:5]
+    assert d.initial_cloud_std()[5] == pytest.approx(np.radians(3.0))
+    st = PFSettings(initial_std=PFAgentConfig.initial_std)
+    assert st.initial_cloud_std() == PFAgentConfig().initial_std
+
+
+@pytest.mark.parametrize("kw, word", [
+    ({"particles": 0}, "particles"), ({"predictor": "gpu"}, "predictor"), ({"resampler": "best"}, "resampler"),
+    ({"measurement_noise_std": 0.0}, "measurement_noise_std"), ({"beams_per_ping": 0}, "beams_per_ping"),
+    ({"depth_bias_std": -1.0}, "depth_bias_std"), ({"initial_std": (1.0, 2.0)}, "initial_std"),
+])
+def test_pf_settings_validate_names_the_bad_field(kw, word):
+    with pytest.raises(ValueError, match=word):
+        PFSettings(**kw).validate()
+    with pytest.raises(ValueError, match=word):
+        make_pf_agent(FakePredictor(bumpy_terrain(1)), PFSettings(**kw), small_sonar())
+
+
+def test_pf_settings_accept_every_registered_resampler_and_predictor():
+    for name in resampler_names():
+        PFSettings(resampler=name).validate()
+    for name in predictor_names():
+        PFSettings(predictor=name).validate()
