@@ -1,1 +1,1 @@
-"""Agents: the SVGP particle filter baseline, dead reckoning, RL training and evaluation."""
+"""Localization agents: the SVGP particle filter (paper Sec. IV), dead reckoning, and their scoring over missions."""

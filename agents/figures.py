@@ -19,6 +19,8 @@ from matplotlib.figure import Figure  # noqa: E402
 from numpy.typing import ArrayLike, NDArray  # noqa: E402
 
 from maps.figures import DEPTH_CMAP, save_figure  # noqa: E402
+from maps.metrics import evaluate_on_grid  # noqa: E402
+from maps.svgp_map import SVGPMap  # noqa: E402
 
 __all__ = ["covariance_ellipse", "figure_trajectory", "trajectory_figure_from_runs"]
 
@@ -67,7 +69,7 @@ def figure_trajectory(
     vals = vals[np.isfinite(vals)]
     vmin, vmax = (float(vals.min()), float(vals.max())) if vals.size else (0.0, 1.0)
     fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels) + 1.0, 5.0), dpi=80, squeeze=False)
-    im = None
+    im: Any = None
     for ax, p in zip(axes[0], panels):
         im = ax.imshow(p["map_mean"], origin="lower", extent=tuple(p["extent"]), cmap=DEPTH_CMAP, vmin=vmin, vmax=vmax)
         ax.plot(gt[:, 0], gt[:, 1], color="k", lw=1.6, label="ground truth")
@@ -94,14 +96,14 @@ def figure_trajectory(
     return fig
 
 
-def trajectory_figure_from_runs(result: Any, maps: dict[int, tuple[Any, Any]], path: str | Path, grid: int = 200) -> Path:
+def trajectory_figure_from_runs(result: Any, maps: dict[int, tuple[SVGPMap, SVGPMap]], path: str | Path,
+                                grid: int = 200) -> Path:
     """Write the figure of the first map seed and filter seed of an ``auvgp_env.experiments.table2.Table2Result``.
 
     ``maps`` maps seed → ``(di_map, ui_map)`` (``SVGPMap``); the map means are evaluated on a
     ``grid × grid`` window around the trajectories with the exact compiled predictor.
+    ``result`` is typed Any: ``Table2Result`` lives in the experiments layer above ``agents``.
     """
-    from maps.metrics import evaluate_on_grid
-
     runs = result.runs
     first = next(x for x in runs if x["method"] == "DI SVGP-PF")
     ms, r = first["map_seed"], first["pf_seed"]

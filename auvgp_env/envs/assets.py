@@ -11,31 +11,35 @@ import hashlib
 import os
 import pickle
 import threading
+from collections.abc import Sequence
 from typing import Any
 
 from auvgp_env.envs.config import ORACLE_MAP, ORACLE_VARIANCE, SharedConfig
 from auvgp_env.envs.default_maps import default_map_path
+from auvgp_env.sim.terrain import Terrain
 from auvgp_env.sim.terrain_io import get_terrain
 from auvgp_env.version import __version__
 from maps.ground_truth import GroundTruthPredictor
+from maps.predictor import MapPredictor, make_predictor
 from maps.raster import RasterPredictor
 from maps.svgp_map import SVGPMap
 
 __all__ = ["get_terrain_cached", "resolve_map_path", "get_predictor", "raster_cache_dir"]
 
 _LOCK = threading.Lock()
-_TERRAINS: dict[tuple[str, int], Any] = {}
-_MAPS: dict[str, Any] = {}
-_PREDICTORS: dict[tuple[Any, ...], Any] = {}
+_TERRAINS: dict[tuple[str, int], Terrain] = {}
+_MAPS: dict[str, SVGPMap] = {}
+_PREDICTORS: dict[tuple[Any, ...], MapPredictor] = {}
+# The one predictor whose build is worth an on-disk cache (seconds per grid, see _cached_raster).
+_RASTER = "raster"
 
 
-def get_terrain_cached(name_or_path: str, seed: int = 0) -> Any:
+def get_terrain_cached(name_or_path: str, seed: int = 0) -> Terrain:
     """The ``Terrain`` for a name or path (``terrain_io.get_terrain``), built once per process."""
     key = (os.fspath(name_or_path), int(seed))
     with _LOCK:
         t = _TERRAINS.get(key)
     if t is None:
-
         t = get_terrain(key[0], seed=key[1])
         with _LOCK:
             t = _TERRAINS.setdefault(key, t)
@@ -46,7 +50,6 @@ def resolve_map_path(cfg: SharedConfig) -> str:
     """The map file a config refers to (bundled default when ``map_path`` is None)."""
     if cfg.map_path is not None:
         return cfg.map_path
-
     p = default_map_path(cfg.map_kind)
     if not p.is_file():
         raise FileNotFoundError(
@@ -56,38 +59,46 @@ def resolve_map_path(cfg: SharedConfig) -> str:
     return str(p)
 
 
-def get_predictor(cfg: SharedConfig, terrain: Any) -> tuple[Any, tuple[float, float, float, float]]:
-    """The map predictor of a config and the map extent ``(xmin, xmax, ymin, ymax)`` (m), cached."""
+def get_predictor(cfg: SharedConfig, terrain: Terrain) -> tuple[MapPredictor, tuple[float, float, float, float]]:
+    """The map predictor of a config and the map extent ``(xmin, xmax, ymin, ymax)`` (m), cached.
+
+    ``cfg.predictor`` names it (``maps.predictor.make_predictor``); a raster grid is also cached
+    on disk (:func:`raster_cache_dir`). The oracle map is the terrain itself.
+    """
     if cfg.map_path == ORACLE_MAP:
         key: tuple[Any, ...] = ("oracle", os.fspath(cfg.terrain), int(cfg.terrain_seed))
         with _LOCK:
-            p = _PREDICTORS.get(key)
-        if p is None:
-            p = GroundTruthPredictor(terrain, variance=ORACLE_VARIANCE)
+            cached = _PREDICTORS.get(key)
+        if cached is None:
+            oracle = GroundTruthPredictor(terrain, variance=ORACLE_VARIANCE)
             with _LOCK:
-                p = _PREDICTORS.setdefault(key, p)
-        return p, tuple(float(v) for v in terrain.extent)  # type: ignore[return-value]
+                cached = _PREDICTORS.setdefault(key, oracle)
+        return cached, _extent(terrain.extent)
     path = os.path.abspath(resolve_map_path(cfg))
     if not os.path.isfile(path):
         raise FileNotFoundError(f"map file not found: {path} (map_path must be an SVGPMap file, None or 'oracle')")
-    key = (path, os.path.getmtime(path), cfg.predictor, cfg.raster_resolution_m if cfg.predictor == "raster" else 0.0)
+    key = (path, os.path.getmtime(path), cfg.predictor, cfg.raster_resolution_m if cfg.predictor == _RASTER else 0.0)
     with _LOCK:
         p = _PREDICTORS.get(key)
     if p is None:
-
         with _LOCK:
             svgp = _MAPS.get(path)
         if svgp is None:
             svgp = SVGPMap.load(path)
             with _LOCK:
                 svgp = _MAPS.setdefault(path, svgp)
-        if cfg.predictor == "raster":
+        if cfg.predictor == _RASTER:
             p = _cached_raster(path, svgp, cfg.raster_resolution_m)
         else:
-            p = svgp.compiled()
+            p = make_predictor(cfg.predictor, svgp, resolution_m=cfg.raster_resolution_m)
         with _LOCK:
             p = _PREDICTORS.setdefault(key, p)
-    return p, tuple(float(v) for v in p.extent)  # type: ignore[return-value]
+    return p, _extent(p.extent)
+
+
+def _extent(e: Sequence[float]) -> tuple[float, float, float, float]:
+    """``(xmin, xmax, ymin, ymax)`` as plain floats (m)."""
+    return (float(e[0]), float(e[1]), float(e[2]), float(e[3]))
 
 
 def raster_cache_dir() -> str:
@@ -100,16 +111,14 @@ def raster_cache_dir() -> str:
     return os.path.join(base, "auvgp_env")
 
 
-def _cached_raster(path: str, svgp: Any, resolution_m: float) -> Any:
-    """``svgp.raster(resolution_m)``, memoised on disk by the map file's SHA-256.
+def _cached_raster(path: str, svgp: SVGPMap, resolution_m: float) -> MapPredictor:
+    """``make_predictor("raster", svgp, resolution_m=...)``, memoised on disk by the map file's SHA-256.
 
     Building the grid costs seconds (every node needs the full SVGP predictive variance), once
     per process otherwise: every worker of a vector env would pay it. The cache holds a pickle of
     the predictor written by this package; an unreadable or stale entry is rebuilt, and an
     unwritable cache directory only costs the rebuild.
     """
-
-
     with open(path, "rb") as f:
         digest = hashlib.sha256(f.read()).hexdigest()[:32]
     name = f"raster-{digest}-{resolution_m:.6g}m-v{__version__}.pkl"
@@ -122,7 +131,7 @@ def _cached_raster(path: str, svgp: Any, resolution_m: float) -> Any:
             return r
     except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError, TypeError, ValueError):
         pass
-    r = svgp.raster(resolution_m=resolution_m)
+    r = make_predictor(_RASTER, svgp, resolution_m=resolution_m)
     try:
         os.makedirs(os.path.dirname(cpath), exist_ok=True)
         tmp = f"{cpath}.tmp{os.getpid()}"

@@ -12,8 +12,10 @@ from auvgp_env.envs.assets import get_predictor, get_terrain_cached
 from auvgp_env.envs.config import SharedConfig
 from auvgp_env.envs.rendering import TrackRenderer
 from auvgp_env.envs.scoring import clip_into
+from maps.predictor import MapPredictor
 
 __all__ = ["AUVEnvBase"]
+
 
 class AUVEnvBase(gym.Env):
     """Shared machinery of the auvgp environments (not registered itself).
@@ -31,8 +33,9 @@ class AUVEnvBase(gym.Env):
         self.render_mode = render_mode
         self.cfg = SharedConfig(**kwargs)
         self.terrain = get_terrain_cached(self.cfg.terrain, self.cfg.terrain_seed)
+        self.predictor: MapPredictor
         self.predictor, self.map_extent = get_predictor(self.cfg, self.terrain)
-        self._renderer: Any = None
+        self._renderer: TrackRenderer | None = None
         self._gt_track: list[NDArray[np.float64]] = []
         self._dr_track: list[NDArray[np.float64]] = []
         self._est_track: list[NDArray[np.float64]] = []
@@ -94,6 +97,8 @@ class AUVEnvBase(gym.Env):
 
     # -- helpers
     def _clip_obs(self, x: NDArray[Any], space: Any) -> NDArray[np.float32]:
+        """``x`` clipped into the Box ``space`` (typed Any: ``observation_space`` is declared as a
+        general ``Space`` by gym.Env, the subclasses make it a Box or a Dict of Boxes)."""
         out, n = clip_into(x, space.low.astype(np.float64), space.high.astype(np.float64))
         self.n_obs_clipped += n
         return out

@@ -7,6 +7,8 @@ import os
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from maps.predictor import predictor_names
+
 __all__ = ["ORACLE_MAP", "ORACLE_VARIANCE", "SharedConfig"]
 
 # map_path value that uses the ground-truth terrain as the map (GroundTruthPredictor): no SVGP
@@ -30,7 +32,8 @@ class SharedConfig:
         init_offset_m: horizontal offset of the initial estimate from the true start (m; paper ~20).
         n_particles: particles J of the SVGP-PF.
         beams_per_ping: beams per ping, evenly across the swath (observation size and PF update).
-        predictor: ``"raster"`` (precomputed grid, fast) or ``"compiled"`` (exact SVGP predictive).
+        predictor: a ``maps.predictor.predictor_names()`` entry: ``"raster"`` (precomputed grid,
+            fast) or ``"compiled"`` (exact SVGP predictive); ignored with the oracle map.
         raster_resolution_m: grid spacing of the raster predictor (m).
         episode_steps: most steps per episode (the env truncates there; pass the same value as
             ``max_episode_steps`` to ``gym.make`` when raising it above the registered limit).
@@ -65,8 +68,8 @@ class SharedConfig:
             object.__setattr__(self, "map_path", os.fspath(self.map_path))
         if self.map_kind not in ("di", "ui"):
             raise ValueError(f"map_kind must be 'di' or 'ui', got {self.map_kind!r}")
-        if self.predictor not in ("raster", "compiled"):
-            raise ValueError(f"predictor must be 'raster' or 'compiled', got {self.predictor!r}")
+        if self.predictor not in predictor_names():
+            raise ValueError(f"predictor must be one of {list(predictor_names())}, got {self.predictor!r}")
         for name, lo in (("n_particles", 1), ("beams_per_ping", 1), ("episode_steps", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or int(v) != v or int(v) < lo:

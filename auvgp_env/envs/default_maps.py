@@ -23,10 +23,21 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from auvgp_env.sim.simulate import simulate_survey
+from auvgp_env.sim.sonar import SonarConfig
+from auvgp_env.sim.terrain_gen import make_terrain
+from auvgp_env.uncertainty.propagate import UncertainInputs, propagate_mission
+from maps.train import TrainConfig, train_map
 
 __all__ = [
     "DefaultMapsConfig",
@@ -100,13 +111,6 @@ def build_default_maps(
 
     ``out_dir`` defaults to the package's ``data`` directory. Same config → identical files.
     """
-    import numpy as np
-
-    from auvgp_env.sim.simulate import simulate_survey
-    from auvgp_env.sim.sonar import SonarConfig
-    from auvgp_env.sim.terrain_gen import make_terrain
-    from auvgp_env.uncertainty.propagate import propagate_mission
-
     for k in kinds:
         if k not in MAP_KINDS:
             raise ValueError(f"map kind must be 'di' or 'ui', got {k!r}")
@@ -129,8 +133,6 @@ def build_default_maps(
         "mission_pings": mission.n_pings,
         "n_training_beams": int(rows.size),
     }
-    import torch
-
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the same floating-point results on any machine, and fair to shared CPUs
     try:
@@ -141,13 +143,12 @@ def build_default_maps(
     return paths
 
 
-def _train_one(kind: str, ui: Any, rows: Any, config: DefaultMapsConfig, out: Path,
-               provenance: dict[str, Any], extent: Any, progress: bool) -> Path:
+def _train_one(kind: str, ui: UncertainInputs, rows: NDArray[np.int64], config: DefaultMapsConfig, out: Path,
+               provenance: dict[str, Any], extent: Sequence[float], progress: bool) -> Path:
     """Train and save one default map."""
-    from maps.train import TrainConfig, train_map
-
+    mode: Literal["di", "ui"] = "di" if kind == "di" else "ui"
     tc = TrainConfig(
-        mode=kind, num_inducing=config.num_inducing, batch_size=config.batch_size,
+        mode=mode, num_inducing=config.num_inducing, batch_size=config.batch_size,
         max_steps=config.max_steps, seed=config.seed, dtype=config.dtype,  # type: ignore[arg-type]
         optimizer=config.optimizer, ngd_lr=config.ngd_lr, inducing_init=config.inducing_init,  # type: ignore[arg-type]
         use_stopping=config.use_stopping,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -13,21 +12,22 @@ from auvgp_env.sim.dead_reckoning import integrate_odometry
 from auvgp_env.sim.mission import Mission
 from auvgp_env.sim.simulate import simulate_transect
 from auvgp_env.sim.sonar import SonarConfig
+from auvgp_env.sim.terrain import Terrain
 
 __all__ = ["child_seeds", "default_transect", "load_mission_option", "redo_dead_reckoning"]
+
 
 def child_seeds(rng: np.random.Generator, n: int) -> list[int]:
     """``n`` independent 63-bit seeds drawn from the env's ``np_random`` (for the PF, simulator ...)."""
     return [int(s) for s in rng.integers(0, 2**63 - 1, size=n)]
 
 
-def default_transect(cfg: SharedConfig, terrain: Any, rng: np.random.Generator) -> Any:
+def default_transect(cfg: SharedConfig, terrain: Terrain, rng: np.random.Generator) -> Mission:
     """A straight transect of ``cfg.mission_length_m`` through the centre of ``terrain``.
 
     The heading is uniform in [0, 2π) from ``rng``; the sonar has ``cfg.beams_per_ping`` beams
     (120° swath), so reset stays fast. All mission noise comes from one seed drawn from ``rng``.
     """
-
     heading = float(rng.uniform(0.0, 2.0 * np.pi))
     (seed,) = child_seeds(rng, 1)
     xmin, xmax, ymin, ymax = terrain.extent
@@ -40,9 +40,8 @@ def default_transect(cfg: SharedConfig, terrain: Any, rng: np.random.Generator) 
     )
 
 
-def load_mission_option(mission: Any) -> Any:
+def load_mission_option(mission: Mission | str | os.PathLike[str]) -> Mission:
     """``options["mission"]``: a ``Mission`` or a path to a mission file."""
-
     if isinstance(mission, Mission):
         return mission
     if isinstance(mission, (str, os.PathLike)):
@@ -50,7 +49,6 @@ def load_mission_option(mission: Any) -> Any:
     raise ValueError(f"options['mission'] must be an auvgp_env.sim.mission.Mission or a mission file path, got {type(mission).__name__}")
 
 
-def redo_dead_reckoning(mission: Any, initial_pose: ArrayLike) -> NDArray[np.float64]:
+def redo_dead_reckoning(mission: Mission, initial_pose: ArrayLike) -> NDArray[np.float64]:
     """DR poses ``(T, 6)`` of ``mission``'s measured odometry integrated from ``initial_pose`` (map frame)."""
-
     return integrate_odometry(np.asarray(initial_pose, dtype=np.float64), mission.odometry, mission.t)

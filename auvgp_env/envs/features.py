@@ -3,25 +3,33 @@
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agents.particle_filter import FilterConfig
-from agents.pf_agent import PFAgentConfig, SVGPPFAgent
+from agents.pf_agent import PFAgentConfig, PFSettings, SVGPPFAgent
+from agents.pf_agent import make_pf_agent as make_agent_from_settings
 from auvgp_env.envs.config import SharedConfig
+from auvgp_env.sim.sonar import SonarConfig
+from maps.predictor import MapPredictor
 
-__all__ = ["make_pf_agent", "DIAG_NAMES", "DIAG_LOW", "DIAG_HIGH", "filter_features"]
+__all__ = ["make_pf_agent", "pf_settings", "DIAG_NAMES", "DIAG_LOW", "DIAG_HIGH", "filter_features"]
 
-def make_pf_agent(cfg: SharedConfig, predictor: Any, sonar: Any) -> Any:
-    """The paper's SVGP-PF (``agents.pf_agent.SVGPPFAgent``) with the env's particles and beams."""
 
-    pc = PFAgentConfig.from_sonar(
-        sonar, filter=FilterConfig(n_particles=cfg.n_particles), beams_per_ping=cfg.beams_per_ping,
-        measurement_noise_std=cfg.measurement_noise_std,
+def pf_settings(cfg: SharedConfig) -> PFSettings:
+    """The env's filter as ``agents.pf_agent.PFSettings``: ``n_particles``, ``beams_per_ping`` and
+    ``measurement_noise_std`` from ``cfg``; the agent's default process noise and initial cloud
+    (15 m in x, y; 0.05 rad in yaw), residual resampling."""
+    return PFSettings(
+        particles=cfg.n_particles, measurement_noise_std=cfg.measurement_noise_std,
+        beams_per_ping=cfg.beams_per_ping, predictor=cfg.predictor, raster_resolution=cfg.raster_resolution_m,
+        initial_std=PFAgentConfig.initial_std,
     )
-    return SVGPPFAgent(predictor, pc)
+
+
+def make_pf_agent(cfg: SharedConfig, predictor: MapPredictor, sonar: SonarConfig) -> SVGPPFAgent:
+    """The paper's SVGP-PF (``agents.pf_agent.make_pf_agent``) with the env's :func:`pf_settings`."""
+    return make_agent_from_settings(predictor, pf_settings(cfg), sonar)
 
 
 DIAG_NAMES = (
@@ -45,7 +53,7 @@ DIAG_LOW = np.array([0, -3, -3, -6, -50, 0, 0, -6, -100, 0, 0, 0, -10, -10, -10,
 DIAG_HIGH = np.array([1, 4, 4, 1, 50, 50, 100, 4, 10, 1, 1, 1, 10, 10, 10, 1, 1, 1, 10], dtype=np.float64)
 
 
-def filter_features(agent: Any, odometry: ArrayLike, dt: float, beams_per_ping: int) -> NDArray[np.float64]:
+def filter_features(agent: SVGPPFAgent, odometry: ArrayLike, dt: float, beams_per_ping: int) -> NDArray[np.float64]:
     """The ``DIAG_NAMES`` vector (float64, unclipped) of an SVGP-PF agent after a step."""
     f = agent.filter
     d = f.diagnostics

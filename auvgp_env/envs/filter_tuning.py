@@ -8,10 +8,14 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
+from agents.base import swath_subsample
+from agents.localize import initial_pose_offset
+from agents.pf_agent import SVGPPFAgent
 from auvgp_env.envs.base import AUVEnvBase
 from auvgp_env.envs.episodes import child_seeds, default_transect, load_mission_option, redo_dead_reckoning
 from auvgp_env.envs.features import DIAG_HIGH, DIAG_LOW, DIAG_NAMES, filter_features, make_pf_agent
 from auvgp_env.envs.scoring import check_action, pose_error
+from auvgp_env.sim.mission import Mission
 
 __all__ = ["FilterTuningEnv", "knobs_from_action", "action_from_knobs", "KNOB_NAMES"]
 
@@ -108,8 +112,8 @@ class FilterTuningEnv(AUVEnvBase):
         self.observation_space = spaces.Box(DIAG_LOW.astype(np.float32), DIAG_HIGH.astype(np.float32), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self.feature_names = DIAG_NAMES
-        self.mission: Any = None
-        self.agent: Any = None
+        self.mission: Mission | None = None
+        self.agent: SVGPPFAgent | None = None
         self._k = 0
 
     @staticmethod
@@ -127,28 +131,25 @@ class FilterTuningEnv(AUVEnvBase):
         rng = self.np_random
         m = load_mission_option(options["mission"]) if options.get("mission") is not None else \
             default_transect(self.cfg, self.terrain, rng)
-        a = rng.uniform(0.0, 2.0 * np.pi)
-        init = m.poses_gt[0].copy()
-        init[:2] += self.cfg.init_offset_m * np.array([np.cos(a), np.sin(a)])
+        init = initial_pose_offset(m.poses_gt[0], self.cfg.init_offset_m, rng)
         (pf_seed,) = child_seeds(rng, 1)
-        from agents.base import swath_subsample
-
         self.mission = m
         self._sel = swath_subsample(m.n_beams, self.cfg.beams_per_ping)
         self._dr = redo_dead_reckoning(m, init)
         self._dt = np.diff(m.t, prepend=m.t[:1])
-        if self.agent is None or self.agent.config.mount_xyz != tuple(m.sonar.mount_xyz) \
-                or self.agent.config.mount_rpy != tuple(m.sonar.mount_rpy):
-            self.agent = make_pf_agent(self.cfg, self.predictor, m.sonar)
+        agent = self.agent
+        if agent is None or agent.config.mount_xyz != tuple(m.sonar.mount_xyz) \
+                or agent.config.mount_rpy != tuple(m.sonar.mount_rpy):
+            agent = self.agent = make_pf_agent(self.cfg, self.predictor, m.sonar)
         pose0 = init.copy()
         pose0[2:5] = m.depth_attitude[0]
-        self.agent.reset(pose0, seed=pf_seed)
-        self._apply(self.baseline_action())
+        agent.reset(pose0, seed=pf_seed)
+        self._apply(agent, self.baseline_action())
         self._k = 0
         self._n_steps = min(self.cfg.episode_steps, m.n_pings)
         self._begin_episode()
-        self._record(m.poses_gt[0], self._dr[0], init, self.agent.filter.particles)
-        x = filter_features(self.agent, m.odometry[0], self._dt[0], self.cfg.beams_per_ping)
+        self._record(m.poses_gt[0], self._dr[0], init, agent.filter.particles)
+        x = filter_features(agent, m.odometry[0], self._dt[0], self.cfg.beams_per_ping)
         obs = self._clip_obs(x, self.observation_space)
         info = {"pose_gt": m.poses_gt[0].copy(), "initial_estimate": init, "n_pings": int(m.n_pings),
                 **self._counters()}
@@ -156,22 +157,23 @@ class FilterTuningEnv(AUVEnvBase):
             self.render()
         return obs, info
 
-    def _apply(self, action: NDArray[np.float64]) -> dict[str, float]:
+    @staticmethod
+    def _apply(agent: SVGPPFAgent, action: ArrayLike) -> dict[str, float]:
         knobs = knobs_from_action(action)
-        f = self.agent.filter
+        f = agent.filter
         for name, v in knobs.items():
             setattr(f, name, v)
         return knobs
 
     def step(self, action: ArrayLike) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         """Set the knobs, run the filter on the next ping, score its estimate."""
-        if self.mission is None:
+        if self.mission is None or self.agent is None:
             raise ValueError("call reset() before step()")
         if self._k >= self._n_steps:
             raise ValueError("the episode is over (truncated); call reset() before stepping again")
         a, nclip = check_action(action, 4)
         self.n_action_clipped += nclip
-        knobs = self._apply(a)
+        knobs = self._apply(self.agent, a)
         m, k = self.mission, self._k
         b = m.beams[k, self._sel]
         v = m.valid[k, self._sel] & np.all(np.isfinite(b), axis=-1)

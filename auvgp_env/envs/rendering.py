@@ -8,10 +8,15 @@ The figure is built once per environment and only its artists are updated per fr
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from maps.predictor import MapPredictor
+
+if TYPE_CHECKING:  # matplotlib itself loads only when a frame is first drawn
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
 
 __all__ = ["TrackRenderer", "RENDER_MODES", "RENDER_FPS"]
 
@@ -34,7 +39,7 @@ class TrackRenderer:
 
     def __init__(
         self,
-        predictor: Any,
+        predictor: MapPredictor,
         extent: tuple[float, float, float, float],
         mode: str,
         title: str = "",
@@ -43,13 +48,15 @@ class TrackRenderer:
         if mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be one of {RENDER_MODES} or None, got {mode!r}")
         self.mode = mode
-        self.extent = tuple(float(v) for v in extent)
+        self.extent = (float(extent[0]), float(extent[1]), float(extent[2]), float(extent[3]))
         x0, x1, y0, y1 = self.extent
         gx, gy = np.meshgrid(np.linspace(x0, x1, _GRID), np.linspace(y0, y1, _GRID))
         mean, _ = predictor.predict(np.stack([gx, gy], axis=-1))
         self.background = np.asarray(mean, dtype=np.float64)
         dpi = 80
         figsize = (size_px[0] / dpi, size_px[1] / dpi)
+        self._plt: Any = None  # the pyplot module in "human" mode
+        self._agg: FigureCanvasAgg | None = None  # the canvas of an "rgb_array" frame
         if mode == "human":
             import matplotlib.pyplot as plt
 
@@ -59,15 +66,17 @@ class TrackRenderer:
             from matplotlib.backends.backend_agg import FigureCanvasAgg
             from matplotlib.figure import Figure
 
-            self._plt = None
             self.fig = Figure(figsize=figsize, dpi=dpi)
-            FigureCanvasAgg(self.fig)
+            self._agg = FigureCanvasAgg(self.fig)
         ax = self.fig.add_subplot(1, 1, 1)
         self.ax = ax
         finite = np.isfinite(self.background)
         vmin = float(np.min(self.background[finite])) if finite.any() else -1.0
         vmax = float(np.max(self.background[finite])) if finite.any() else 0.0
-        from maps.figures import DEPTH_CMAP  # one bathymetry colour map for every figure
+        # One bathymetry colour map for every figure. Imported here, not at module level, because
+        # maps.figures switches matplotlib to Agg on import: importing an env would otherwise
+        # change the user's backend and stop "human" windows.
+        from maps.figures import DEPTH_CMAP
 
         im = ax.imshow(self.background, origin="lower", extent=self.extent, cmap=DEPTH_CMAP,
                        vmin=vmin, vmax=vmax if vmax > vmin else vmin + 1.0, interpolation="bilinear")
@@ -112,8 +121,9 @@ class TrackRenderer:
             except Exception:  # noqa: BLE001 - a headless backend cannot show a window; drawing is enough
                 self.fig.canvas.draw()
             return None
-        self.fig.canvas.draw()
-        buf = np.asarray(self.fig.canvas.buffer_rgba())
+        assert self._agg is not None  # built with the "rgb_array" figure
+        self._agg.draw()
+        buf = np.asarray(self._agg.buffer_rgba())
         return np.ascontiguousarray(buf[..., :3], dtype=np.uint8)
 
     def close(self) -> None:

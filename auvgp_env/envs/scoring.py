@@ -12,6 +12,7 @@ from auvgp_env.sim.geometry import wrap_angle
 
 __all__ = ["pose_error", "check_action", "clip_into"]
 
+
 def pose_error(estimate_xy_yaw: ArrayLike, pose_gt: ArrayLike, heading_weight: float) -> tuple[float, float, float]:
     """``(position error (m), |heading error| (rad), reward)`` of an ``[x, y, yaw]`` estimate.
 

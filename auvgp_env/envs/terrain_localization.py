@@ -2,16 +2,23 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
+import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
+from agents.base import Agent, Observation, swath_subsample
+from agents.localize import initial_pose_offset
+from agents.pf_agent import SVGPPFAgent
 from auvgp_env.envs.base import AUVEnvBase
 from auvgp_env.envs.episodes import child_seeds, default_transect, load_mission_option, redo_dead_reckoning
+from auvgp_env.envs.features import make_pf_agent
 from auvgp_env.envs.scoring import check_action, pose_error
 from auvgp_env.sim.geometry import wrap_angle
+from auvgp_env.sim.mission import Mission
+from auvgp_env.sim.sonar import SonarConfig
 
 __all__ = ["TerrainLocalizationEnv", "EstimateToAction", "observation_for_agent"]
 
@@ -104,7 +111,7 @@ class TerrainLocalizationEnv(AUVEnvBase):
         box = lambda lo, hi, shape=None: spaces.Box(np.asarray(lo, f32) if shape is None else f32(lo),  # noqa: E731
                                                     np.asarray(hi, f32) if shape is None else f32(hi),
                                                     shape=shape, dtype=f32)
-        self.observation_space = spaces.Dict({
+        self.observation_space: spaces.Dict = spaces.Dict({
             "odometry": box([-10, -10, -10, -1, -1, -1], [10, 10, 10, 1, 1, 1]),
             "dt": box([0.0], [10.0]),
             "beams": box(-250.0, 250.0, (3 * B,)),
@@ -114,7 +121,7 @@ class TerrainLocalizationEnv(AUVEnvBase):
                            [x1 + _OBS_MARGIN_M, y1 + _OBS_MARGIN_M, 10, pi, pi, pi]),
         })
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
-        self.mission: Any = None
+        self.mission: Mission | None = None
         self._k = 0
         self._n_steps = 0
 
@@ -133,17 +140,13 @@ class TerrainLocalizationEnv(AUVEnvBase):
             m = default_transect(self.cfg, self.terrain, rng)
         if m.n_pings < 2:
             raise ValueError(f"the mission needs at least 2 pings, got {m.n_pings}")
-        from agents.base import swath_subsample
-
         self._sel = swath_subsample(m.n_beams, self.cfg.beams_per_ping)
         if self._sel.size != self.cfg.beams_per_ping:
             raise ValueError(
                 f"the mission has {m.n_beams} beams per ping, fewer than beams_per_ping={self.cfg.beams_per_ping}; "
                 "lower beams_per_ping or simulate with more beams"
             )
-        a = rng.uniform(0.0, 2.0 * np.pi)
-        init = m.poses_gt[0].copy()
-        init[:2] += self.cfg.init_offset_m * np.array([np.cos(a), np.sin(a)])
+        init = initial_pose_offset(m.poses_gt[0], self.cfg.init_offset_m, rng)
         self.mission = m
         self._dr = redo_dead_reckoning(m, init)
         self._dt = np.diff(m.t, prepend=m.t[:1])
@@ -161,6 +164,7 @@ class TerrainLocalizationEnv(AUVEnvBase):
 
     def _obs(self, k: int) -> dict[str, NDArray[np.float32]]:
         m = self.mission
+        assert m is not None  # reset() sets it before the first observation
         b = m.beams[k, self._sel]
         v = m.valid[k, self._sel] & np.all(np.isfinite(b), axis=-1)
         raw = {
@@ -214,26 +218,19 @@ class TerrainLocalizationEnv(AUVEnvBase):
         a = np.clip(off / self.action_scale, -1.0, 1.0)
         return np.where(np.isfinite(a), a, 0.0).astype(np.float32)
 
-    def make_pf_agent(self) -> Any:
-        """The paper's SVGP-PF agent on this env's map (``n_particles``, ``beams_per_ping``)."""
-        from auvgp_env.envs.features import make_pf_agent
-
-        sonar = self.mission.sonar if self.mission is not None else _default_sonar(self.cfg.beams_per_ping)
+    def make_pf_agent(self) -> SVGPPFAgent:
+        """The paper's SVGP-PF agent on this env's map (``auvgp_env.envs.features.make_pf_agent``:
+        ``n_particles``, ``beams_per_ping``, ``measurement_noise_std``), mounted like the mission's sonar."""
+        sonar = self.mission.sonar if self.mission is not None else SonarConfig(n_beams=self.cfg.beams_per_ping)
         return make_pf_agent(self.cfg, self.predictor, sonar)
 
 
-def _default_sonar(n_beams: int) -> Any:
-    from auvgp_env.sim.sonar import SonarConfig
-
-    return SonarConfig(n_beams=n_beams)
-
-
-def observation_for_agent(observation: dict[str, Any]) -> dict[str, NDArray[np.float64]]:
+def observation_for_agent(observation: dict[str, Any]) -> Observation:
     """An env observation as the float64 ``agents.base.Observation`` an agent's ``act`` takes
     (``beams`` reshaped to ``(B, 3)``)."""
     o = {k: np.asarray(v, dtype=np.float64) for k, v in observation.items()}
     o["beams"] = o["beams"].reshape(-1, 3)
-    return o
+    return cast(Observation, o)  # the env's Dict keys are exactly Observation's
 
 
 class EstimateToAction:
@@ -254,7 +251,7 @@ class EstimateToAction:
     An estimate more than ``action_range_m`` / ``action_range_rad`` from DR is clipped.
     """
 
-    def __init__(self, agent: Any, env: Any) -> None:
+    def __init__(self, agent: Agent, env: gym.Env[Any, Any]) -> None:
         base = getattr(env, "unwrapped", env)
         if not isinstance(base, TerrainLocalizationEnv):
             raise ValueError(f"EstimateToAction needs a TerrainLocalizationEnv, got {type(base).__name__}")
@@ -262,9 +259,11 @@ class EstimateToAction:
         self.env = base
 
     @classmethod
-    def svgp_pf(cls, env: Any) -> EstimateToAction:
+    def svgp_pf(cls, env: gym.Env[Any, Any]) -> EstimateToAction:
         """The adapter around the env's own SVGP-PF agent (:meth:`TerrainLocalizationEnv.make_pf_agent`)."""
-        base = getattr(env, "unwrapped", env)
+        base = env.unwrapped
+        if not isinstance(base, TerrainLocalizationEnv):
+            raise ValueError(f"EstimateToAction needs a TerrainLocalizationEnv, got {type(base).__name__}")
         return cls(base.make_pf_agent(), base)
 
     def reset(self, observation: dict[str, Any], info: dict[str, Any] | None = None) -> None:

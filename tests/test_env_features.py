@@ -1,0 +1,37 @@
+"""Tests of auvgp_env.envs.features: the diagnostics vector and the env's PF agent."""
+
+import math
+
+import numpy as np
+
+from agents.particle_filter import FilterConfig
+from agents.pf_agent import PFAgentConfig
+from auvgp_env.envs import assets, features
+from auvgp_env.envs.config import SharedConfig
+from auvgp_env.sim.sonar import SonarConfig
+
+
+def test_filter_features_are_finite_and_inside_the_box_after_reset():
+    cfg = SharedConfig(map_path="oracle", n_particles=10)
+    t = assets.get_terrain_cached("default", 0)
+    pred, _ = assets.get_predictor(cfg, t)
+    agent = features.make_pf_agent(cfg, pred, SonarConfig(n_beams=32))
+    agent.reset(np.array([500.0, 500, -30, 0, 0, 0]), seed=0)
+    x = features.filter_features(agent, np.zeros(6), 0.0, 32)
+    assert x.shape == (len(features.DIAG_NAMES),) and np.all(np.isfinite(x))
+    assert np.all(x >= features.DIAG_LOW) and np.all(x <= features.DIAG_HIGH)
+    assert math.isclose(x[features.DIAG_NAMES.index("log10_std_x")], math.log10(15.0), abs_tol=0.5)
+
+
+def test_env_agent_is_the_pre_factory_configuration():
+    # The env's agent before PFSettings existed: these exact numbers must not change.
+    cfg = SharedConfig(map_path="oracle", n_particles=17, beams_per_ping=12, measurement_noise_std=0.7)
+    sonar = SonarConfig(n_beams=12, mount_xyz=(0.5, 0.0, 0.2), mount_rpy=(0.0, 0.01, 0.0))
+    pred, _ = assets.get_predictor(cfg, assets.get_terrain_cached("default", 0))
+    agent = features.make_pf_agent(cfg, pred, sonar)
+    old = PFAgentConfig.from_sonar(sonar, filter=FilterConfig(n_particles=17), beams_per_ping=12,
+                                   measurement_noise_std=0.7)
+    assert agent.config == old
+    assert agent.predictor is pred
+    st = features.pf_settings(cfg)
+    assert st.particles == 17 and st.beams_per_ping == 12 and st.initial_std == (15.0, 15.0, 0.1, 0.01, 0.01, 0.05)

@@ -1,0 +1,35 @@
+"""Tests of auvgp_env.envs.scoring: action checks, observation clipping, the reward formula."""
+
+import numpy as np
+import pytest
+
+from auvgp_env.envs.scoring import check_action, clip_into, pose_error
+
+
+def test_check_action_rejects_nan_inf_and_shape_and_counts_clipping():
+    for bad in ([np.nan, 0, 0], [0, np.inf, 0]):
+        with pytest.raises(ValueError, match="NaN or inf"):
+            check_action(bad, 3)
+    with pytest.raises(ValueError, match="shape"):
+        check_action([0, 0], 3)
+    with pytest.raises(ValueError, match="numbers"):
+        check_action("abc", 3)
+    a, n = check_action([2.0, -0.5, -3.0], 3)
+    assert n == 2 and a.tolist() == [1.0, -0.5, -1.0]
+
+
+def test_clip_into_counts_nan_and_out_of_bounds_and_stays_in_float32_bounds():
+    lo, hi = np.array([0.0, -1.0, -1.0, 0.0]), np.array([1.0, 1.0, 1.0, 1.0 + 1e-9])
+    out, n = clip_into(np.array([0.5, np.nan, 7.0, 1.0 + 1e-9]), lo, hi)
+    assert out.dtype == np.float32 and n == 2
+    assert out.tolist()[:3] == [0.5, 0.0, 1.0]
+    assert np.all(out >= lo.astype(np.float32)) and np.all(out <= hi.astype(np.float32))
+
+
+def test_pose_error_is_the_documented_formula():
+    gt = np.array([10.0, 20.0, -30.0, 0.1, 0.2, np.pi - 0.1])
+    est = np.array([13.0, 24.0, -np.pi + 0.1])  # 5 m off; yaw 0.2 rad off across the ±π seam
+    ep, eh, r = pose_error(est, gt, 10.0)
+    assert ep == pytest.approx(5.0, abs=1e-12)
+    assert eh == pytest.approx(0.2, abs=1e-12)
+    assert r == pytest.approx(-(5.0 + 10.0 * 0.2), abs=1e-12)
