@@ -1,4 +1,4 @@
-"""Tests of auvgp_env.experiments.demo (``auvgp demo``) and auvgp_env.experiments.report: the tiny demo end to end through the CLI."""
+"""Tests of auvgp_env.experiments.demo (``auvgp demo``), its demo_config, demo_envs and demo_report: the tiny demo end to end through the CLI."""
 
 import math
 import re
@@ -6,8 +6,8 @@ import re
 import pytest
 
 from auvgp_env.cli import build_parser, main
-from auvgp_env.experiments.demo import PRESETS, DemoConfig, config_from_args, preset
-from auvgp_env.experiments.report import Report, format_value, markdown_table
+from auvgp_env.experiments.demo import config_from_args
+from auvgp_env.experiments.demo_config import PRESETS, DemoConfig, preset
 from auvgp_env.experiments.table2 import METHODS
 
 
@@ -149,18 +149,3 @@ def test_bad_cli_input_is_one_clear_line(tmp_path, capsys):
     assert "auvgp demo: error: max_steps must be >= 1" in err
     rc = main(["demo", "--size", "tiny", "--threads", "0", "--out", str(tmp_path), "--no-progress"])
     assert rc == 2 and "--threads must be >= 1" in capsys.readouterr().err
-
-
-def test_markdown_table_and_report(tmp_path):
-    t = markdown_table(["a", "b|c", "n"], [["x|y", 1.23456, float("nan")], ["z", 2.0, float("inf")]], digits=2)
-    lines = t.splitlines()
-    assert lines[0] == "| a | b\\|c | n |"  # a pipe inside a cell is escaped
-    assert lines[1] == "|---|---:|---:|"  # numeric columns right-aligned
-    assert lines[2] == "| x\\|y | 1.23 | nan |" and lines[3] == "| z | 2.00 | inf |"
-    with pytest.raises(ValueError, match="row 0 has 2 cells, expected 3"):
-        markdown_table(["a", "b", "c"], [[1, 2]])
-    assert format_value(True) == "yes" and format_value(-math.inf) == "-inf" and format_value(3) == "3"
-    rep = Report("T")
-    rep.section("S").append(Report.image(tmp_path / "figs" / "f.png", tmp_path, "cap"))
-    p = rep.save(tmp_path / "r.md")
-    assert p.read_text() == "# T\n\n## S\n\n![cap](figs/f.png)\n\n*cap*\n"

@@ -33,7 +33,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -263,14 +263,27 @@ def _load_or_train_maps(from_dir: str | Path | None, terrain: Terrain, survey: S
     return maps, [float(v) for v in centre]
 
 
-def _tune(maps: MapPairs, preds: dict[tuple[int, str], MapPredictor], missions: list[Mission], seeds: list[int],
-          settings: PFSettings, grid_axes: dict[str, list[float]], tuned_axes: list[str], init_offset: float,
-          progress: bool) -> tuple[PFSettings, dict[str, float]]:
-    """The candidate of ``grid_axes`` (Cartesian product) with the lowest mean RMSE_xyz over DI and UI maps.
+def _tune(map_seeds: list[int], preds: dict[tuple[int, str], MapPredictor], transects: Callable[[], list[Mission]],
+          seeds: list[int], settings: PFSettings, candidates: tuple[Sequence[float], Sequence[float], Sequence[float]],
+          init_offset: float, progress: bool) -> tuple[PFSettings, dict[str, float]]:
+    """The combination of ``candidates`` with the lowest mean RMSE_xyz over DI and UI maps → ``(settings, tuning)``.
 
-    Returns ``(settings, tuning)``: the best settings for both maps and candidate key → mean tuning RMSE_xyz (m).
+    ``candidates``: sqrt(Q_z) (m), yaw (rad/√s) and x/y (m/√s) process-noise values; an empty one
+    keeps the value of ``settings``; the Cartesian product is tried on the tuning ``transects()``
+    (simulated only when something is tuned) with filter ``seeds``. ``tuning``: candidate key →
+    mean tuning RMSE_xyz (m); empty, with ``settings`` unchanged, when nothing is tuned.
     """
+    tune_q, tune_yaw, tune_xy = candidates
+    grid_axes = {
+        "measurement_noise_std": [float(v) for v in tune_q] or [settings.measurement_noise_std],
+        "yaw_noise": [float(v) for v in tune_yaw] or [settings.yaw_noise],
+        "xy_noise": [float(v) for v in tune_xy] or [settings.xy_noise],
+    }
+    tuned_axes = [k for k, v in grid_axes.items() if len(v) > 1 or (k == "measurement_noise_std" and tune_q)]
     tuning: dict[str, float] = {}
+    if not tuned_axes:
+        return settings, tuning
+    missions = transects()
     best_key, best_val, best_st = None, math.inf, settings
     for q, yw, xyn in itertools.product(*grid_axes.values()):
         cand = replace(settings, measurement_noise_std=q, yaw_noise=yw, xy_noise=xyn)
@@ -278,7 +291,7 @@ def _tune(maps: MapPairs, preds: dict[tuple[int, str], MapPredictor], missions: 
         # Only the measurement noise tuned: the key is its value (m), as the table prints it.
         key = f"{q:g}" if tuned_axes == ["measurement_noise_std"] else (
             f"sqrt_Qz={q:g} m, yaw={yw:g} rad/sqrt(s), xy={xyn:g} m/sqrt(s)")
-        rows = _run_all(list(maps), preds, missions, seeds, cand, init_offset)
+        rows = _run_all(map_seeds, preds, missions, seeds, cand, init_offset)
         tuning[key] = float(np.mean([r["rmse_xyz"] for r in rows if r["method"].endswith("SVGP-PF")]))
         if tuning[key] < best_val:
             best_key, best_val, best_st = key, tuning[key], cand
@@ -292,6 +305,18 @@ def _tune(maps: MapPairs, preds: dict[tuple[int, str], MapPredictor], missions: 
 def _seeds(n_or_list: int | Sequence[int]) -> list[int]:
     """``0 … n−1`` for a count, else the given seeds."""
     return list(range(int(n_or_list))) if isinstance(n_or_list, (int, np.integer)) else [int(s) for s in n_or_list]
+
+
+def _checked_inputs(settings: PFSettings, map_seeds: int | Sequence[int], pf_seeds: int | Sequence[int],
+                    init_offset: float) -> tuple[list[int], list[int]]:
+    """ValueError on bad settings, seeds or offset (m); else the map and filter seed lists."""
+    settings.validate()
+    ms_list, pf_list = _seeds(map_seeds), _seeds(pf_seeds)
+    if not ms_list or not pf_list:
+        raise ValueError("map_seeds and pf_seeds must be positive counts or non-empty lists")
+    if not (math.isfinite(init_offset) and init_offset >= 0):
+        raise ValueError(f"init_offset must be a distance >= 0 (m), got {init_offset}")
+    return ms_list, pf_list
 
 
 def table2(
@@ -337,12 +362,7 @@ def table2(
     """
     t_start = time.perf_counter()
     st = settings if settings is not None else PFSettings()
-    st.validate()
-    ms_list, pf_list = _seeds(map_seeds), _seeds(pf_seeds)
-    if not ms_list or not pf_list:
-        raise ValueError("map_seeds and pf_seeds must be positive counts or non-empty lists")
-    if not (math.isfinite(init_offset) and init_offset >= 0):
-        raise ValueError(f"init_offset must be a distance >= 0 (m), got {init_offset}")
+    ms_list, pf_list = _checked_inputs(st, map_seeds, pf_seeds, init_offset)
     if from_dir is not None:
         opts = SurveyOptions.from_dict(Table1Result.load(from_dir).config["survey"])
     else:
@@ -356,17 +376,9 @@ def table2(
              for s, pair in maps.items() for kind, m in zip(("DI", "UI"), pair)}
     if progress:
         print(f"[table2] {len(preds)} {st.predictor} predictors in {time.perf_counter() - t0:.1f} s", flush=True)
-    grid_axes = {
-        "measurement_noise_std": [float(v) for v in tune_measurement_noise] or [st.measurement_noise_std],
-        "yaw_noise": [float(v) for v in tune_yaw_noise] or [st.yaw_noise],
-        "xy_noise": [float(v) for v in tune_xy_noise] or [st.xy_noise],
-    }
-    tuned_axes = [k for k, v in grid_axes.items() if len(v) > 1 or (k == "measurement_noise_std" and tune_measurement_noise)]
-    tuning: dict[str, float] = {}
     tseeds = [TUNE_SEED_OFFSET + i for i in range(max(1, int(tune_seeds)))]
-    if tuned_axes:
-        tmissions = simulate_transects(ter, centre, opts, tseeds, length_m, yaw_noise)
-        st, tuning = _tune(maps, preds, tmissions, tseeds, st, grid_axes, tuned_axes, init_offset, progress)
+    st, tuning = _tune(list(maps), preds, lambda: simulate_transects(ter, centre, opts, tseeds, length_m, yaw_noise),
+                       tseeds, st, (tune_measurement_noise, tune_yaw_noise, tune_xy_noise), init_offset, progress)
     t0 = time.perf_counter()
     missions = simulate_transects(ter, centre, opts, pf_list, length_m, yaw_noise)
     runs = _run_all(list(maps), preds, missions, pf_list, st, init_offset, oracle=GroundTruthPredictor(ter))
@@ -380,8 +392,7 @@ def table2(
         "map_seeds": ms_list, "pf_seeds": pf_list, "yaw_noise": float(yaw_noise),
         "transect": {"start_xy": start.tolist(), "heading_rad": heading, "length_m": length,
                      "n_pings": int(missions[0].n_pings), "seed": f"{TRANSECT_SEED_OFFSET} + filter seed"},
-        "init_offset_m": float(init_offset), "centre_extent": centre,
-        "tuning_seeds": tseeds if tuning else [],
+        "init_offset_m": float(init_offset), "centre_extent": centre, "tuning_seeds": tseeds if tuning else [],
     }
     res = Table2Result(runs, st, tuning, config, time.perf_counter() - t_start)
     if out is not None:
