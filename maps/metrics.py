@@ -20,14 +20,20 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import torch
 from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+from scipy.stats import t as student_t
 
-if TYPE_CHECKING:  # pragma: no cover
-    from maps.predictor import MapPredictor
-    from maps.svgp_map import SVGPMap
+from maps.compiled import CompiledPredictor
+from maps.predictor import MapPredictor
+from maps.svgp_map import SVGPMap
+
+# What the map-sampling metrics accept: a trained map (through its exact compiled predictor) or
+# any predictor.
+MeanSource = MapPredictor | SVGPMap
 
 __all__ = [
     "ConsistencyResult",
@@ -40,8 +46,8 @@ __all__ = [
     "posterior_point_cloud",
     "posterior_point_cloud_at",
     "matched_consistency_error",
-    "DisplacementResult",
-    "map_displacement",
+    "MeanSource",
+    "mean_function",
 ]
 
 
@@ -123,68 +129,100 @@ def consistency_error(
     x0, x1, y0, y1 = (float(v) for v in extent)
     if not (x1 > x0 and y1 > y0):
         raise ValueError(f"extent must satisfy xmin < xmax and ymin < ymax, got {extent}")
-    dx, dy = (x1 - x0) / nx, (y1 - y0) / ny
-
-    from scipy.spatial import cKDTree
-
-    ncell = nx * ny
-    cells: list[NDArray[np.intp]] = []
-    kept: list[NDArray[np.float64]] = []
-    for s in sets:
-        i = np.floor((s[:, 0] - x0) / dx).astype(np.intp)
-        j = np.floor((s[:, 1] - y0) / dy).astype(np.intp)
-        # Points exactly on the upper border belong to the last cell.
-        i = np.where(s[:, 0] == x1, nx - 1, i)
-        j = np.where(s[:, 1] == y1, ny - 1, j)
-        inside = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
-        kept.append(s[inside])
-        cells.append((j * nx + i)[inside])
-    occupied = [np.bincount(c, minlength=ncell) > 0 for c in cells]
-    # A set is "present in the neighbourhood" of a cell if it occupies any of the 3×3 cells.
-    present = [_dilate(o.reshape(ny, nx)).reshape(-1) for o in occupied]
-    trees = [cKDTree(p) if p.shape[0] else None for p in kept]
-    order = [np.argsort(c, kind="stable") for c in cells]
-    starts = [np.searchsorted(c[o], np.arange(ncell + 1)) for c, o in zip(cells, order)]
-
-    best = np.zeros((ncell, int(n_samples)))
-    compared = np.zeros(ncell, dtype=bool)
+    grid = _Grid(x0, x1, y0, y1, nx, ny)
+    index = [_CellIndex(s, grid) for s in sets]
+    best = np.zeros((grid.ncell, int(n_samples)))
+    compared = np.zeros(grid.ncell, dtype=bool)
     n_fallback = 0
-    for m, (pm, cm) in enumerate(zip(kept, cells)):
-        if pm.shape[0] == 0:
+    for m, im in enumerate(index):
+        if im.points.shape[0] == 0:
             continue
-        occ = np.flatnonzero(occupied[m])
-        cnt = starts[m][occ + 1] - starts[m][occ]
+        occ = np.flatnonzero(im.occupied)
+        cnt = im.starts[occ + 1] - im.starts[occ]
         # n_samples random members (with replacement) of set m in each occupied cell.
-        pick = starts[m][occ][:, None] + np.floor(gen.random((occ.size, int(n_samples))) * cnt[:, None]).astype(np.intp)
-        pts = pm[order[m][pick]]  # (n_occ, n_samples, 3)
-        for n in range(len(sets)):
-            if n == m or trees[n] is None:
+        pick = im.starts[occ][:, None] + np.floor(gen.random((occ.size, int(n_samples))) * cnt[:, None]).astype(np.intp)
+        pts = im.points[im.order[pick]]  # (n_occ, n_samples, 3)
+        for n, other in enumerate(index):
+            if n == m or other.tree is None:
                 continue
-            sel = present[n][occ]
+            sel = other.present[occ]
             if not sel.any():
                 continue
-            q = pts[sel].reshape(-1, 3)
-            d, idx = trees[n].query(q)
-            # The neighbourhood reaches at least one cell beyond the point horizontally, so a
-            # global nearest neighbour closer than min(dx, dy) is inside it; others are redone
-            # exactly over the 3×3 neighbourhood.
-            far = d >= min(dx, dy)
-            nb_cell = cells[n][idx]
-            qi = np.floor((q[:, 0] - x0) / dx).clip(0, nx - 1).astype(np.intp)
-            qj = np.floor((q[:, 1] - y0) / dy).clip(0, ny - 1).astype(np.intp)
-            outside = (np.abs(nb_cell % nx - qi) > 1) | (np.abs(nb_cell // nx - qj) > 1)
-            redo = np.flatnonzero(far & outside)
-            for r in redo:  # rare: only where sets disagree by more than a cell size
-                d[r] = _nearest_in_neighbourhood(q[r], kept[n], order[n], starts[n], qi[r], qj[r], nx, ny)
-            n_fallback += int(redo.size)
+            d, redone = _distances_to(pts[sel].reshape(-1, 3), other, grid)
+            n_fallback += redone
             cidx = occ[sel]
             best[cidx] = np.maximum(best[cidx], d.reshape(-1, int(n_samples)))
             compared[cidx] = True
-    err = np.full(ncell, np.nan)
+    err = np.full(grid.ncell, np.nan)
     err[compared] = best[compared].mean(axis=1)
     vals = err[compared]
     rms = float(np.sqrt(np.mean(vals * vals))) if vals.size else float("nan")
     return ConsistencyResult(rms, err.reshape(ny, nx), (x0, x1, y0, y1), int(vals.size), n_fallback)
+
+
+@dataclass(frozen=True)
+class _Grid:
+    """The cells of ``consistency_error``: ``(ny, nx)`` cells over ``(x0, x1, y0, y1)`` (m)."""
+
+    x0: float
+    x1: float
+    y0: float
+    y1: float
+    nx: int
+    ny: int
+
+    @property
+    def dx(self) -> float:
+        return (self.x1 - self.x0) / self.nx
+
+    @property
+    def dy(self) -> float:
+        return (self.y1 - self.y0) / self.ny
+
+    @property
+    def ncell(self) -> int:
+        return self.nx * self.ny
+
+
+class _CellIndex:
+    """One point set binned into the grid: its points inside (``points``), their cell numbers,
+    the members of each cell (``order[starts[c]:starts[c + 1]]``), the occupied cells, the cells
+    whose 3×3 neighbourhood holds a point (``present``) and a k-d tree (None when empty)."""
+
+    def __init__(self, s: NDArray[np.float64], g: _Grid) -> None:
+        i = np.floor((s[:, 0] - g.x0) / g.dx).astype(np.intp)
+        j = np.floor((s[:, 1] - g.y0) / g.dy).astype(np.intp)
+        # Points exactly on the upper border belong to the last cell.
+        i = np.where(s[:, 0] == g.x1, g.nx - 1, i)
+        j = np.where(s[:, 1] == g.y1, g.ny - 1, j)
+        inside = (i >= 0) & (i < g.nx) & (j >= 0) & (j < g.ny)
+        self.points = s[inside]
+        self.cells = (j * g.nx + i)[inside]
+        self.occupied = np.bincount(self.cells, minlength=g.ncell) > 0
+        # A set is "present in the neighbourhood" of a cell if it occupies any of the 3×3 cells.
+        self.present = _dilate(self.occupied.reshape(g.ny, g.nx)).reshape(-1)
+        self.tree = cKDTree(self.points) if self.points.shape[0] else None
+        self.order = np.argsort(self.cells, kind="stable")
+        self.starts = np.searchsorted(self.cells[self.order], np.arange(g.ncell + 1))
+
+
+def _distances_to(q: NDArray[np.float64], other: _CellIndex, g: _Grid) -> tuple[NDArray[np.float64], int]:
+    """3-D distances (m) of the query points ``q`` (K, 3) to the nearest point of ``other`` within
+    each query's 3×3 cell neighbourhood → ``(distances, number searched exactly)``."""
+    assert other.tree is not None  # callers skip empty sets
+    d, idx = other.tree.query(q)
+    # The neighbourhood reaches at least one cell beyond the point horizontally, so a global
+    # nearest neighbour closer than min(dx, dy) is inside it; others are redone exactly over the
+    # 3×3 neighbourhood.
+    far = d >= min(g.dx, g.dy)
+    nb_cell = other.cells[idx]
+    qi = np.floor((q[:, 0] - g.x0) / g.dx).clip(0, g.nx - 1).astype(np.intp)
+    qj = np.floor((q[:, 1] - g.y0) / g.dy).clip(0, g.ny - 1).astype(np.intp)
+    outside = (np.abs(nb_cell % g.nx - qi) > 1) | (np.abs(nb_cell // g.nx - qj) > 1)
+    redo = np.flatnonzero(far & outside)
+    for r in redo:  # rare: only where sets disagree by more than a cell size
+        d[r] = _nearest_in_neighbourhood(q[r], other.points, other.order, other.starts, qi[r], qj[r], g.nx, g.ny)
+    return d, int(redo.size)
 
 
 def _dilate(o: NDArray[np.bool_]) -> NDArray[np.bool_]:
@@ -242,15 +280,13 @@ def mean_ci95(values: ArrayLike) -> tuple[float, float]:
     Half-width = t_{0.975, n−1} · s / √n with the sample standard deviation s (ddof = 1);
     NaN for fewer than two values (mean is NaN for none).
     """
-    from scipy.stats import t
-
     v = np.asarray(values, dtype=np.float64).reshape(-1)
     v = v[np.isfinite(v)]
     if v.size == 0:
         return float("nan"), float("nan")
     if v.size == 1:
         return float(v[0]), float("nan")
-    half = float(t.ppf(0.975, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
+    half = float(student_t.ppf(0.975, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
     return float(v.mean()), half
 
 
@@ -261,15 +297,11 @@ def trace_kss(svgp_map: SVGPMap, posterior: bool = False) -> float:
     kernel. ``posterior=True``: trace of the unwhitened q(u) covariance L S_q Lᵀ, i.e. the
     summed posterior variance at the inducing points.
     """
-    import torch
-
     model = svgp_map.model
     with torch.no_grad():
         Z = model.variational_strategy.inducing_points
         if not posterior:
             return float(model.cov(Z, diag=True).sum())
-        from maps.compiled import CompiledPredictor
-
         comp = CompiledPredictor(svgp_map)
         q = model.variational_strategy._variational_distribution()
         Sq = q.covariance_matrix.detach().double().numpy()
@@ -315,25 +347,29 @@ def posterior_point_cloud(
     return np.concatenate([xy.reshape(-1, 2), mean.reshape(-1, 1)], axis=1)
 
 
-def _mean_function(predictor_or_map: Any) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
+def mean_function(predictor_or_map: MeanSource) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
     """Posterior-mean callable ``(n, 2) → (n,)`` of a map or predictor.
 
     An ``SVGPMap`` (anything with ``compiled()``) goes through its exact compiled predictor; a
     predictor's ``predict_mean`` is used where it exists (it skips the O(S²) variance term),
     else ``predict(xy)[0]``.
     """
-    p = predictor_or_map.compiled() if callable(getattr(predictor_or_map, "compiled", None)) else predictor_or_map
-    if callable(getattr(p, "predict_mean", None)):
-        return lambda q: np.asarray(p.predict_mean(q), dtype=np.float64)
-    if callable(getattr(p, "predict", None)):
-        return lambda q: np.asarray(p.predict(q)[0], dtype=np.float64)
+    # Duck-typed on purpose: callers pass fakes and wrappers as well as the library's classes.
+    compiled = getattr(predictor_or_map, "compiled", None)
+    p = compiled() if callable(compiled) else predictor_or_map
+    predict_mean = getattr(p, "predict_mean", None)
+    if callable(predict_mean):
+        return lambda q: np.asarray(predict_mean(q), dtype=np.float64)
+    predict = getattr(p, "predict", None)
+    if callable(predict):
+        return lambda q: np.asarray(predict(q)[0], dtype=np.float64)
     raise ValueError(
         f"expected a map predictor (with predict/predict_mean) or an SVGPMap (with compiled()), got {type(p).__name__}"
     )
 
 
 def posterior_point_cloud_at(
-    predictor_or_map: Any, points: ArrayLike, chunk_size: int = 65536
+    predictor_or_map: MeanSource, points: ArrayLike, chunk_size: int = 65536
 ) -> NDArray[np.float64]:
     """``(N, 3)`` points (x, y, posterior mean z) at the horizontal positions of ``points`` (matched sampling).
 
@@ -359,7 +395,7 @@ def posterior_point_cloud_at(
     if int(chunk_size) < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
     xy = np.ascontiguousarray(a[:, :2], dtype=np.float64)
-    mean_of = _mean_function(predictor_or_map)
+    mean_of = mean_function(predictor_or_map)
     z = np.full(xy.shape[0], np.nan)
     ok = np.flatnonzero(np.isfinite(xy).all(axis=1))
     step = int(chunk_size)
@@ -373,7 +409,7 @@ def posterior_point_cloud_at(
 
 
 def matched_consistency_error(
-    predictor_or_map: Any,
+    predictor_or_map: MeanSource,
     gt_points: ArrayLike,
     extent: Sequence[float] | None = None,
     shape: tuple[int, int] = (100, 100),
@@ -396,256 +432,3 @@ def matched_consistency_error(
     """
     gt = _as_points(gt_points, "gt_points")
     return consistency_error([gt, posterior_point_cloud_at(predictor_or_map, gt)], extent, shape, n_samples, rng)
-
-
-# ---------------------------------------------------------------------------------------------- displacement
-@dataclass(frozen=True)
-class DisplacementResult:
-    """Result of ``map_displacement``: the rigid horizontal motion that best aligns the truth with a map.
-
-    The map is modelled as the true seabed moved by ``T(q) = c + R(θ)(q − c) + (dx, dy)``
-    (rotation ``θ`` about the extent centre ``c``, then the shift), i.e.
-    ``map(p) ≈ truth(T⁻¹(p))``: a seabed feature truly at q appears in the map at T(q).
-
-    Attributes:
-        shift: ``(dx, dy)`` (m, map frame) of the best T.
-        rotation_rad: θ of the best T (rad, counter-clockwise; 0 when no rotation was searched).
-        rms_before: RMS of map − truth over the used grid points without moving the truth (m).
-        rms_after: the same RMS after moving the truth by the best T (m).
-        offset_m: mean of map − moved truth over the used points (m; a vertical bias, not removed
-            from ``rms_after`` unless ``fit_offset`` was set).
-        xy: ``(ny, nx, 2)`` cell-centre grid over ``extent`` (m, map frame).
-        used: ``(ny, nx)`` bool, the grid points in the RMS (mask, finite map, and truth finite
-            under every candidate T, so every candidate is scored on the same points).
-        at_search_edge: the best shift lies on the border of the ±``search_m`` box (or the best
-            rotation on the border of its range): the true displacement may be larger.
-    """
-
-    shift: tuple[float, float]
-    rotation_rad: float
-    rms_before: float
-    rms_after: float
-    offset_m: float
-    xy: NDArray[np.float64]
-    used: NDArray[np.bool_]
-    at_search_edge: bool
-
-    @property
-    def distance(self) -> float:
-        """Length of the shift (m)."""
-        return float(math.hypot(*self.shift))
-
-    @property
-    def n_points(self) -> int:
-        """Number of grid points in the RMS."""
-        return int(np.count_nonzero(self.used))
-
-
-def _bilinear_raster(
-    z: NDArray[np.float64], x0: float, y0: float, h: float
-) -> Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]:
-    """Bilinear interpolant of ``z[j, i]`` at ``(x0 + i·h, y0 + j·h)``; NaN outside the nodes."""
-    ny, nx = z.shape
-
-    def f(x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
-        u = (x - x0) / h
-        v = (y - y0) / h
-        inside = (u >= 0) & (u <= nx - 1) & (v >= 0) & (v <= ny - 1)
-        i = np.clip(np.floor(np.where(inside, u, 0.0)), 0, nx - 2).astype(np.intp)
-        j = np.clip(np.floor(np.where(inside, v, 0.0)), 0, ny - 2).astype(np.intp)
-        a = np.where(inside, u, 0.0) - i
-        b = np.where(inside, v, 0.0) - j
-        out = (z[j, i] * (1 - a) + z[j, i + 1] * a) * (1 - b) + (z[j + 1, i] * (1 - a) + z[j + 1, i + 1] * a) * b
-        return np.where(inside, out, np.nan)
-
-    return f
-
-
-def map_displacement(
-    predictor_or_map: Any,
-    truth: Any,
-    extent: Sequence[float],
-    search_m: float = 40.0,
-    step_m: float = 1.0,
-    shape: tuple[int, int] = (100, 100),
-    mask: ArrayLike | None = None,
-    rotation_deg: float = 0.0,
-    rotation_step_deg: float = 0.25,
-    coarse_step_m: float | None = None,
-    fit_offset: bool = False,
-) -> DisplacementResult:
-    """Horizontal shift (and optionally small rotation) that best aligns the true seabed with a map.
-
-    The map's posterior mean μ is evaluated once on the ``shape`` cell-centre grid over
-    ``extent`` (``grid_points``); the truth t is evaluated at the grid points moved back by a
-    candidate T (see ``DisplacementResult``), and the candidate minimising
-    RMS(T) = √(mean_p (μ(p) − t(T⁻¹(p)))²) over the used points wins. Search, deterministic:
-
-    1. coarse: shifts on a lattice of spacing ``coarse_step_m`` (default 4·``step_m``) over
-       [−``search_m``, ``search_m``]², at every rotation of the rotation lattice;
-    2. fine: shifts at ``step_m`` within ± one coarse step of the coarse best, at the coarse best
-       rotation and its two lattice neighbours;
-    3. polish: Nelder–Mead on (dx, dy[, θ]) from the fine best to ~1e-3 of a lattice step
-       (kept only if it lowers the RMS), so the result is not limited to the lattice.
-
-    The coarse stage finds the global minimum only if the RMS basin around it is wider than the
-    coarse step, i.e. the seabed's correlation length is well above ``coarse_step_m`` (metres
-    for the simulated seabeds); lower it for rougher surfaces. Only points where the truth is
-    finite under every corner of the search box (and every rotation) are used, so all
-    candidates are compared on the same points; near the truth's border the area shrinks by
-    about ``search_m``.
-
-    Args:
-        predictor_or_map: the map, an ``SVGPMap`` or a ``MapPredictor`` (``_mean_function``).
-        truth: the true seabed: anything with ``height(x, y)`` (an ``auvgp_env.sim.terrain.Terrain``,
-            evaluated directly) or a predictor/map (rasterised once at ``step_m`` over the extent
-            padded by the search range, then interpolated bilinearly).
-        extent: ``(xmin, xmax, ymin, ymax)`` of the grid (m, map frame).
-        search_m: half-width of the shift search box (m).
-        step_m: fine shift lattice spacing (m).
-        shape: ``(ny, nx)`` grid of points where map and truth are compared.
-        mask: optional ``(ny, nx)`` bool, the grid points to compare (e.g. a ring without the
-            centre).
-        rotation_deg: half-width of the rotation search (deg); 0 searches shifts only.
-        rotation_step_deg: rotation lattice spacing (deg).
-        coarse_step_m: coarse shift lattice spacing (m); default ``4·step_m``.
-        fit_offset: if True, a constant vertical offset is removed per candidate (the RMS is then
-            the standard deviation of map − moved truth), so a vertical bias cannot pull the shift.
-    """
-    for name, v in (("search_m", search_m), ("step_m", step_m), ("rotation_step_deg", rotation_step_deg)):
-        if not (isinstance(v, (int, float, np.integer, np.floating)) and math.isfinite(v) and v > 0):
-            raise ValueError(f"{name} must be a positive finite number, got {v!r}")
-    search_m, step_m, rotation_step_deg = float(search_m), float(step_m), float(rotation_step_deg)
-    if not (isinstance(rotation_deg, (int, float, np.integer, np.floating)) and math.isfinite(rotation_deg)
-            and rotation_deg >= 0):
-        raise ValueError(f"rotation_deg must be a finite half-width >= 0 (deg), got {rotation_deg!r}")
-    coarse = 4.0 * float(step_m) if coarse_step_m is None else float(coarse_step_m)
-    if not (math.isfinite(coarse) and coarse >= step_m):
-        raise ValueError(f"coarse_step_m must be finite and >= step_m = {step_m}, got {coarse_step_m!r}")
-    if len(extent) != 4:
-        raise ValueError(f"extent must be (xmin, xmax, ymin, ymax) in metres, got {extent!r}")
-    xy = grid_points(extent, shape)  # validates extent and shape
-    x0, x1, y0, y1 = (float(v) for v in extent)
-    c = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
-    used = np.ones(xy.shape[:2], dtype=bool)
-    if mask is not None:
-        mk = np.asarray(mask)
-        if mk.shape != used.shape or mk.dtype.kind != "b":
-            raise ValueError(f"mask must be a bool array of the grid shape {used.shape}, got {mk.dtype} {mk.shape}")
-        used &= mk
-
-    # Truth as a callable (x, y) -> z; NaN outside its domain.
-    if callable(getattr(truth, "height", None)):
-        def t_of(x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
-            return np.asarray(truth.height(x, y), dtype=np.float64)
-    else:
-        t_mean = _mean_function(truth)  # raises the ValueError for a non-map
-        # Pad so every moved grid point falls inside the raster: shift, rotation sweep, one cell.
-        half = 0.5 * math.hypot(x1 - x0, y1 - y0)
-        pad = float(search_m) + half * math.sin(math.radians(rotation_deg)) * 1.01 + 2 * float(step_m)
-        h = float(step_m)
-        rx = np.arange(x0 - pad, x1 + pad + h, h)
-        ry = np.arange(y0 - pad, y1 + pad + h, h)
-        gx, gy = np.meshgrid(rx, ry)
-        zr = t_mean(np.stack([gx.ravel(), gy.ravel()], axis=1)).reshape(gx.shape)
-        t_of = _bilinear_raster(np.asarray(zr, dtype=np.float64), float(rx[0]), float(ry[0]), h)
-
-    mu = np.full(used.shape, np.nan)
-    pts = xy[used]
-    if pts.shape[0]:
-        mu[used] = _mean_function(predictor_or_map)(pts).reshape(-1)
-    used &= np.isfinite(mu)
-
-    rot_max = math.radians(rotation_deg)
-    n_rot = int(math.floor(rotation_deg / rotation_step_deg + 1e-9))
-    angles = np.arange(-n_rot, n_rot + 1) * math.radians(rotation_step_deg)
-    n_c = int(math.floor(search_m / coarse + 1e-9))
-    coarse_shifts = np.arange(-n_c, n_c + 1) * coarse
-
-    def back(p: NDArray[np.float64], d: NDArray[np.float64], th: float) -> NDArray[np.float64]:
-        """T⁻¹(p) = c + R(−θ)(p − c − d) for shifts d (K, 2): (K, N, 2)."""
-        q = p[None, :, :] - c - d[:, None, :]
-        ct, st = math.cos(th), math.sin(th)
-        return np.stack([ct * q[..., 0] + st * q[..., 1], -st * q[..., 0] + ct * q[..., 1]], axis=-1) + c
-
-    # Same points for every candidate: drop those whose truth is undefined at a search corner.
-    s = float(search_m)
-    corners = np.array([[-s, -s], [-s, s], [s, -s], [s, s], [0.0, 0.0]])
-    for th in {float(angles[0]), 0.0, float(angles[-1])}:
-        q = back(xy[used], corners, th)
-        ok = np.isfinite(t_of(q[..., 0], q[..., 1])).all(axis=0)
-        idx = np.flatnonzero(used.ravel())
-        used.ravel()[idx[~ok]] = False
-    n = int(np.count_nonzero(used))
-    if n < 10:
-        raise ValueError(
-            f"only {n} grid points have a finite map and a truth defined over the whole ±{search_m} m search; "
-            "enlarge the extent or the mask, lower search_m, or check that map and truth overlap"
-        )
-    p_used = xy[used]
-    m_used = mu[used]
-
-    def rms_of(d: NDArray[np.float64], th: float) -> NDArray[np.float64]:
-        """RMS (m) for shifts d (K, 2) at rotation th, in chunks bounding memory (~2e6 values)."""
-        out = np.empty(d.shape[0])
-        k = max(1, 2_000_000 // n)
-        for a in range(0, d.shape[0], k):
-            q = back(p_used, d[a : a + k], th)
-            r = m_used[None, :] - t_of(q[..., 0], q[..., 1])
-            ms = np.mean(r * r, axis=1)
-            if fit_offset:
-                ms = ms - np.mean(r, axis=1) ** 2
-            out[a : a + k] = np.sqrt(np.maximum(ms, 0.0))
-        return out
-
-    # 1. coarse lattice over all rotations.
-    cx, cy = np.meshgrid(coarse_shifts, coarse_shifts)
-    cd = np.stack([cx.ravel(), cy.ravel()], axis=1)
-    coarse_rms = np.stack([rms_of(cd, float(th)) for th in angles])  # (n_angles, K)
-    ia, ik = np.unravel_index(int(np.argmin(coarse_rms)), coarse_rms.shape)
-    best_d, best_a = cd[ik], int(ia)
-    # 2. fine lattice around it, at the best rotation and its neighbours.
-    n_f = int(round(coarse / step_m))
-    fine = np.arange(-n_f, n_f + 1) * float(step_m)
-    fx, fy = np.meshgrid(best_d[0] + fine, best_d[1] + fine)
-    keep = (np.abs(fx) <= s + 1e-9) & (np.abs(fy) <= s + 1e-9)
-    best_rms, best_th = float("inf"), 0.0
-    for a in range(max(best_a - 1, 0), min(best_a + 1, angles.size - 1) + 1):
-        r = np.full(fx.shape, np.inf)
-        r[keep] = rms_of(np.stack([fx[keep], fy[keep]], axis=1), float(angles[a]))
-        j, i = np.unravel_index(int(np.argmin(r)), r.shape)
-        if r[j, i] < best_rms:
-            best_rms, best_th = float(r[j, i]), float(angles[a])
-            best_d = np.array([fx[j, i], fy[j, i]])
-    # 3. sub-step polish: Nelder–Mead from the lattice best (the lattice point nearest the true
-    # minimum need not be the lattice best on an anisotropic basin), in units of the lattice
-    # steps; kept only if it lowers the RMS. Candidates outside the search box score inf.
-    from scipy.optimize import minimize
-
-    rstep = math.radians(rotation_step_deg)
-    search_rot = rot_max > 0
-
-    def objective(v: NDArray[np.float64]) -> float:
-        d = v[:2] * float(step_m)
-        th = float(v[2]) * rstep if search_rot else best_th
-        if np.any(np.abs(d) > s) or abs(th) > rot_max + 1e-12:
-            return float("inf")
-        return float(rms_of(d[None, :], th)[0])
-
-    v0 = np.r_[best_d / float(step_m), [best_th / rstep] if search_rot else []]
-    simplex = np.vstack([v0] + [v0 + 0.5 * e for e in np.eye(v0.size)])
-    res = minimize(objective, v0, method="Nelder-Mead",
-                   options={"initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-9, "maxiter": 400})
-    if np.isfinite(res.fun) and float(res.fun) < best_rms:
-        best_d, best_rms = np.asarray(res.x[:2]) * float(step_m), float(res.fun)
-        if search_rot:
-            best_th = float(res.x[2]) * rstep
-    q = back(p_used, best_d[None, :], best_th)[0]
-    offset = float(np.mean(m_used - t_of(q[:, 0], q[:, 1])))
-    rms_before = float(rms_of(np.zeros((1, 2)), 0.0)[0])
-    edge = bool(np.any(np.abs(best_d) >= s - 0.5 * float(step_m))) or bool(
-        rot_max > 0 and abs(best_th) >= angles[-1] - 0.5 * math.radians(rotation_step_deg)
-    )
-    return DisplacementResult(
-        (float(best_d[0]), float(best_d[1])), best_th, rms_before, best_rms, offset, xy, used, edge
-    )
