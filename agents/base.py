@@ -21,10 +21,12 @@ All arrays are float64 and finite, so they can be fed to a Gymnasium ``Dict`` sp
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import Any, Protocol, TypedDict, runtime_checkable
+from typing import Protocol, TypedDict, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from auvgp_env.sim.mission import Mission
 
 __all__ = ["Observation", "Agent", "observations_from_mission", "swath_subsample", "OBSERVATION_KEYS"]
 
@@ -72,7 +74,7 @@ def swath_subsample(n_beams: int, beams_per_ping: int | None) -> NDArray[np.intp
     return np.round(np.linspace(0, n_beams - 1, int(beams_per_ping))).astype(np.intp)
 
 
-def observations_from_mission(mission: Any, beams_per_ping: int | None = None) -> Iterator[Observation]:
+def observations_from_mission(mission: Mission, beams_per_ping: int | None = None) -> Iterator[Observation]:
     """Yield the :class:`Observation` of every ping of ``mission`` (an ``auvgp_env.sim.mission.Mission``).
 
     ``beams_per_ping`` keeps a fixed, evenly spaced subset of the swath (fixed observation size).

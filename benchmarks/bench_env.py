@@ -36,6 +36,7 @@ import auvgp_env  # noqa: E402,F401
 from auvgp_env.envs.active_localization import ActiveLocalizationEnv  # noqa: E402
 from auvgp_env.envs.filter_tuning import FilterTuningEnv  # noqa: E402
 from auvgp_env.envs.terrain_localization import EstimateToAction  # noqa: E402
+from auvgp_env.sim.sonar import simulate_pings  # noqa: E402
 
 GOALS = {"TerrainLocalization+PF": 1000.0, "FilterTuning": 1000.0, "ActiveLocalization": 500.0}
 
@@ -76,7 +77,6 @@ def _loop(name: str, predictor: str, steps: int) -> float:
 def _active_breakdown(steps: int) -> dict[str, float]:
     """ms per ActiveLocalization step and per on-line ping simulation (``sonar.simulate_pings``) at the
     poses the straight policy flies, timed without a profiler (whose per-call cost inflates small calls)."""
-    from auvgp_env.sim.sonar import simulate_pings
 
     env = gym.make("auvgp_env/ActiveLocalization-v0", n_particles=100, beams_per_ping=32)
     base = env.unwrapped

@@ -18,6 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from auvgp_env.sim.dead_reckoning import integrate_odometry
 from auvgp_env.sim.sonar import SonarConfig, simulate_pings
 from auvgp_env.sim.terrain import Terrain
+from maps.train import TrainConfig, train_map
 
 
 class FakePredictor:
@@ -125,7 +126,6 @@ def as_namespace(m: FakeMission) -> SimpleNamespace:
 
 def quick_svgp_map(terrain: Terrain, n_points: int = 3000, n_inducing: int = 200, steps: int = 60, seed: int = 0):
     """A small ``maps.svgp_map.SVGPMap`` fitted (``maps.train.train_map``, full-batch Adam) to noisy terrain samples."""
-    from maps.train import TrainConfig, train_map
 
     rng = np.random.default_rng(seed)
     x0, x1, y0, y1 = terrain.extent

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from auvgp_env.cli import main
 from auvgp_env.envs.default_maps import DefaultMapsConfig, build_default_maps, default_map_path
 from maps.svgp_map import SVGPMap
 
@@ -39,8 +40,6 @@ def test_regeneration_is_reproducible(tmp_path):
 
 
 def test_cli(tmp_path, capsys):
-    from auvgp_env.cli import main
-
     rc = main(["default-maps", "--out-dir", str(tmp_path), "--kinds", "di", "--num-inducing", "16",
                "--max-steps", "2", "--max-points", "1000"])
     assert rc == 0 and (tmp_path / "default_di.map").is_file()

@@ -6,6 +6,9 @@ import pytest
 from _env_helpers import FAST, equal, pickle_roundtrip_continues, rollout, run_checkers
 
 from agents.particle_filter import FilterConfig
+from auvgp_env.envs.assets import get_terrain_cached
+from auvgp_env.envs.config import SharedConfig
+from auvgp_env.envs.episodes import default_transect
 from auvgp_env.envs.features import DIAG_NAMES
 from auvgp_env.envs.filter_tuning import FilterTuningEnv, action_from_knobs, knobs_from_action
 
@@ -99,9 +102,6 @@ def test_bad_actions(env):
 def test_filter_failures_never_give_nan(env):
     # A mission flown over a different seabed than the map: every ping is off by ~30 m, so the
     # updates fail (gate) and the filter re-spreads; observations and rewards must stay finite.
-    from auvgp_env.envs.assets import get_terrain_cached
-    from auvgp_env.envs.config import SharedConfig
-    from auvgp_env.envs.episodes import default_transect
 
     m = default_transect(SharedConfig(mission_length_m=60.0), get_terrain_cached("default"), np.random.default_rng(0))
     m.beams[:, :, 2] -= 30.0
@@ -153,9 +153,6 @@ def test_ppo_smoke(tmp_path):
 
 def test_a_mission_off_the_map_stays_finite(env):
     # Every particle and beam far outside the map: the predictor answers its prior, nothing is NaN.
-    from auvgp_env.envs.assets import get_terrain_cached
-    from auvgp_env.envs.config import SharedConfig
-    from auvgp_env.envs.episodes import default_transect
 
     m = default_transect(SharedConfig(mission_length_m=30.0), get_terrain_cached("default"), np.random.default_rng(1))
     m.poses_gt[:, :2] += 5000.0

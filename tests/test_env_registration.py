@@ -6,8 +6,9 @@ import subprocess
 import sys
 
 import gymnasium as gym
+import numpy as np
 import pytest
-from _env_helpers import IDS
+from _env_helpers import IDS, pickle_roundtrip_continues
 
 import auvgp_env
 from auvgp_env.envs.registration import ENV_IDS, register_envs
@@ -68,8 +69,5 @@ def test_spec_is_json_and_pickle_serialisable(env_id):
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_made_env_pickles_with_its_wrappers(env_id):
-    import numpy as np
-    from _env_helpers import pickle_roundtrip_continues
-
     env = gym.make(env_id, map_path="oracle", n_particles=20)
     pickle_roundtrip_continues(env, np.zeros(env.action_space.shape, np.float32))

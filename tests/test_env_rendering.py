@@ -5,6 +5,8 @@ import numpy as np
 import pytest
 from _env_helpers import FAST, IDS
 
+from auvgp_env.envs.assets import get_predictor, get_terrain_cached
+from auvgp_env.envs.config import SharedConfig
 from auvgp_env.envs.rendering import RENDER_FPS, RENDER_MODES, TrackRenderer
 
 
@@ -26,9 +28,6 @@ def test_rgb_array_frames(env_id):
 
 
 def test_background_is_the_map_mean_in_a_bathymetry_colour_map():
-    from auvgp_env.envs.assets import get_predictor, get_terrain_cached
-    from auvgp_env.envs.config import SharedConfig
-
     t = get_terrain_cached("default")
     pred, ext = get_predictor(SharedConfig(map_path="oracle"), t)
     r = TrackRenderer(pred, ext, "rgb_array")

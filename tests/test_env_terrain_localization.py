@@ -8,6 +8,9 @@ import pytest
 from _env_helpers import FAST, equal, pickle_roundtrip_continues, rollout, run_checkers
 
 from agents.dr_agent import DeadReckoningAgent
+from auvgp_env.envs.assets import get_terrain_cached
+from auvgp_env.envs.config import SharedConfig
+from auvgp_env.envs.episodes import default_transect
 from auvgp_env.envs.terrain_localization import EstimateToAction, TerrainLocalizationEnv, observation_for_agent
 from auvgp_env.sim.geometry import wrap_angle
 
@@ -124,10 +127,6 @@ def test_observation_for_agent_reshapes_beams(env):
 
 
 def test_mission_option_object_and_path(tmp_path, env):
-    from auvgp_env.envs.assets import get_terrain_cached
-    from auvgp_env.envs.config import SharedConfig
-    from auvgp_env.envs.episodes import default_transect
-
     cfg = SharedConfig(mission_length_m=45.0)
     m = default_transect(cfg, get_terrain_cached("default"), np.random.default_rng(0))
     p = tmp_path / "m.npz"
@@ -162,10 +161,6 @@ def test_bad_actions(env):
 
 
 def test_out_of_box_observations_are_clipped_and_counted(env):
-    from auvgp_env.envs.assets import get_terrain_cached
-    from auvgp_env.envs.config import SharedConfig
-    from auvgp_env.envs.episodes import default_transect
-
     m = default_transect(SharedConfig(mission_length_m=30.0), get_terrain_cached("default"), np.random.default_rng(0))
     m.odometry[1:, 0] = 25.0  # 25 m/s, beyond the ±10 m/s bound (and a DR that runs away)
     obs, info = env.reset(seed=0, options={"mission": m})
@@ -224,10 +219,6 @@ def test_ppo_smoke(tmp_path):
 
 
 def test_mission_with_too_few_beams_is_a_clear_error(env):
-    from auvgp_env.envs.assets import get_terrain_cached
-    from auvgp_env.envs.config import SharedConfig
-    from auvgp_env.envs.episodes import default_transect
-
     m = default_transect(SharedConfig(mission_length_m=15.0, beams_per_ping=8), get_terrain_cached("default"),
                          np.random.default_rng(0))
     with pytest.raises(ValueError, match="beams_per_ping"):
