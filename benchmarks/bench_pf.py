@@ -21,7 +21,9 @@ import json
 import platform
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -130,6 +132,63 @@ def ours(pred, pose, ping, J: int, B: int, seed: int = 0):
     return upd, step
 
 
+def _headline(raster: Any, compiled: Any, svgp: SVGPMap, pose: np.ndarray, ping: np.ndarray, J: int, B: int,
+              min_time: float) -> tuple[dict[str, float], float]:
+    """Seconds per update / step at ``J`` particles x ``B`` beams, and the max weight gap to the reference."""
+    res: dict[str, float] = {}
+    for name, pred in (("raster", raster), ("compiled", compiled)):
+        upd, step = ours(pred, pose, ping, J, B)
+        res[f"{name}_update_s"] = time_it(upd, min_time)
+        res[f"{name}_step_s"] = time_it(step, min_time)
+    rng = np.random.default_rng(0)
+    ref_parts = [RefParticle(pose + rng.normal(size=6) * [3, 3, 0, 0, 0, 0.02]) for _ in range(J)]
+    res["reference_update_s"] = time_it(lambda: reference_update(ref_parts, ping, svgp), min_time, 2)
+
+    # Sanity: our weights equal the reference's on the same particles through the exact predictor.
+    pf = ParticleFilter(OdometryMotionModel(), GPMeasurementModel(svgp, np.sqrt(Q_Z), beams_per_ping=None),
+                        FilterConfig(n_particles=J, ess_threshold=1e-9, gate_sigma=np.inf), seed=0)
+    pf.reset(pose, np.zeros(6))
+    pf._set(np.array([p.pose for p in ref_parts]))
+    pf.update(ping, None)
+    reference_update(ref_parts, ping, svgp)
+    w_ref = np.array([p.w for p in ref_parts])
+    weight_err = float(np.max(np.abs(pf.weights - w_ref)))
+
+    print(f"\n{J} particles x {B} beams (seconds per update; updates/s; particle-beam likelihoods/s)")
+    rows = [("ours raster", res["raster_update_s"]), ("ours compiled", res["compiled_update_s"]),
+            ("ours raster, predict+update", res["raster_step_s"]),
+            ("ours compiled, predict+update", res["compiled_step_s"]),
+            ("reference (ROS-style loop + GPyTorch + scipy)", res["reference_update_s"])]
+    for label, sec in rows:
+        print(f"  {label:48s} {sec * 1e3:9.3f} ms {1 / sec:10.0f} /s {J * B / sec:12.3g} /s")
+    print(f"  max |w_ours - w_reference| = {weight_err:.2e}")
+    return res, weight_err
+
+
+def _scaling(raster: Any, compiled: Any, pose: np.ndarray, sub: Callable[[int], np.ndarray], quick: bool,
+             min_time: float) -> dict[str, dict[str, float]]:
+    """Updates/s over particle counts (32 beams) and beam counts (100 particles)."""
+    parts = [10, 100, 1000, 10000] if not quick else [10, 100, 1000]
+    beams = [8, 32, 128, 256] if not quick else [8, 32, 256]
+    scaling: dict[str, dict[str, float]] = {}
+    print("\nscaling (updates/s)           " + "".join(f"{'raster':>12s}{'compiled':>12s}"))
+    for Jx in parts:
+        key = f"J{Jx}_B32"
+        scaling[key] = {}
+        for name, pred in (("raster", raster), ("compiled", compiled)):
+            upd, _ = ours(pred, pose, sub(32), Jx, 32)
+            scaling[key][name] = 1.0 / time_it(upd, min_time / 2, 2)
+        print(f"  J={Jx:6d}, B=32              {scaling[key]['raster']:12.0f}{scaling[key]['compiled']:12.0f}")
+    for Bx in beams:
+        key = f"J100_B{Bx}"
+        scaling[key] = {}
+        for name, pred in (("raster", raster), ("compiled", compiled)):
+            upd, _ = ours(pred, pose, sub(Bx), 100, Bx)
+            scaling[key][name] = 1.0 / time_it(upd, min_time / 2, 2)
+        print(f"  J=   100, B={Bx:<4d}            {scaling[key]['raster']:12.0f}{scaling[key]['compiled']:12.0f}")
+    return scaling
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="small map, short timings, fewer scaling points")
@@ -160,54 +219,8 @@ def main(argv: list[str] | None = None) -> int:
 
     # Headline: 100 particles x 32 beams.
     J, B = 100, 32
-    ping = sub(B)
-    res: dict[str, float] = {}
-    for name, pred in (("raster", raster), ("compiled", compiled)):
-        upd, step = ours(pred, pose, ping, J, B)
-        res[f"{name}_update_s"] = time_it(upd, min_time)
-        res[f"{name}_step_s"] = time_it(step, min_time)
-    rng = np.random.default_rng(0)
-    ref_parts = [RefParticle(pose + rng.normal(size=6) * [3, 3, 0, 0, 0, 0.02]) for _ in range(J)]
-    res["reference_update_s"] = time_it(lambda: reference_update(ref_parts, ping, svgp), min_time, 2)
-
-    # Sanity: our weights equal the reference's on the same particles through the exact predictor.
-    pf = ParticleFilter(OdometryMotionModel(), GPMeasurementModel(svgp, np.sqrt(Q_Z), beams_per_ping=None),
-                        FilterConfig(n_particles=J, ess_threshold=1e-9, gate_sigma=np.inf), seed=0)
-    pf.reset(pose, np.zeros(6))
-    pf._set(np.array([p.pose for p in ref_parts]))
-    pf.update(ping, None)
-    reference_update(ref_parts, ping, svgp)
-    w_ref = np.array([p.w for p in ref_parts])
-    weight_err = float(np.max(np.abs(pf.weights - w_ref)))
-
-    print(f"\n{J} particles x {B} beams (seconds per update; updates/s; particle-beam likelihoods/s)")
-    rows = [("ours raster", res["raster_update_s"]), ("ours compiled", res["compiled_update_s"]),
-            ("ours raster, predict+update", res["raster_step_s"]),
-            ("ours compiled, predict+update", res["compiled_step_s"]),
-            ("reference (ROS-style loop + GPyTorch + scipy)", res["reference_update_s"])]
-    for label, s in rows:
-        print(f"  {label:48s} {s * 1e3:9.3f} ms {1 / s:10.0f} /s {J * B / s:12.3g} /s")
-    print(f"  max |w_ours - w_reference| = {weight_err:.2e}")
-
-    # Scaling.
-    parts = [10, 100, 1000, 10000] if not q else [10, 100, 1000]
-    beams = [8, 32, 128, 256] if not q else [8, 32, 256]
-    scaling: dict[str, dict[str, float]] = {}
-    print("\nscaling (updates/s)           " + "".join(f"{'raster':>12s}{'compiled':>12s}"))
-    for Jx in parts:
-        key = f"J{Jx}_B32"
-        scaling[key] = {}
-        for name, pred in (("raster", raster), ("compiled", compiled)):
-            upd, _ = ours(pred, pose, sub(32), Jx, 32)
-            scaling[key][name] = 1.0 / time_it(upd, min_time / 2, 2)
-        print(f"  J={Jx:6d}, B=32              {scaling[key]['raster']:12.0f}{scaling[key]['compiled']:12.0f}")
-    for Bx in beams:
-        key = f"J100_B{Bx}"
-        scaling[key] = {}
-        for name, pred in (("raster", raster), ("compiled", compiled)):
-            upd, _ = ours(pred, pose, sub(Bx), 100, Bx)
-            scaling[key][name] = 1.0 / time_it(upd, min_time / 2, 2)
-        print(f"  J=   100, B={Bx:<4d}            {scaling[key]['raster']:12.0f}{scaling[key]['compiled']:12.0f}")
+    res, weight_err = _headline(raster, compiled, svgp, pose, sub(B), J, B, min_time)
+    scaling = _scaling(raster, compiled, pose, sub, q, min_time)
 
     ups_raster = 1.0 / res["raster_update_s"]
     ratio_raster = res["reference_update_s"] / res["raster_update_s"]
