@@ -186,7 +186,7 @@ class ActiveLocalizationEnv(AUVEnvBase):
             raise ValueError("call reset() before step()")
         if self._k >= self.cfg.episode_steps or not self._inside(self._pose):
             raise ValueError("the episode is over; call reset() before stepping again")
-        a, nclip = check_action(action, self.action_space.shape[0])
+        a, nclip = check_action(action, 2 if self.control_speed else 1)
         self.n_action_clipped += nclip
         dt = self.dt
         r = float(a[0]) * self.max_turn_rate

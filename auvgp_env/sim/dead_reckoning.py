@@ -97,7 +97,8 @@ class DRNoise:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> DRNoise:
         """Inverse of :meth:`to_dict`."""
-        return cls(**{k: (tuple(v) if k == "other_std" else v) for k, v in d.items()})
+        kw: dict[str, Any] = {k: (tuple(v) if k == "other_std" else v) for k, v in d.items()}
+        return cls(**kw)
 
 
 def propagate_poses(poses: ArrayLike, odometry: ArrayLike, dt: ArrayLike) -> NDArray[np.float64]:

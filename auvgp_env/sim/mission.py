@@ -231,7 +231,7 @@ class Mission:
         """
         header, arrays = read_archive(
             path, what="mission", header_key=_HEADER_KEY, schema_version=MISSION_SCHEMA_VERSION,
-            required=lambda _h: _ARRAYS,
+            required=lambda _h: list(_ARRAYS),
             make_hint="write missions with Mission.save or `auvgp simulate`",
             regen_hint="re-simulate it with this version (`auvgp simulate`)",
         )

@@ -46,7 +46,8 @@ def write_archive(path: str | os.PathLike, header: Mapping[str, Any], arrays: Ma
                   header_key: str) -> None:
     """Write ``arrays`` and the JSON ``header`` to ONE uncompressed ``.npz`` at exactly ``path``."""
     with open(path, "wb") as f:  # a file object: numpy would otherwise append ".npz" to the name
-        np.savez(f, **arrays, **{header_key: np.array(json.dumps(header))})
+        members: dict[str, Any] = {**arrays, header_key: np.array(json.dumps(header))}
+        np.savez(f, **members)
 
 
 def read_archive(

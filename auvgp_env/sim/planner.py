@@ -8,10 +8,15 @@ loops and its predictions are validated on the unseen centre.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
+
+# A rectangle (xmin, xmax, ymin, ymax) (m, map frame), or an (x, y) pair: numbers, not any array-like,
+# so messages can print them as given.
+Extent = Sequence[float] | NDArray[np.float64]
 
 __all__ = [
     "LABELS",
@@ -80,7 +85,7 @@ class Plan:
         return Plan(w, lab)
 
 
-def _check_extent(extent: ArrayLike) -> tuple[float, float, float, float]:
+def _check_extent(extent: Extent) -> tuple[float, float, float, float]:
     e = np.asarray(extent, dtype=np.float64).reshape(-1)
     if e.size != 4 or not np.all(np.isfinite(e)) or e[1] <= e[0] or e[3] <= e[2]:
         raise ValueError(f"extent must be finite (xmin, xmax, ymin, ymax) with xmin < xmax and ymin < ymax, got {e}")
@@ -107,7 +112,7 @@ def line_spacing_for(swath_deg: float, altitude_m: float, overlap: float) -> flo
 
 
 def lawnmower(
-    extent: ArrayLike,
+    extent: Extent,
     line_spacing: float,
     heading: float = 0.0,
     margin: float = 0.0,
@@ -168,7 +173,7 @@ def _dedupe(w: NDArray[np.float64], labels: list[str]) -> tuple[NDArray[np.float
 
 
 def outer_loops_then_centre(
-    extent: ArrayLike,
+    extent: Extent,
     swath_deg: float,
     altitude_m: float,
     overlap: float = 0.2,
@@ -230,7 +235,7 @@ def outer_loops_then_centre(
     return Plan(w, np.asarray(labels))
 
 
-def transect(start_xy: ArrayLike, heading: float, length_m: float, label: str = "centre") -> Plan:
+def transect(start_xy: Sequence[float] | NDArray[np.float64], heading: float, length_m: float, label: str = "centre") -> Plan:
     """A straight line of ``length_m`` (m) from ``start_xy`` (m, map frame) at ``heading`` (rad, ENU yaw)."""
     s = np.asarray(start_xy, dtype=np.float64).reshape(-1)
     if s.size != 2 or not np.all(np.isfinite(s)):

@@ -17,11 +17,10 @@ import sys
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
 
 from auvgp_env.sim.dead_reckoning import DRNoise, corrupt_odometry, integrate_odometry, measure_depth_attitude
 from auvgp_env.sim.mission import MISSION_SCHEMA_VERSION, Mission
-from auvgp_env.sim.planner import Plan, outer_loops_then_centre, transect
+from auvgp_env.sim.planner import Extent, Plan, outer_loops_then_centre, transect
 from auvgp_env.sim.sonar import SonarConfig, simulate_pings
 from auvgp_env.sim.terrain import Terrain
 from auvgp_env.sim.terrain_io import get_terrain
@@ -71,7 +70,7 @@ def simulate_plan(
     poses_dr = integrate_odometry(traj.poses[0], odom, traj.t)
     depth_att = measure_depth_attitude(traj.poses, rng_sensors, dr_noise)
     pings = simulate_pings(terrain, traj.poses, sonar, rng_sonar, progress=progress)
-    terrain_md = {"name": terrain.name, "extent": list(terrain.extent)}
+    terrain_md: dict[str, Any] = {"name": terrain.name, "extent": list(terrain.extent)}
     try:
         terrain_md["params"] = dict(terrain.metadata)
     except AttributeError:
@@ -120,7 +119,7 @@ def simulate_survey(
     overlap: float = 0.2,
     centre_fraction: float = 0.5,
     dr_noise: DRNoise | None = None,
-    extent: ArrayLike | None = None,
+    extent: Extent | None = None,
     max_turn_rate_deg: float = 6.0,
     progress: bool = False,
 ) -> Mission:
@@ -149,6 +148,7 @@ def simulate_survey(
     if veh.altitude is not None:
         alt = veh.altitude
     else:
+        assert veh.depth is not None  # VehicleConfig: exactly one of altitude and depth
         zmean = float(np.mean(terrain.z))
         alt = -veh.depth - zmean
         if not alt > 0:
@@ -162,7 +162,7 @@ def simulate_survey(
 
 def simulate_transect(
     terrain: Terrain,
-    start_xy: ArrayLike,
+    start_xy: Extent,
     heading: float,
     length_m: float = 500.0,
     *,

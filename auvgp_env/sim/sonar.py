@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from tqdm import tqdm
 
 from auvgp_env.sim.geometry import georeference, rotation_matrix
 from auvgp_env.sim.terrain import Terrain
@@ -173,8 +174,6 @@ def simulate_pings(
     chunk = max(1, _RAYS_PER_CHUNK // B)
     starts = range(0, T, chunk)
     if progress:
-        from tqdm import tqdm
-
         starts = tqdm(starts, desc="sonar", unit="chunk", total=(T + chunk - 1) // chunk)
     for s in starts:  # chunks of pings (bounded memory); each chunk is one batched raycast
         e = min(T, s + chunk)

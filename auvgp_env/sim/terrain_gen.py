@@ -152,7 +152,7 @@ def _fractal(
     keep = lam >= floor
     if not np.any(keep):
         keep[0] = True
-    return _spectral_noise(rng, shape, res, lam[keep], amp[keep])
+    return _spectral_noise(rng, shape, res, np.asarray(lam[keep], dtype=np.float64), np.asarray(amp[keep], dtype=np.float64))
 
 
 def _slope(rng: np.random.Generator, X: NDArray[np.float64], Y: NDArray[np.float64], grade: float) -> NDArray[np.float64]:
@@ -366,4 +366,4 @@ def make_terrain(name: str, seed: int = 0, **kwargs: object) -> Terrain:
         raise ValueError(
             f"unknown terrain option(s) {bad}; generators accept {sorted(allowed)} and seed"
         )
-    return TERRAINS[key](seed=seed, **kwargs)  # type: ignore[arg-type]
+    return TERRAINS[key](seed=seed, **kwargs)

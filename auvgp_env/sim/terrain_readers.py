@@ -177,7 +177,9 @@ def _lattice_axis(vals: NDArray[np.float64]) -> tuple[float, float, int] | None:
     return float(u[0]), step, n
 
 
-def _lattice(pts: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...] | None:
+def _lattice(
+    pts: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None:
     """Reshape points lying on a regular lattice into a grid (missing nodes NaN), else None."""
     if not np.all(np.isfinite(pts[:, :2])):
         return None
@@ -199,8 +201,8 @@ def _lattice(pts: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...] | None
         return None  # duplicate nodes: treat as scattered and let griddata average them
     z = np.full(nu * nv, np.nan)
     z[flat] = pts[:, 2]
-    u = u0 + du * np.arange(nu)
-    v = v0 + dv * np.arange(nv)
+    u: NDArray[np.float64] = u0 + du * np.arange(nu, dtype=np.float64)
+    v: NDArray[np.float64] = v0 + dv * np.arange(nv, dtype=np.float64)
     return z.reshape(nv, nu), u, v
 
 
@@ -241,7 +243,7 @@ def _read_netcdf(path: Path) -> RawTerrain:
         var = ds.variables[zname]
         z = np.ma.filled(np.ma.asarray(var[:], dtype=np.float64), np.nan)
         dims = var.dimensions
-        coord = []
+        coord: list[tuple[str, NDArray[np.float64] | None]] = []
         for dim in dims:
             if dim in ds.variables:
                 coord.append((dim, np.asarray(ds.variables[dim][:], dtype=np.float64).ravel()))

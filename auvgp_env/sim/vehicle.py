@@ -206,7 +206,7 @@ def follow_plan(plan: Plan, config: VehicleConfig, dt: float, terrain: Terrain |
     n_t = int(np.floor(total / dt + 1e-9)) + 1
     if n_t < 2:
         raise ValueError(f"the plan is too short ({plan.length:.2f} m) for even one {dt} s step at {config.speed} m/s")
-    t = np.arange(n_t) * dt
+    t = np.arange(n_t, dtype=np.float64) * np.float64(dt)
     idx = np.clip(np.searchsorted(t_start, t, side="right") - 1, 0, len(dur) - 1)
     s_loc = np.minimum((t - t_start[idx]) * speed[idx], geo["length"][idx])
     xy, psi = _eval_pieces(geo, idx, s_loc)
@@ -219,7 +219,7 @@ def follow_plan(plan: Plan, config: VehicleConfig, dt: float, terrain: Terrain |
     if config.depth is not None:
         poses[:, 2] = -config.depth
     else:
-        assert terrain is not None
+        assert terrain is not None and config.altitude is not None
         h = terrain.height(xy[:, 0], xy[:, 1])
         bad = ~np.isfinite(h)
         if np.any(bad):

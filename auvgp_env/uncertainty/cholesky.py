@@ -33,24 +33,24 @@ def robust_cholesky(A: ArrayLike, name: str = "covariance") -> tuple[NDArray[np.
         ValueError: non-finite entries, a clearly asymmetric matrix, or a clearly negative
             eigenvalue (below ``-1e-6 * largest``): such input is not a covariance.
     """
-    A = np.asarray(A, dtype=np.float64)
-    if A.ndim < 2 or A.shape[-1] != A.shape[-2]:
-        raise ValueError(f"{name} must be square matrices (..., n, n), got shape {A.shape}")
-    if not np.all(np.isfinite(A)):
+    M = np.asarray(A, dtype=np.float64)
+    if M.ndim < 2 or M.shape[-1] != M.shape[-2]:
+        raise ValueError(f"{name} must be square matrices (..., n, n), got shape {M.shape}")
+    if not np.all(np.isfinite(M)):
         raise ValueError(f"{name} contains NaN or inf")
-    At = np.swapaxes(A, -1, -2)
-    scale = np.abs(A).max(axis=(-2, -1))
-    if np.any(np.abs(A - At).max(axis=(-2, -1)) > 1e-9 * np.maximum(scale, 1e-300)):
+    Mt = np.swapaxes(M, -1, -2)
+    scale = np.abs(M).max(axis=(-2, -1))
+    if np.any(np.abs(M - Mt).max(axis=(-2, -1)) > 1e-9 * np.maximum(scale, 1e-300)):
         raise ValueError(f"{name} must be symmetric (found an asymmetry above 1e-9 relative)")
-    A = 0.5 * (A + At)
+    M = 0.5 * (M + Mt)
     zero = scale == 0
-    n = A.shape[-1]
+    n = M.shape[-1]
     # Exactly-zero rows/columns (a zero-noise block, e.g. W = 0 inside blockdiag(W, Omega)) are valid
     # PSD structure, not round-off: factor the rest with a placeholder diagonal, then zero that column
     # of C again, so C C^T reproduces A exactly and nothing is counted as repaired.
-    zero_rows = np.all(A == 0, axis=-1)
+    zero_rows = np.all(M == 0, axis=-1)
     placeholder = np.where(zero, 1.0, scale)[..., None] * zero_rows
-    work = A + placeholder[..., None, :] * np.eye(n)
+    work = M + placeholder[..., None, :] * np.eye(n)
     w = np.linalg.eigvalsh(work)
     wmax = w[..., -1]
     if np.any(w[..., 0] < -_REJECT_TOL * wmax):

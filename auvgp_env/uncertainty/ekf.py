@@ -48,8 +48,8 @@ DEFAULT_RATE_FLOOR = 1e-5  # rad/s
 def odometry_noise_covariance(
     yaw_rate_std: float,
     factor: float = 1.0,
-    velocity_std: float | Sequence[float] = DEFAULT_VELOCITY_FLOOR,
-    rate_std: float | Sequence[float] = DEFAULT_RATE_FLOOR,
+    velocity_std: float | Sequence[float] | NDArray[np.float64] = DEFAULT_VELOCITY_FLOOR,
+    rate_std: float | Sequence[float] | NDArray[np.float64] = DEFAULT_RATE_FLOOR,
 ) -> NDArray[np.float64]:
     """Per-step odometry noise covariance ``Q_c`` ``(6, 6)`` of ``[u, v, w, p, q, r]``.
 
@@ -162,10 +162,13 @@ def euler_to_twist_jacobian(pose: ArrayLike) -> NDArray[np.float64]:
     return J
 
 
-def _check_inputs(poses: ArrayLike, odometry: ArrayLike, t: ArrayLike, Q_c: ArrayLike, P0: ArrayLike | None):
-    poses = np.asarray(poses, dtype=np.float64)
+def _check_inputs(
+    poses_in: ArrayLike, odometry: ArrayLike, t_in: ArrayLike, Q_in: ArrayLike, P0_in: ArrayLike | None
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The EKF inputs as float arrays, shapes checked; ``Q_c`` and ``P0`` as ``(6, 6)`` matrices."""
+    poses = np.asarray(poses_in, dtype=np.float64)
     odom = np.asarray(odometry, dtype=np.float64)
-    t = np.asarray(t, dtype=np.float64)
+    t = np.asarray(t_in, dtype=np.float64)
     if poses.ndim != 2 or poses.shape[1] != 6:
         raise ValueError(f"poses_dr must have shape (T, 6) [x, y, z, roll, pitch, yaw], got {poses.shape}")
     T = poses.shape[0]
@@ -177,16 +180,14 @@ def _check_inputs(poses: ArrayLike, odometry: ArrayLike, t: ArrayLike, Q_c: Arra
         raise ValueError("t must be strictly increasing (s)")
     if not (np.all(np.isfinite(poses)) and np.all(np.isfinite(odom)) and np.all(np.isfinite(t))):
         raise ValueError("poses_dr, odometry and t must be finite (no NaN/inf)")
-    Q_c = np.asarray(Q_c, dtype=np.float64)
+    Q_c = np.asarray(Q_in, dtype=np.float64)
     if Q_c.shape == (6,):
         Q_c = np.diag(Q_c)
     if Q_c.shape != (6, 6):
         raise ValueError(f"Q_c must be a (6, 6) covariance (or 6 variances) of [u, v, w, p, q, r], got {Q_c.shape}")
     if np.linalg.eigvalsh(0.5 * (Q_c + Q_c.T)).min() < -1e-12 * max(np.abs(Q_c).max(), 1e-300):
         raise ValueError("Q_c must be positive semi-definite")
-    if P0 is None:
-        P0 = np.zeros((6, 6))
-    P0 = np.asarray(P0, dtype=np.float64)
+    P0 = np.zeros((6, 6)) if P0_in is None else np.asarray(P0_in, dtype=np.float64)
     if P0.shape == (6,):
         P0 = np.diag(P0)
     if P0.shape != (6, 6):
