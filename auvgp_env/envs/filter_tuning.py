@@ -99,7 +99,7 @@ class FilterTuningEnv(AUVEnvBase):
     adds a ``TimeLimit`` of 200.
 
     ## Arguments
-    The shared arguments (:class:`auvgp_env.envs.base.SharedConfig`) and ``render_mode``.
+    The shared arguments (:class:`auvgp_env.envs.config.SharedConfig`) and ``render_mode``.
 
     ## Info
     ``pose_gt``, ``estimate``, ``position_error`` (m), ``heading_error`` (rad), ``knobs`` (dict),

@@ -81,7 +81,7 @@ class TerrainLocalizationEnv(AUVEnvBase):
     ``gym.make`` also adds a ``TimeLimit`` of ``max_episode_steps`` (200).
 
     ## Arguments
-    The shared arguments of :class:`auvgp_env.envs.base.SharedConfig` (``map_path``,
+    The shared arguments of :class:`auvgp_env.envs.config.SharedConfig` (``map_path``,
     ``map_kind``, ``terrain``, ``mission_length_m``, ``init_offset_m``, ``n_particles`` (used by
     :meth:`make_pf_agent`), ``beams_per_ping``, ``predictor``, ``episode_steps``, ...) plus
     ``action_range_m`` (50 m), ``action_range_rad`` (π/4) and ``render_mode``.
