@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-import auvgp_env.sim.terrain as terrain_mod
+import auvgp_env.sim.raycast as raycast_mod
 from auvgp_env.sim.terrain_gen import make_terrain
 
 REQUIRED_BEAMS_PER_S = 1_000_000 / 30.0
@@ -44,8 +44,8 @@ def _one_ping_rays(terrain, n_pings: int, beams: int, rng: np.random.Generator):
 
 def _us_per_ping(terrain, origins, dirs, max_range: float, budget: int, repeats: int) -> tuple[float, np.ndarray]:
     """Best-of-``repeats`` mean microseconds per one-ping raycast with the dense budget set."""
-    saved = terrain_mod._DENSE_BUDGET
-    terrain_mod._DENSE_BUDGET = budget
+    saved = raycast_mod._DENSE_BUDGET
+    raycast_mod._DENSE_BUDGET = budget
     try:
         for k in range(min(10, origins.shape[0])):
             terrain.raycast(origins[k], dirs[k], max_range)  # warm up
@@ -58,7 +58,7 @@ def _us_per_ping(terrain, origins, dirs, max_range: float, budget: int, repeats:
         ranges = np.stack([terrain.raycast(origins[k], dirs[k], max_range)[1]
                            for k in range(origins.shape[0])])
     finally:
-        terrain_mod._DENSE_BUDGET = saved
+        raycast_mod._DENSE_BUDGET = saved
     return best * 1e6, ranges
 
 
