@@ -93,15 +93,8 @@ class RayCaster:
         slope, so no crossing is jumped), then marched in steps of at most half a cell
         horizontally; the first sign change of ``ray_z - height`` is refined by Illinois
         regula falsi to a bracket below 0.1 mm. Features narrower than half a cell that a ray
-        enters and leaves between two samples can be missed.
-
-        Small batches (rays x half-cell steps within the slab <= ``_DENSE_BUDGET`` = 65536,
-        e.g. one ping of a few hundred beams) skip the skipping and the Python marching loop:
-        every ray is sampled at all its half-cell steps in one vectorised lookup, the first
-        sign change is found with argmax, and the root is solved exactly in its cell (the
-        bilinear height along a ray is quadratic inside a cell). Both paths use the same
-        samples' spacing and agree to < 0.1 mm; the dense one costs ~3x less for one 32-beam
-        ping, the marcher wins beyond ~1e5 samples because it stops at each first crossing.
+        enters and leaves between two samples can be missed. Small batches (one ping) take a
+        dense path with an exact in-cell root instead (``_cast``); both agree to < 0.1 mm.
         """
         o = np.asarray(origins, dtype=np.float64)
         d = np.asarray(directions, dtype=np.float64)
@@ -148,7 +141,16 @@ class RayCaster:
     def _cast(
         self, o: NDArray[np.float64], d: NDArray[np.float64], rmax: float | NDArray[np.float64]
     ) -> NDArray[np.float64]:
-        """Ranges (m, NaN = miss) of at most ``_RAY_CHUNK`` unit rays; picks the path."""
+        """Ranges (m, NaN = miss) of at most ``_RAY_CHUNK`` unit rays; picks the path.
+
+        Small batches (rays x half-cell steps within the slab <= ``_DENSE_BUDGET`` = 65536,
+        e.g. one ping of a few hundred beams) skip the skipping and the Python marching loop:
+        every ray is sampled at all its half-cell steps in one vectorised lookup, the first
+        sign change is found with argmax, and the root is solved exactly in its cell (the
+        bilinear height along a ray is quadratic inside a cell). Both paths use the same
+        samples' spacing and agree to < 0.1 mm; the dense one costs ~3x less for one 32-beam
+        ping, the marcher wins beyond ~1e5 samples because it stops at each first crossing.
+        """
         t0, t1 = self._clip_interval(o, d, rmax)
         valid = t1 >= t0
         span = np.maximum(t1 - t0, 0.0)
