@@ -3,8 +3,9 @@
 
 It implements ``maps.predictor.MapPredictor``: ``predict(xy (..., 2), include_noise=False)
 -> (mean, var)`` float64 arrays of shape ``xy.shape[:-1]`` (map frame, m; z up; var in m²).
-It reads the map through the structural ``SVGPParameters`` protocol (which ``maps.svgp_map.SVGPMap``
-satisfies), so this module does not import ``maps.svgp_map``: that module imports this one.
+It reads the map through the structural ``maps.svgp_model.SVGPParameters`` protocol (which
+``maps.svgp_map.SVGPMap`` satisfies), so this module does not import ``maps.svgp_map``: that
+module imports this one.
 
 ``CompiledPredictor`` evaluates exactly the predictive of GPyTorch's whitened
 ``VariationalStrategy`` in eval mode::
@@ -36,7 +37,8 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import Any, Protocol, runtime_checkable
+from collections.abc import Callable
+from typing import Any
 
 import gpytorch
 import numpy as np
@@ -46,9 +48,9 @@ from linear_operator.utils.cholesky import psd_safe_cholesky
 from numpy.typing import ArrayLike, NDArray
 
 from maps.predictor import QueryCounters, as_queries, register_predictor
-from maps.svgp_model import SVGPModel
+from maps.svgp_model import SVGPModel, SVGPParameters
 
-__all__ = ["CompiledPredictor", "SVGPParameters"]
+__all__ = ["CompiledPredictor"]
 
 
 # Queries per block in the compiled predictor: a (chunk × S) float64 block is 4 MB at S = 1000.
@@ -66,35 +68,6 @@ _LDL_CHECK_RTOL = 1e-7
 # A float32 compiled predictor warns when its measured error on the map exceeds these.
 FLOAT32_MEAN_WARN_M = 1e-3
 FLOAT32_VAR_REL_WARN = 1e-3
-
-
-@runtime_checkable
-class SVGPParameters(Protocol):
-    """What the fast predictors read from an SVGP map (``maps.svgp_map.SVGPMap`` has all of it).
-
-    ``extent`` ``(xmin, xmax, ymin, ymax)`` and ``inducing_points`` ``(S, 2)`` in the map frame
-    (m); ``constant_mean`` (m), ``outputscale`` and ``noise`` (m²), ``lengthscale`` ``(2,)`` (m).
-    """
-
-    model: SVGPModel
-
-    @property
-    def extent(self) -> tuple[float, float, float, float]: ...
-
-    @property
-    def inducing_points(self) -> NDArray[np.float64]: ...
-
-    @property
-    def constant_mean(self) -> float: ...
-
-    @property
-    def outputscale(self) -> float: ...
-
-    @property
-    def lengthscale(self) -> NDArray[np.float64]: ...
-
-    @property
-    def noise(self) -> float: ...
 
 
 def _matern(r: NDArray[Any], nu: float, out: NDArray[Any] | None = None) -> NDArray[Any]:
@@ -289,8 +262,8 @@ class CompiledPredictor(QueryCounters):
         self._dense64 = self._make_dense(np.dtype(np.float64))
         # Self-check of the factorised form against the dense one (float64, probe set).
         probe = self._probe_points()
-        v_ldl = self._eval_numpy(probe, self._parts64, True)[1]
-        v_dense = self._eval_numpy(probe, self._dense64, True)[1]
+        v_ldl = self._mean_var_numpy(probe, self._parts64)[1]
+        v_dense = self._mean_var_numpy(probe, self._dense64)[1]
         base = s2 + self.jitter
         self.ldl_check_rel = float(np.max(np.abs(v_ldl - v_dense) / np.maximum(np.abs(base + v_dense), self.jitter)))
         self.variance_form = "ldl" if self.ldl_check_rel <= _LDL_CHECK_RTOL else "dense"
@@ -371,7 +344,7 @@ class CompiledPredictor(QueryCounters):
     def _measure_float32_error(self, probe: NDArray[np.float64], v64: NDArray[np.float64]) -> dict[str, float]:
         """Max |Δmean| (m) and max relative |Δvar| of float32 vs float64 (dense) on the probe set."""
         m64 = self._eval_numpy(probe, self._dense64, False)[0]
-        mu, v = self._eval_numpy(probe.astype(np.float32), self._parts, True)
+        mu, v = self._mean_var_numpy(probe.astype(np.float32), self._parts)
         base = self.outputscale + self.jitter
         return {
             "mean_abs_m": float(np.max(np.abs(mu.astype(np.float64) - m64))),
@@ -416,6 +389,13 @@ class CompiledPredictor(QueryCounters):
                 u = u[:, :-1]
             u *= u
             var += u @ lb
+        assert mean is not None  # the first block always carries the mean column
+        return mean, var
+
+    def _mean_var_numpy(self, qs: NDArray[Any], parts: dict[str, Any]) -> tuple[NDArray[Any], NDArray[Any]]:
+        """``_eval_numpy`` with the variance term (always returned)."""
+        mean, var = self._eval_numpy(qs, parts, True)
+        assert var is not None  # want_var=True
         return mean, var
 
     def _eval_torch(self, qs: NDArray[Any], parts: dict[str, Any], want_var: bool,
@@ -439,6 +419,7 @@ class CompiledPredictor(QueryCounters):
                 mean = u[:, -1].clone()
                 u = u[:, :-1]
             var.addmv_(u.square_(), lb)
+        assert mean is not None  # the first block always carries the mean column
         return mean.numpy(), var.numpy()
 
     @staticmethod
@@ -463,6 +444,8 @@ class CompiledPredictor(QueryCounters):
             return mean.reshape(shape), var.reshape(shape)
         qs_all = ((q[idx] - self.origin) / self.lengthscale).astype(self.dtype)
         nb = min(self.chunk_size, idx.size)
+        block: Callable[..., tuple[NDArray[Any], NDArray[Any] | None]]
+        bufs: Any  # numpy or torch buffers, whichever the chosen block works on
         if self.backend == "torch":
             parts = self._parts_t
             tdt = torch.float64 if self.dtype == np.float64 else torch.float32

@@ -13,8 +13,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from maps.compiled import CompiledPredictor, SVGPParameters
+from maps.compiled import CompiledPredictor
 from maps.predictor import QueryCounters, as_queries, register_predictor
+from maps.svgp_model import SVGPParameters
 
 __all__ = ["RasterPredictor"]
 

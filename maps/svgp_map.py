@@ -344,50 +344,8 @@ class SVGPMap:
         ``variational_strategy.updated_strategy = False`` is converted by GPyTorch's own hook.
         Constraint buffers absent from old checkpoints get GPyTorch's defaults.
         """
-        source = "<state dict>"
-        if isinstance(checkpoint, (str, os.PathLike)):
-            source = os.fspath(checkpoint)
-            if not os.path.exists(source):
-                raise FileNotFoundError(f"checkpoint not found: {source}")
-            try:
-                state = torch.load(source, map_location="cpu", weights_only=True)
-            except Exception as exc:
-                raise ValueError(
-                    f"{source} is not a readable PyTorch checkpoint (corrupted, truncated, or holds "
-                    f"non-tensor objects): {type(exc).__name__}"
-                ) from None
-        else:
-            state = checkpoint
-        if not isinstance(state, Mapping):
-            raise ValueError(f"{source}: checkpoint must be a state dict (dict of tensors), got {type(state).__name__}")
-        # Some training scripts wrap the state dict; accept the common wrappers.
-        for wrapper in ("state_dict", "model_state_dict", "model"):
-            if wrapper in state and isinstance(state[wrapper], Mapping) and "variational_strategy.inducing_points" not in state:
-                state = state[wrapper]
-        state = {str(k): v for k, v in state.items()}
-        for k, v in state.items():
-            if not isinstance(v, torch.Tensor):
-                raise ValueError(f"{source}: checkpoint entry {k!r} is a {type(v).__name__}, not a tensor")
-
-        model_in: dict[str, torch.Tensor] = {}
-        lik_in: dict[str, torch.Tensor] = {}
-        for k, v in state.items():
-            if k.startswith("likelihood."):
-                lik_in[k[len("likelihood.") :]] = v
-            elif k == "mean.constant":
-                model_in["mean.raw_constant"] = v
-            else:
-                model_in[k] = v
-        if "noise_covar.raw_noise" in model_in:  # likelihood stored unprefixed in the same dict
-            lik_in.setdefault("noise_covar.raw_noise", model_in.pop("noise_covar.raw_noise"))
-        required_model = [k if k != "mean.constant" else "mean.raw_constant" for k in CHECKPOINT_KEYS[:-1]]
-        for k in required_model:
-            if k not in model_in:
-                shown = "mean.constant (or mean.raw_constant)" if k == "mean.raw_constant" else k
-                raise ValueError(f"{source}: checkpoint is missing the key {shown!r}")
-        if "noise_covar.raw_noise" not in lik_in:
-            raise ValueError(f"{source}: checkpoint is missing the key 'likelihood.noise_covar.raw_noise'")
-
+        state, source = _read_checkpoint(checkpoint)
+        model_in, lik_in = _split_checkpoint(state, source)
         Z = model_in["variational_strategy.inducing_points"]
         if Z.ndim != 2 or Z.shape[1] != 2:
             raise ValueError(
@@ -402,33 +360,14 @@ class SVGPMap:
             )
         natural = "variational_strategy._variational_distribution.natural_vec" in model_in
         model, likelihood = make_model(Z.detach().double().clone(), nu=nu, ard=ard, natural=natural)
-
-        mstate = {k: v.clone() for k, v in model.state_dict().items()}
-        for k, v in model_in.items():
-            if k not in mstate:
-                raise ValueError(f"{source}: unexpected checkpoint key {k!r} (not part of an SVGP map model)")
-            target = mstate[k]
-            if v.numel() != target.numel() or (v.ndim == target.ndim and tuple(v.shape) != tuple(target.shape)):
-                raise ValueError(
-                    f"{source}: checkpoint key {k!r} has shape {tuple(v.shape)}, expected {tuple(target.shape)}"
-                )
-            mstate[k] = v.detach().reshape(target.shape).to(target.dtype)
+        mstate = _fill_state(model.state_dict(), model_in, source, "")
         # The paper's checkpoints come from trained (hence initialised) models; without this flag
         # GPyTorch would silently re-initialise q(u) to the prior on the first call.
         if "variational_strategy.variational_params_initialized" not in model_in:
             mstate["variational_strategy.variational_params_initialized"] = torch.tensor(1)
         if "variational_strategy.updated_strategy" not in model_in:
             mstate["variational_strategy.updated_strategy"] = torch.tensor(True)
-        lstate = {k: v.clone() for k, v in likelihood.state_dict().items()}
-        for k, v in lik_in.items():
-            if k not in lstate:
-                raise ValueError(f"{source}: unexpected checkpoint key 'likelihood.{k}'")
-            target = lstate[k]
-            if v.numel() != target.numel():
-                raise ValueError(
-                    f"{source}: checkpoint key 'likelihood.{k}' has shape {tuple(v.shape)}, expected {tuple(target.shape)}"
-                )
-            lstate[k] = v.detach().reshape(target.shape).to(target.dtype)
+        lstate = _fill_state(likelihood.state_dict(), lik_in, source, "likelihood.")
         model.load_state_dict(mstate, strict=True)
         likelihood.load_state_dict(lstate, strict=True)
         if not bool(model.variational_strategy.updated_strategy.item()):
@@ -442,6 +381,85 @@ class SVGPMap:
         md = {"source": "checkpoint", "checkpoint": source if source != "<state dict>" else None}
         md.update(dict(metadata or {}))
         return cls(model, likelihood, md)
+
+
+def _read_checkpoint(
+    checkpoint: str | os.PathLike[str] | Mapping[str, torch.Tensor],
+) -> tuple[dict[str, torch.Tensor], str]:
+    """The checkpoint's state dict (unwrapped, string keys, tensors only) and its name for messages."""
+    source = "<state dict>"
+    if isinstance(checkpoint, (str, os.PathLike)):
+        source = os.fspath(checkpoint)
+        if not os.path.exists(source):
+            raise FileNotFoundError(f"checkpoint not found: {source}")
+        try:
+            state = torch.load(source, map_location="cpu", weights_only=True)
+        except Exception as exc:  # torch raises many types for truncated/corrupt/non-torch files
+            raise ValueError(
+                f"{source} is not a readable PyTorch checkpoint (corrupted, truncated, or holds "
+                f"non-tensor objects): {type(exc).__name__}"
+            ) from None
+    else:
+        state = checkpoint
+    if not isinstance(state, Mapping):
+        raise ValueError(f"{source}: checkpoint must be a state dict (dict of tensors), got {type(state).__name__}")
+    # Some training scripts wrap the state dict; accept the common wrappers.
+    for wrapper in ("state_dict", "model_state_dict", "model"):
+        if wrapper in state and isinstance(state[wrapper], Mapping) and "variational_strategy.inducing_points" not in state:
+            state = state[wrapper]
+    out = {str(k): v for k, v in state.items()}
+    for k, v in out.items():
+        if not isinstance(v, torch.Tensor):
+            raise ValueError(f"{source}: checkpoint entry {k!r} is a {type(v).__name__}, not a tensor")
+    return out, source
+
+
+def _split_checkpoint(
+    state: Mapping[str, torch.Tensor], source: str
+) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+    """Model and likelihood entries under this package's key names; missing required keys raise."""
+    model_in: dict[str, torch.Tensor] = {}
+    lik_in: dict[str, torch.Tensor] = {}
+    for k, v in state.items():
+        if k.startswith("likelihood."):
+            lik_in[k[len("likelihood.") :]] = v
+        elif k == "mean.constant":
+            model_in["mean.raw_constant"] = v
+        else:
+            model_in[k] = v
+    if "noise_covar.raw_noise" in model_in:  # likelihood stored unprefixed in the same dict
+        lik_in.setdefault("noise_covar.raw_noise", model_in.pop("noise_covar.raw_noise"))
+    required_model = [k if k != "mean.constant" else "mean.raw_constant" for k in CHECKPOINT_KEYS[:-1]]
+    for k in required_model:
+        if k not in model_in:
+            shown = "mean.constant (or mean.raw_constant)" if k == "mean.raw_constant" else k
+            raise ValueError(f"{source}: checkpoint is missing the key {shown!r}")
+    if "noise_covar.raw_noise" not in lik_in:
+        raise ValueError(f"{source}: checkpoint is missing the key 'likelihood.noise_covar.raw_noise'")
+    return model_in, lik_in
+
+
+def _fill_state(
+    target_state: Mapping[str, torch.Tensor], incoming: Mapping[str, torch.Tensor], source: str, prefix: str
+) -> dict[str, torch.Tensor]:
+    """``target_state`` with the ``incoming`` entries reshaped and cast into it; unknown keys and
+    wrong sizes raise (named with ``prefix``). The model part (empty prefix) also rejects a
+    same-rank shape mismatch; the likelihood part only a size mismatch."""
+    out = {k: v.clone() for k, v in target_state.items()}
+    for k, v in incoming.items():
+        if k not in out:
+            if prefix:
+                raise ValueError(f"{source}: unexpected checkpoint key '{prefix}{k}'")
+            raise ValueError(f"{source}: unexpected checkpoint key {k!r} (not part of an SVGP map model)")
+        target = out[k]
+        bad_shape = not prefix and v.ndim == target.ndim and tuple(v.shape) != tuple(target.shape)
+        if v.numel() != target.numel() or bad_shape:
+            shown = f"'{prefix}{k}'" if prefix else repr(k)
+            raise ValueError(
+                f"{source}: checkpoint key {shown} has shape {tuple(v.shape)}, expected {tuple(target.shape)}"
+            )
+        out[k] = v.detach().reshape(target.shape).to(target.dtype)
+    return out
 
 
 def _load_checked(module: torch.nn.Module, state: Mapping[str, Any], source: str, part: str) -> None:

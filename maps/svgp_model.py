@@ -3,15 +3,20 @@
 Attribute names (``mean``, ``cov``) follow the layout of the paper's public code so that its
 checkpoints load with ``load_state_dict`` (see ``maps.svgp_map``). Model, likelihood and the
 objective are kept apart as in GPyTorch: this module builds the first two; ``maps.train`` owns
-the objective and the loop.
+the objective and the loop. ``SVGPParameters`` is what the fast predictors read from a trained
+map (``maps.svgp_map.SVGPMap`` has it), stated here, below both, so neither imports the other.
 """
 
 from __future__ import annotations
 
-import gpytorch
-import torch
+from typing import Protocol, runtime_checkable
 
-__all__ = ["SVGPModel", "make_model", "init_hyperparameters"]
+import gpytorch
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+__all__ = ["SVGPModel", "SVGPParameters", "make_model", "init_hyperparameters"]
 
 
 class SVGPModel(gpytorch.models.ApproximateGP):
@@ -98,3 +103,32 @@ def init_hyperparameters(
         model.cov.outputscale = zvar
         model.cov.base_kernel.lengthscale = max(span / 10.0, 1e-3)
         likelihood.noise = max(0.01 * zvar, 1e-4)
+
+
+@runtime_checkable
+class SVGPParameters(Protocol):
+    """What the fast predictors read from an SVGP map (``maps.svgp_map.SVGPMap`` has all of it).
+
+    ``extent`` ``(xmin, xmax, ymin, ymax)`` and ``inducing_points`` ``(S, 2)`` in the map frame
+    (m); ``constant_mean`` (m), ``outputscale`` and ``noise`` (m²), ``lengthscale`` ``(2,)`` (m).
+    """
+
+    model: SVGPModel
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]: ...
+
+    @property
+    def inducing_points(self) -> NDArray[np.float64]: ...
+
+    @property
+    def constant_mean(self) -> float: ...
+
+    @property
+    def outputscale(self) -> float: ...
+
+    @property
+    def lengthscale(self) -> NDArray[np.float64]: ...
+
+    @property
+    def noise(self) -> float: ...
