@@ -102,6 +102,19 @@ def _check_search(search_m: float, step_m: float, rotation_deg: float, rotation_
     return coarse
 
 
+def _grid_and_mask(extent: Sequence[float], shape: tuple[int, int],
+                   mask: ArrayLike | None) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """The ``(ny, nx, 2)`` cell-centre grid (m) and the ``(ny, nx)`` points to use (``mask``, if any)."""
+    xy = grid_points(extent, shape)  # validates extent and shape
+    used = np.ones(xy.shape[:2], dtype=bool)
+    if mask is not None:
+        mk = np.asarray(mask)
+        if mk.shape != used.shape or mk.dtype.kind != "b":
+            raise ValueError(f"mask must be a bool array of the grid shape {used.shape}, got {mk.dtype} {mk.shape}")
+        used &= mk
+    return xy, used
+
+
 def _truth_function(truth: Terrain | MeanSource, extent: tuple[float, float, float, float], search_m: float,
                     step_m: float, rotation_deg: float) -> HeightFn:
     """The truth as a callable (x, y) → z (m), NaN outside its domain.
@@ -282,15 +295,9 @@ def map_displacement(
     """
     coarse = _check_search(search_m, step_m, rotation_deg, rotation_step_deg, coarse_step_m, extent)
     search_m, step_m, rotation_step_deg = float(search_m), float(step_m), float(rotation_step_deg)
-    xy = grid_points(extent, shape)  # validates extent and shape
+    xy, used = _grid_and_mask(extent, shape, mask)
     x0, x1, y0, y1 = (float(v) for v in extent)
     c = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
-    used = np.ones(xy.shape[:2], dtype=bool)
-    if mask is not None:
-        mk = np.asarray(mask)
-        if mk.shape != used.shape or mk.dtype.kind != "b":
-            raise ValueError(f"mask must be a bool array of the grid shape {used.shape}, got {mk.dtype} {mk.shape}")
-        used &= mk
     t_of = _truth_function(truth, (x0, x1, y0, y1), search_m, step_m, rotation_deg)
     mu = np.full(used.shape, np.nan)
     pts = xy[used]
@@ -300,7 +307,7 @@ def map_displacement(
 
     rot_max = math.radians(rotation_deg)
     n_rot = int(math.floor(rotation_deg / rotation_step_deg + 1e-9))
-    angles = np.arange(-n_rot, n_rot + 1) * math.radians(rotation_step_deg)
+    angles: NDArray[np.float64] = np.arange(-n_rot, n_rot + 1, dtype=np.float64) * math.radians(rotation_step_deg)
     s = float(search_m)
     _drop_undefined(xy, used, t_of, c, s, angles)
     n = int(np.count_nonzero(used))

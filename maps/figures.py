@@ -17,7 +17,10 @@ import matplotlib
 matplotlib.use("Agg")  # headless: figures are written to files only
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.colors import LogNorm  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.image import AxesImage  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
 __all__ = [
@@ -57,15 +60,14 @@ def bin_points(points: NDArray[np.float64], extent: Sequence[float], shape: tupl
     return out.reshape(ny, nx)
 
 
-def _panel(fig: Figure, ax: Any, img: NDArray[np.float64], extent: Sequence[float], title: str, cmap: str,
-           vmin: float, vmax: float, label: str, log: bool = False) -> Any:
+def _panel(fig: Figure, ax: Axes, img: NDArray[np.float64], extent: Sequence[float], title: str, cmap: str,
+           vmin: float, vmax: float, label: str, log: bool = False) -> AxesImage:
+    box = (float(extent[0]), float(extent[1]), float(extent[2]), float(extent[3]))
     if log:
-        from matplotlib.colors import LogNorm
-
-        im = ax.imshow(img, origin="lower", extent=tuple(extent), cmap=cmap, norm=LogNorm(vmin=vmin, vmax=vmax),
+        im = ax.imshow(img, origin="lower", extent=box, cmap=cmap, norm=LogNorm(vmin=vmin, vmax=vmax),
                        interpolation="nearest")
     else:
-        im = ax.imshow(img, origin="lower", extent=tuple(extent), cmap=cmap, vmin=vmin, vmax=vmax,
+        im = ax.imshow(img, origin="lower", extent=box, cmap=cmap, vmin=vmin, vmax=vmax,
                        interpolation="nearest")
     ax.set_title(title, fontsize=9)
     ax.set_xlabel("x east (m)", fontsize=8)
@@ -159,7 +161,8 @@ def table1_figures(data: Any, grids: dict[str, NDArray[np.float64]], out_dir: st
     """Write the Table I figures of one survey: ``maps_<tag>.png`` (Fig. 3) and ``variance_<tag>.png`` (Fig. 4).
 
     Args:
-        data: a ``auvgp_env.experiments.table1.SurveyData``.
+        data: a ``auvgp_env.experiments.table1.SurveyData`` (typed ``Any``: that module is a layer
+            above this one, so naming its class here would point an import up).
         grids: the ``grids`` of ``auvgp_env.experiments.table1.evaluate_pair`` (``mean_ui``, ``var_di``, ``var_ui``, ``error_ui``:
             the matched consistency-error map vs the full GT cloud).
         out_dir: folder of the figures.

@@ -31,13 +31,16 @@ import gpytorch
 import numpy as np
 import torch
 
+from maps.svgp_model import SVGPModel
+
 __all__ = ["fit_collapsed_hyperparameters"]
 
 
 class _SGPR(gpytorch.models.ExactGP):
     """Exact-GP wrapper whose kernel is the SGPR (Titsias) low-rank kernel over fixed Z."""
 
-    def __init__(self, x: torch.Tensor, y: torch.Tensor, mean: Any, cov: Any, lik: Any, Z: torch.Tensor) -> None:
+    def __init__(self, x: torch.Tensor, y: torch.Tensor, mean: gpytorch.means.Mean, cov: gpytorch.kernels.Kernel,
+                 lik: gpytorch.likelihoods.GaussianLikelihood, Z: torch.Tensor) -> None:
         super().__init__(x, y, lik)
         self.mean = mean
         self.cov = gpytorch.kernels.InducingPointKernel(cov, inducing_points=Z, likelihood=lik)
@@ -48,7 +51,7 @@ class _SGPR(gpytorch.models.ExactGP):
 
 
 def fit_collapsed_hyperparameters(
-    model: Any,
+    model: SVGPModel,
     likelihood: gpytorch.likelihoods.GaussianLikelihood,
     x: torch.Tensor,
     y: torch.Tensor,
@@ -88,34 +91,7 @@ def fit_collapsed_hyperparameters(
     lik = copy.deepcopy(likelihood).double()
     Z = model.variational_strategy.inducing_points.detach().to(torch.float64).clone()
     gp = _SGPR(xs, ys, mean, cov, lik, Z)
-    gp.train()
-    lik.train()
-    mll = gpytorch.mlls.ExactMarginalLogLikelihood(lik, gp)
-    params = [p for p in gp.parameters() if p.requires_grad]
-    opt = torch.optim.LBFGS(params, lr=1.0, max_iter=int(max_iter), line_search_fn="strong_wolfe")
-    evaluations = 0
-
-    def closure() -> torch.Tensor:
-        nonlocal evaluations
-        evaluations += 1
-        opt.zero_grad()
-        loss = -mll(gp(xs), ys)
-        loss.backward()
-        return loss
-
-    fallback = None
-    bound = float("nan")
-    try:
-        # The SGPR kernel is low rank + diagonal: never let GPyTorch switch to CG for it.
-        with gpytorch.settings.max_cholesky_size(10**9):
-            opt.step(closure)
-            with torch.no_grad():
-                bound = float(mll(gp(xs), ys))
-    except Exception as exc:  # noqa: BLE001 - any numerical failure keeps the start values
-        fallback = f"collapsed-bound fit failed ({type(exc).__name__}: {exc}); kept the data-scaled start"
-    finite = all(bool(torch.isfinite(p).all()) for p in params) and math.isfinite(bound)
-    if fallback is None and not finite:
-        fallback = "collapsed-bound fit left non-finite values; kept the data-scaled start"
+    evaluations, bound, fallback = _maximise_bound(gp, lik, xs, ys, int(max_iter))
     if fallback is None:
         with torch.no_grad():
             _copy_into(model.mean, mean)
@@ -130,6 +106,40 @@ def fit_collapsed_hyperparameters(
         "bound_per_datum": bound,
         "fallback": fallback,
     }
+
+
+def _maximise_bound(gp: _SGPR, lik: gpytorch.likelihoods.GaussianLikelihood, xs: torch.Tensor, ys: torch.Tensor,
+                    max_iter: int) -> tuple[int, float, str | None]:
+    """L-BFGS on the collapsed bound → ``(evaluations, bound per datum, fallback reason or None)``."""
+    gp.train()
+    lik.train()
+    mll = gpytorch.mlls.ExactMarginalLogLikelihood(lik, gp)
+    params = [p for p in gp.parameters() if p.requires_grad]
+    opt = torch.optim.LBFGS(params, lr=1.0, max_iter=max_iter, line_search_fn="strong_wolfe")
+    evaluations = 0
+
+    def closure() -> torch.Tensor:
+        nonlocal evaluations
+        evaluations += 1
+        opt.zero_grad()
+        loss = -mll(gp(xs), ys)
+        loss.backward()
+        return loss
+
+    fallback: str | None = None
+    bound = float("nan")
+    try:
+        # The SGPR kernel is low rank + diagonal: never let GPyTorch switch to CG for it.
+        with gpytorch.settings.max_cholesky_size(10**9):
+            opt.step(closure)
+            with torch.no_grad():
+                bound = float(mll(gp(xs), ys))
+    except Exception as exc:  # noqa: BLE001 - any numerical failure keeps the start values
+        fallback = f"collapsed-bound fit failed ({type(exc).__name__}: {exc}); kept the data-scaled start"
+    finite = all(bool(torch.isfinite(p).all()) for p in params) and math.isfinite(bound)
+    if fallback is None and not finite:
+        fallback = "collapsed-bound fit left non-finite values; kept the data-scaled start"
+    return evaluations, bound, fallback
 
 
 def _copy_into(dst: torch.nn.Module, src: torch.nn.Module) -> None:

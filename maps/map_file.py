@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from maps.svgp_map import SVGPMap
+
 __all__ = ["add_cli_arguments", "cli_main"]
 
 
@@ -41,8 +43,6 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
 
 def cli_main(args: argparse.Namespace) -> int:
     """Import ``args.checkpoint`` and write ``args.out``; prints a one-line JSON summary."""
-    from maps.svgp_map import SVGPMap
-
     md: dict = {}
     if args.input_mode is not None:
         md["input_mode"] = args.input_mode

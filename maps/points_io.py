@@ -35,6 +35,10 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from auvgp_env.sim.mission import Mission
+from auvgp_env.sim.terrain_io import project_lonlat
+from auvgp_env.uncertainty.inputs import UncertainInputs
+
 __all__ = ["PointSet", "load_points", "lonlat_to_local", "save_points_csv"]
 
 _TEXT_EXT = (".xyz", ".txt", ".csv", ".dat", ".asc", ".pts")
@@ -90,8 +94,6 @@ def lonlat_to_local(
     map frame when they share an origin. ``origin`` ``(lon, lat)`` (degrees) defaults to the centre
     of the bounding box of the finite points. Returns ``(xy (N, 2) m, origin)``.
     """
-    from auvgp_env.sim.terrain_io import project_lonlat
-
     lon = np.asarray(lon_deg, dtype=np.float64).reshape(-1)
     lat = np.asarray(lat_deg, dtype=np.float64).reshape(-1)
     if lon.shape != lat.shape:
@@ -168,13 +170,13 @@ def _columns_from(
     elif header is not None:
         idx = {}
         for i, h in enumerate(header):
-            canon = _canonical(h)
-            if canon is not None and canon not in idx:
-                idx[canon] = i
+            found = _canonical(h)
+            if found is not None and found not in idx:
+                idx[found] = i
                 key = re.sub(r"[^a-z]", "", h.lower())
-                if canon in ("x", "y") and key in _LONLAT_NAMES:
+                if found in ("x", "y") and key in _LONLAT_NAMES:
                     lonlat_hint = True
-                if canon == "z" and key == "depth":
+                if found == "z" and key == "depth":
                     depth_hint = True
         missing = [c for c in ("x", "y", "z") if c not in idx]
         if missing:
@@ -229,7 +231,7 @@ def _from_table(
     return PointSet(xy=xy, z=np.ascontiguousarray(z, dtype=np.float64), cov_xy=cov, metadata=md)
 
 
-def _from_npz_points(z: Any, path: str, lonlat: bool | None, z_positive_down: bool | None) -> PointSet | None:
+def _from_npz_points(z: np.lib.npyio.NpzFile, path: str, lonlat: bool | None, z_positive_down: bool | None) -> PointSet | None:
     keys = set(z.files)
     if {"xy", "z"} <= keys:
         xy = np.asarray(z["xy"], dtype=np.float64)
@@ -249,8 +251,6 @@ def _from_npz_points(z: Any, path: str, lonlat: bool | None, z_positive_down: bo
 
 # ---------------------------------------------------------------------------- missions and UI datasets
 def _from_mission(path: str) -> PointSet:
-    from auvgp_env.sim.mission import Mission
-
     mission = Mission.load(path)
     pts = np.asarray(mission.point_cloud(source="dr", subset="train"), dtype=np.float64)
     md = {"source": os.path.abspath(path), "kind": "mission", "subset": "train", "points": "dr"}
@@ -258,14 +258,10 @@ def _from_mission(path: str) -> PointSet:
 
 
 def _from_ui(path: str, prefer: str, mission: str | os.PathLike | None = None) -> PointSet:
-    from auvgp_env.uncertainty.propagate import UncertainInputs
-
     ui = UncertainInputs.load(path)
     md: dict[str, Any] = {"source": os.path.abspath(path), "kind": "ui", "subset": "all"}
     keep = np.ones(len(ui), dtype=bool)
     if mission is not None:
-        from auvgp_env.sim.mission import Mission
-
         m = Mission.load(mission)
         train, _ = m.split()
         if ui.ping_index.size and int(ui.ping_index.max()) >= train.shape[0]:
@@ -279,15 +275,6 @@ def _from_ui(path: str, prefer: str, mission: str | os.PathLike | None = None) -
     md["points"] = "dr" if prefer == "dr" else "mean"
     cov = np.asarray(ui.cov_xy, dtype=np.float64)[keep]
     return PointSet(xy=pts[:, :2], z=pts[:, 2], cov_xy=cov, metadata=md)
-
-
-def _module_exists(name: str) -> bool:
-    import importlib.util
-
-    try:
-        return importlib.util.find_spec(name) is not None
-    except (ImportError, ValueError):
-        return False
 
 
 def load_points(
@@ -352,7 +339,7 @@ def load_points(
                     return ps
         if is_mission:
             return _from_mission(p)
-        if kind == "auto" and _module_exists("auvgp_env.uncertainty.propagate"):
+        if kind == "auto":
             try:
                 return _from_ui(p, prefer, mission)
             except (ValueError, KeyError, AttributeError) as exc:

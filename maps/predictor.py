@@ -66,7 +66,7 @@ def as_queries(xy: ArrayLike) -> tuple[NDArray[np.float64], tuple[int, ...], NDA
         raise ValueError(f"map queries must have shape (..., 2) = (x, y) in metres, got shape {a.shape}")
     shape = a.shape[:-1]
     q = np.ascontiguousarray(a.reshape(-1, 2), dtype=np.float64)
-    ok = np.isfinite(q).all(axis=1)
+    ok = np.asarray(np.isfinite(q).all(axis=1), dtype=np.bool_)
     return q, shape, ok
 
 

@@ -338,7 +338,7 @@ def cli_main(args: argparse.Namespace) -> int:
         if args.threads < 1:
             raise ValueError(f"--threads must be >= 1, got {args.threads}")
         torch.set_num_threads(int(args.threads))
-    prefer = "mean" if args.mode == "ui" else "dr"
+    prefer: Literal["mean", "dr"] = "mean" if args.mode == "ui" else "dr"
     points = load_points(
         args.input, kind=args.kind, prefer=prefer, columns=args.columns, lonlat=args.lonlat,
         z_positive_down=args.depth_positive_down, mission=args.mission,

@@ -128,6 +128,13 @@ def full_elbo(model: SVGPModel, lik: gpytorch.likelihoods.GaussianLikelihood, x:
     return float((ell - kl) / n)
 
 
+def _smoothed(crit: ExpMAStoppingCriterion) -> float:
+    """The criterion's smoothed loss after at least one ``evaluate``."""
+    sm = crit.smoothed()
+    assert sm is not None  # evaluated at least once
+    return float(sm[0])
+
+
 def _step(model: SVGPModel, opt: Optimisers, batches: Minibatches, s: LoopSettings, step: int) -> float:
     """One optimisation step (the ``step + 1``-th) → its loss (negative ELBO per datum)."""
     x, y = batches.next()
@@ -178,7 +185,7 @@ def run_loop(
             r.step += 1
             r.last_elbo = -lval
             stop = crit.evaluate(lval)
-            sm = float(crit.smoothed()[0])
+            sm = _smoothed(crit)
             if sm < r.best_loss:
                 r.best_loss, r.best_step = sm, r.step
                 r.best_state = (copy_state(model), copy_state(lik))

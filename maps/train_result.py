@@ -74,7 +74,8 @@ def map_metadata(
     ``maps.train.TrainConfig``), the data and the loop's result. ELBOs are per datum."""
     data = td.data
     natural = cfg["optimizer"] == "ngd"
-    final_sm = -float(loop.crit.smoothed()[0]) if loop.crit.smoothed() is not None else float("nan")
+    smoothed = loop.crit.smoothed()
+    final_sm = -float(smoothed[0]) if smoothed is not None else float("nan")
     decay = cfg["ngd_decay_steps"]
     return {
         "kernel": "matern",
