@@ -36,7 +36,8 @@ from numpy.typing import NDArray
 from auvgp_env.sim.simulate import simulate_survey
 from auvgp_env.sim.sonar import SonarConfig
 from auvgp_env.sim.terrain_gen import make_terrain
-from auvgp_env.uncertainty.propagate import UncertainInputs, propagate_mission
+from auvgp_env.uncertainty.inputs import UncertainInputs
+from auvgp_env.uncertainty.propagate import propagate_mission
 from maps.train import TrainConfig, train_map
 
 __all__ = [

@@ -22,7 +22,8 @@ from auvgp_env.sim.sonar import SonarConfig
 from auvgp_env.sim.terrain import Terrain
 from auvgp_env.sim.terrain_gen import make_terrain, terrain_names
 from auvgp_env.sim.terrain_io import get_terrain
-from auvgp_env.uncertainty.propagate import PropagationConfig, UncertainInputs, propagate_mission
+from auvgp_env.uncertainty.inputs import UncertainInputs
+from auvgp_env.uncertainty.propagate import PropagationConfig, propagate_mission
 
 __all__ = [
     "SurveyOptions",
