@@ -75,7 +75,7 @@ class ActiveLocalizationEnv(AUVEnvBase):
     ``episode_steps`` steps (the time budget; ``gym.make``'s ``TimeLimit`` is 200).
 
     ## Arguments
-    The shared arguments (:class:`auvgp_env.envs.base.SharedConfig`; ``mission_length_m`` is
+    The shared arguments (:class:`auvgp_env.envs.config.SharedConfig`; ``mission_length_m`` is
     unused) plus ``control_speed`` (False), ``max_turn_rate_deg`` (6), ``control_cost`` (0),
     ``off_map_penalty_per_step`` (20 m), ``patch_size`` (5), ``patch_spacing_m`` (10) and
     ``render_mode``.
