@@ -4,12 +4,12 @@ checks and counters every predictor shares, and the registry of predictors built
 Registry: ``make_predictor(name, svgp_map, resolution_m=..., **options)`` builds the predictor
 registered under ``name`` (``predictor_names()`` lists them, e.g. for CLI choices). Each
 predictor module registers itself at import time with ``register_predictor``: its name and
-factory sit next to the class. ``maps.svgp_map`` imports every predictor module that builds
-from a map (at module level), so the registry is complete whenever an ``SVGPMap`` exists, i.e.
-before any ``make_predictor`` call can be made. Adding a predictor: a module with its class and
-``register_predictor`` line, imported by ``maps.svgp_map``. This module imports no other
-``maps`` module (the predictors import it, never the reverse) and no torch, so the filter
-code that only needs ``MapPredictor`` stays light.
+factory sit next to the class. ``maps/__init__.py`` imports every predictor module, so the
+registry is complete as soon as any ``maps`` module has been imported (importing
+``maps.predictor`` runs the package ``__init__`` first). Adding a predictor: a module with its
+class and ``register_predictor`` line, plus its name in the import line of ``maps/__init__``.
+This module itself imports no other ``maps`` module: the predictors import it, never the
+reverse, so there is no cycle.
 """
 
 from __future__ import annotations

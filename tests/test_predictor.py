@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
@@ -69,3 +72,11 @@ def test_register_rejects_bad_entries() -> None:
         register_predictor("", lambda m, **kw: m)
     with pytest.raises(ValueError, match="callable"):
         register_predictor("x", 3)  # type: ignore[arg-type]  # the wrong type is the point
+
+
+def test_registry_is_complete_in_a_fresh_process_importing_only_the_protocol_module() -> None:
+    # CLI choices and config validators call predictor_names() before any map exists.
+    code = "from maps.predictor import predictor_names; print(predictor_names())"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "('compiled', 'raster')"
