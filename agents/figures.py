@@ -18,7 +18,8 @@ import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from numpy.typing import ArrayLike, NDArray  # noqa: E402
 
-from maps.figures import DEPTH_CMAP, save_figure  # noqa: E402
+from maps.colormaps import DEPTH_CMAP  # noqa: E402
+from maps.figures import save_figure  # noqa: E402
 from maps.metrics import evaluate_on_grid  # noqa: E402
 from maps.svgp_map import SVGPMap  # noqa: E402
 

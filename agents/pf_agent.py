@@ -14,7 +14,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-import maps.svgp_map  # noqa: F401  (imports every predictor module: predictor_names() is complete)
 from agents.base import Observation
 from agents.diagnostics import FilterDiagnostics
 from agents.measurement_model import GPMeasurementModel

@@ -23,9 +23,9 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.image import AxesImage  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
+from maps.colormaps import DEPTH_CMAP, ERROR_CMAP  # noqa: E402
+
 __all__ = [
-    "DEPTH_CMAP",
-    "ERROR_CMAP",
     "bin_points",
     "figure_maps",
     "figure_variances",
@@ -33,8 +33,6 @@ __all__ = [
     "table1_figures",
 ]
 
-DEPTH_CMAP = "YlGnBu_r"
-ERROR_CMAP = "magma"
 
 
 def bin_points(points: NDArray[np.float64], extent: Sequence[float], shape: tuple[int, int] = (250, 250)) -> NDArray[np.float64]:
@@ -161,7 +159,7 @@ def table1_figures(data: Any, grids: dict[str, NDArray[np.float64]], out_dir: st
     """Write the Table I figures of one survey: ``maps_<tag>.png`` (Fig. 3) and ``variance_<tag>.png`` (Fig. 4).
 
     Args:
-        data: a ``auvgp_env.experiments.table1.SurveyData`` (typed ``Any``: that module is a layer
+        data: a ``auvgp_env.experiments.survey.SurveyData`` (typed ``Any``: that module is a layer
             above this one, so naming its class here would point an import up).
         grids: the ``grids`` of ``auvgp_env.experiments.table1.evaluate_pair`` (``mean_ui``, ``var_di``, ``var_ui``, ``error_ui``:
             the matched consistency-error map vs the full GT cloud).

@@ -41,7 +41,8 @@ class GroundTruthPredictor(QueryCounters):
         if not (math.isfinite(variance) and variance >= 0) or not (math.isfinite(noise) and noise >= 0):
             raise ValueError(f"variance and noise must be finite and >= 0 m², got {variance}, {noise}")
         self.terrain = terrain
-        self.extent = tuple(float(v) for v in terrain.extent)
+        x0, x1, y0, y1 = (float(v) for v in terrain.extent)
+        self.extent: tuple[float, float, float, float] = (x0, x1, y0, y1)
         self.variance = float(variance)
         self.noise = float(noise)
         z = np.asarray(terrain.z, dtype=np.float64)

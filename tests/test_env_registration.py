@@ -1,5 +1,6 @@
 """Registration: ids, string entry points, idempotence, no heavy imports, fresh subprocesses, specs."""
 
+import importlib
 import json
 import pickle
 import subprocess
@@ -26,7 +27,7 @@ def test_registration_is_idempotent():
     before = {k: gym.registry[k] for k in IDS}
     register_envs()
     register_envs()
-    auvgp_env._register()
+    importlib.reload(auvgp_env)  # a re-import registers again
     assert all(gym.registry[k] is before[k] for k in IDS)
 
 

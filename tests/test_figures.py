@@ -7,7 +7,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from agents.figures import covariance_ellipse, figure_trajectory
-from maps.figures import DEPTH_CMAP, bin_points, figure_maps, figure_variances, save_figure
+from maps.colormaps import DEPTH_CMAP
+from maps.figures import bin_points, figure_maps, figure_variances, save_figure
 
 EXT = (0.0, 200.0, 0.0, 100.0)
 

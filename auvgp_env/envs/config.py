@@ -7,7 +7,6 @@ import os
 from dataclasses import asdict, dataclass
 from typing import Any
 
-import maps.svgp_map  # noqa: F401  (imports every predictor module: predictor_names() is complete)
 from maps.predictor import predictor_names
 
 __all__ = ["ORACLE_MAP", "ORACLE_VARIANCE", "SharedConfig"]

@@ -7,6 +7,8 @@ environment is constructed.
 
 from __future__ import annotations
 
+from gymnasium.envs.registration import register, registry
+
 __all__ = ["ENV_IDS", "register_envs"]
 
 # id -> (entry point, max_episode_steps). The limits match the default ``episode_steps``.
@@ -19,8 +21,6 @@ ENV_IDS: dict[str, tuple[str, int]] = {
 
 def register_envs() -> None:
     """Register every id in :data:`ENV_IDS` once (a second call, or a re-import, is a no-op)."""
-    from gymnasium.envs.registration import register, registry
-
     for env_id, (entry_point, steps) in ENV_IDS.items():
         if env_id in registry:
             continue

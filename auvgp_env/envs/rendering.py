@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from maps.colormaps import DEPTH_CMAP
 from maps.predictor import MapPredictor
 
 if TYPE_CHECKING:  # matplotlib itself loads only when a frame is first drawn
@@ -73,11 +74,6 @@ class TrackRenderer:
         finite = np.isfinite(self.background)
         vmin = float(np.min(self.background[finite])) if finite.any() else -1.0
         vmax = float(np.max(self.background[finite])) if finite.any() else 0.0
-        # One bathymetry colour map for every figure. Imported here, not at module level, because
-        # maps.figures switches matplotlib to Agg on import: importing an env would otherwise
-        # change the user's backend and stop "human" windows.
-        from maps.figures import DEPTH_CMAP
-
         im = ax.imshow(self.background, origin="lower", extent=self.extent, cmap=DEPTH_CMAP,
                        vmin=vmin, vmax=vmax if vmax > vmin else vmin + 1.0, interpolation="bilinear")
         cb = self.fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)

@@ -12,7 +12,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from numpy.typing import ArrayLike, NDArray  # noqa: E402
 
-from maps.figures import DEPTH_CMAP, ERROR_CMAP, save_figure  # noqa: E402
+from maps.colormaps import DEPTH_CMAP, ERROR_CMAP  # noqa: E402
+from maps.figures import save_figure  # noqa: E402
 
 __all__ = ["means_figure", "env_frames_figure"]
 
