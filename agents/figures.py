@@ -7,7 +7,6 @@ darker) with a depth colourbar (m); axes are the map frame (x east, y north, m).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import matplotlib
@@ -19,11 +18,8 @@ from matplotlib.figure import Figure  # noqa: E402
 from numpy.typing import ArrayLike, NDArray  # noqa: E402
 
 from maps.colormaps import DEPTH_CMAP  # noqa: E402
-from maps.figures import save_figure  # noqa: E402
-from maps.metrics import evaluate_on_grid  # noqa: E402
-from maps.svgp_map import SVGPMap  # noqa: E402
 
-__all__ = ["covariance_ellipse", "figure_trajectory", "trajectory_figure_from_runs"]
+__all__ = ["covariance_ellipse", "figure_trajectory"]
 
 
 def covariance_ellipse(mean_xy: ArrayLike, cov_xy: ArrayLike, n_sigma: float = 2.0, n: int = 100) -> NDArray[np.float64]:
@@ -95,30 +91,3 @@ def figure_trajectory(
     if title:
         fig.suptitle(title, fontsize=10)
     return fig
-
-
-def trajectory_figure_from_runs(result: Any, maps: dict[int, tuple[SVGPMap, SVGPMap]], path: str | Path,
-                                grid: int = 200) -> Path:
-    """Write the figure of the first map seed and filter seed of an ``auvgp_env.experiments.table2.Table2Result``.
-
-    ``maps`` maps seed → ``(di_map, ui_map)`` (``SVGPMap``); the map means are evaluated on a
-    ``grid × grid`` window around the trajectories with the exact compiled predictor.
-    ``result`` is typed Any: ``Table2Result`` lives in the experiments layer above ``agents``.
-    """
-    runs = result.runs
-    first = next(x for x in runs if x["method"] == "DI SVGP-PF")
-    ms, r = first["map_seed"], first["pf_seed"]
-    pick = {x["method"]: x["_res"] for x in runs if x["map_seed"] == ms and x["pf_seed"] == r and x.get("_res") is not None}
-    dr, di, ui = pick["DR"], pick["DI SVGP-PF"], pick["UI SVGP-PF"]
-    allxy = np.concatenate([dr.poses_gt[:, :2], dr.estimates[:, :2], di.estimates[:, :2], ui.estimates[:, :2]])
-    lo, hi = allxy.min(axis=0) - 60.0, allxy.max(axis=0) + 60.0
-    ext = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
-    panels = []
-    for kind, res, m in (("DI", di, maps[ms][0]), ("UI", ui, maps[ms][1])):
-        _, mean, _ = evaluate_on_grid(m.compiled(), ext, (grid, grid))
-        panels.append({"map_mean": mean, "extent": ext, "pf_xy": res.estimates[:, :2],
-                       "final_cov": res.final_covariance[:2, :2],
-                       "title": f"{kind} SVGP-PF: RMSE_xyz {res.rmse_xyz:.2f} m (DR {dr.rmse_xyz:.2f} m)"})
-    fig = figure_trajectory(panels, dr.poses_gt[:, :2], dr.estimates[:, :2],
-                            title=f"map seed {ms}, filter seed {r}")
-    return save_figure(fig, path)

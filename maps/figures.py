@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import matplotlib
 
@@ -30,7 +29,6 @@ __all__ = [
     "figure_maps",
     "figure_variances",
     "save_figure",
-    "table1_figures",
 ]
 
 
@@ -153,23 +151,3 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = 80) -> Path:
     fig.savefig(p, dpi=dpi)
     plt.close(fig)
     return p
-
-
-def table1_figures(data: Any, grids: dict[str, NDArray[np.float64]], out_dir: str | Path, tag: str = "") -> list[Path]:
-    """Write the Table I figures of one survey: ``maps_<tag>.png`` (Fig. 3) and ``variance_<tag>.png`` (Fig. 4).
-
-    Args:
-        data: a ``auvgp_env.experiments.survey.SurveyData`` (typed ``Any``: that module is a layer
-            above this one, so naming its class here would point an import up).
-        grids: the ``grids`` of ``auvgp_env.experiments.table1.evaluate_pair`` (``mean_ui``, ``var_di``, ``var_ui``, ``error_ui``:
-            the matched consistency-error map vs the full GT cloud).
-        out_dir: folder of the figures.
-        tag: file-name suffix (e.g. ``yaw0.001_seed0``).
-    """
-    out = Path(out_dir)
-    suffix = f"_{tag}" if tag else ""
-    gt = data.ui.gt_points
-    dr = data.ui.dr_points[data.train]
-    f1 = figure_maps(gt, dr, grids["mean_ui"], grids["error_ui"], data.extent, title=tag.replace("_", ", "))
-    f2 = figure_variances(grids["var_di"], grids["var_ui"], data.extent, data.centre_extent, title=tag.replace("_", ", "))
-    return [save_figure(f1, out / f"maps{suffix}.png"), save_figure(f2, out / f"variance{suffix}.png")]

@@ -59,11 +59,17 @@ def test_every_readme_code_block_runs(tmp_path):
         if lang == "bibtex":
             assert code.lstrip().startswith("@") and code.count("{") == code.count("}"), f"block {i}"
             continue
+        if lang == "text":  # the layout listing: every folder it names exists
+            root = README.parent
+            for line in code.splitlines():
+                folder = line.split()[0]
+                assert folder.endswith("/") and (root / folder).is_dir(), f"README block {i}: no folder {folder}"
+            continue
         if lang == "python":
             cmd = [sys.executable, "-c", code]
         elif lang == "bash":
             cmd = ["bash", "-euo", "pipefail", "-c", code]
         else:
-            pytest.fail(f"README block {i} has language {lang!r}: tag it python, bash or bibtex")
+            pytest.fail(f"README block {i} has language {lang!r}: tag it python, bash, bibtex or text")
         proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
         assert proc.returncode == 0, f"README block {i} ({lang}) failed:\n{code}\n--- stderr ---\n{proc.stderr[-3000:]}"

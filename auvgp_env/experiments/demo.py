@@ -44,13 +44,13 @@ from auvgp_env.experiments.demo_config import PRESETS, DemoConfig, DemoResult, p
 from auvgp_env.experiments.demo_envs import run_envs, save_terrain_npz
 from auvgp_env.experiments.demo_figures import env_frames_figure, means_figure
 from auvgp_env.experiments.demo_report import write_report
+from auvgp_env.experiments.figures import table1_figures
 from auvgp_env.experiments.report import markdown_table
 from auvgp_env.experiments.survey import SurveyData, SurveyOptions, build_terrain, simulate_survey_data
 from auvgp_env.experiments.table1 import evaluate_pair, map_filename, train_pair
 from auvgp_env.experiments.table1_result import Table1Result
 from auvgp_env.experiments.table2 import Table2Result, table2
 from auvgp_env.sim.terrain import Terrain
-from maps.figures import table1_figures
 from maps.svgp_map import SVGPMap
 
 __all__ = ["run_demo", "add_cli_arguments", "config_from_args", "cli_main"]

@@ -50,6 +50,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from auvgp_env.experiments.figures import table1_figures
 from auvgp_env.experiments.survey import (
     SurveyData,
     SurveyOptions,
@@ -60,7 +61,6 @@ from auvgp_env.experiments.survey import (
 )
 from auvgp_env.experiments.table1_result import NEEDS_REEVAL, Table1Result
 from auvgp_env.sim.terrain import Terrain
-from maps.figures import table1_figures
 from maps.ground_truth import GroundTruthPredictor
 from maps.metrics import (
     ConsistencyResult,

@@ -42,10 +42,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.dr_agent import DeadReckoningAgent
-from agents.figures import trajectory_figure_from_runs
 from agents.localize import LocalizationResult, run_localization
 from agents.pf_agent import PFSettings, make_pf_agent
 from agents.resampling import resampler_names
+from auvgp_env.experiments.figures import trajectory_figure_from_runs
 from auvgp_env.experiments.report import format_mean_ci
 from auvgp_env.experiments.survey import (
     SurveyOptions,
@@ -398,7 +398,7 @@ def table2(
     if out is not None:
         res.save(out)
         if figures:
-            trajectory_figure_from_runs(res, maps, out / "trajectory.png")
+            trajectory_figure_from_runs(res.runs, maps, out / "trajectory.png")
     return res
 
 
