@@ -108,7 +108,8 @@ def georeference(
 
     Args:
         pose: vehicle poses ``(..., 6)`` in the map frame.
-        beams_sensor: beam end points ``(..., B, 3)`` in the sensor frame (m); NaN beams stay NaN.
+        beams_sensor: beam end points ``(..., B, 3)`` in the sensor frame (m); NaN beams stay NaN
+            and inf beams (injected faults) become non-finite points, without a RuntimeWarning.
         mount_xyz: sensor origin in the body frame (m).
         mount_rpy: sensor orientation relative to the body (rad).
 
@@ -117,9 +118,11 @@ def georeference(
     """
     pose = np.asarray(pose, dtype=np.float64)
     R_mount = rotation_matrix(*np.asarray(mount_rpy, dtype=np.float64))
-    beams_body = np.asarray(beams_sensor, dtype=np.float64) @ R_mount.T + np.asarray(mount_xyz, dtype=np.float64)
     R = rotation_matrix(pose[..., 3], pose[..., 4], pose[..., 5])
-    return transform_points(R, pose[..., :3], beams_body)
+    # inf * 0 inside the rotation is NaN by design here: a non-finite beam is dropped by its consumer.
+    with np.errstate(invalid="ignore"):
+        beams_body = np.asarray(beams_sensor, dtype=np.float64) @ R_mount.T + np.asarray(mount_xyz, dtype=np.float64)
+        return transform_points(R, pose[..., :3], beams_body)
 
 
 def euler_rate_matrix(roll: ArrayLike, pitch: ArrayLike) -> NDArray[np.float64]:
