@@ -8,6 +8,7 @@ as ``"raster"`` in its registry.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -78,6 +79,59 @@ class RasterPredictor(QueryCounters):
         self._m = np.ascontiguousarray(mean.reshape(-1))
         self._v = np.ascontiguousarray(var.reshape(-1))
         self.reset_counters()
+
+    # Array fields of ``to_arrays`` / ``from_arrays``: grids and axes, then the scalars.
+    ARRAY_FIELDS = ("x", "y", "mean_grid", "var_grid")
+    SCALAR_FIELDS = ("resolution_m", "margin_m", "noise", "prior_mean", "prior_variance")
+
+    def to_arrays(self) -> dict[str, NDArray[np.float64]]:
+        """The predictor as plain float64 arrays (``extent`` (4,), grids, axes, 0-d scalars): an npz's members."""
+        out = {k: np.asarray(getattr(self, k), dtype=np.float64) for k in (*self.ARRAY_FIELDS, *self.SCALAR_FIELDS)}
+        out["extent"] = np.asarray(self.extent, dtype=np.float64)
+        return out
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, ArrayLike]) -> RasterPredictor:
+        """Rebuild a predictor from :meth:`to_arrays` output, checked (no SVGP evaluation).
+
+        Raises ``ValueError`` naming the field when a value is missing, not real and finite, a
+        grid is not ``(len(y), len(x))``, an axis is not spaced ``resolution_m`` apart from
+        ``extent − margin_m``, a variance is negative or the extent is not ordered.
+        """
+        missing = [k for k in (*cls.ARRAY_FIELDS, *cls.SCALAR_FIELDS, "extent") if k not in arrays]
+        if missing:
+            raise ValueError(f"raster arrays lack {missing}")
+        a: dict[str, NDArray[np.float64]] = {}
+        for k in (*cls.ARRAY_FIELDS, *cls.SCALAR_FIELDS, "extent"):
+            v = np.asarray(arrays[k])
+            if v.dtype.kind not in "fiu" or not np.all(np.isfinite(v)):
+                raise ValueError(f"raster field {k!r} must be real and finite, got dtype {v.dtype}")
+            a[k] = v.astype(np.float64)
+        x, y, res, margin = a["x"], a["y"], float(a["resolution_m"]), float(a["margin_m"])
+        ext = a["extent"]
+        if ext.shape != (4,) or not (ext[0] < ext[1] and ext[2] < ext[3]):
+            raise ValueError(f"raster extent must be (xmin < xmax, ymin < ymax), got {ext.tolist()}")
+        if not (res > 0 and margin >= 0) or x.ndim != 1 or y.ndim != 1 or min(x.size, y.size) < 2:
+            raise ValueError(f"raster axes must be 1-D with >= 2 nodes, resolution_m > 0 and margin_m >= 0; got "
+                             f"x {x.shape}, y {y.shape}, resolution_m {res}, margin_m {margin}")
+        for name, axis, lo in (("x", x, ext[0]), ("y", y, ext[2])):
+            want = lo - margin + res * np.arange(axis.size)
+            if not np.allclose(axis, want, rtol=0.0, atol=1e-9 * max(1.0, float(np.abs(want).max()))):
+                raise ValueError(f"raster axis {name!r} is not spaced resolution_m={res} m from the extent")
+        for name in ("mean_grid", "var_grid"):
+            if a[name].shape != (y.size, x.size):
+                raise ValueError(f"raster {name} must have shape {(y.size, x.size)}, got {a[name].shape}")
+        if (a["var_grid"] < 0).any() or a["noise"] < 0 or a["prior_variance"] < 0:
+            raise ValueError("raster variances (var_grid, noise, prior_variance) must be >= 0")
+        r = cls.__new__(cls)
+        r.extent = (float(ext[0]), float(ext[1]), float(ext[2]), float(ext[3]))
+        r.resolution_m, r.margin_m = res, margin
+        r.x, r.y, r.mean_grid, r.var_grid = x, y, a["mean_grid"], a["var_grid"]
+        r.noise, r.prior_mean, r.prior_variance = float(a["noise"]), float(a["prior_mean"]), float(a["prior_variance"])
+        r._m = np.ascontiguousarray(r.mean_grid.reshape(-1))
+        r._v = np.ascontiguousarray(r.var_grid.reshape(-1))
+        r.reset_counters()
+        return r
 
     @property
     def shape(self) -> tuple[int, int]:

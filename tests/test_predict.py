@@ -399,3 +399,28 @@ def test_ground_truth_predictor() -> None:
     with pytest.raises(ValueError, match="variance"):
         GroundTruthPredictor(t, variance=-1.0)
     assert isinstance(CompiledPredictor, type)
+
+
+def test_raster_arrays_round_trip_and_checks(maps_by_nu, queries) -> None:
+    """RasterPredictor.to_arrays / from_arrays (the raster cache's format, issue 16 defect 1): exact
+    round trip, and every damaged field is a ValueError naming it."""
+    r = RasterPredictor(maps_by_nu[2.5], resolution_m=7.0, margin_m=3.0)
+    a = r.to_arrays()
+    back = RasterPredictor.from_arrays(a)
+    for inc in (False, True):
+        m0, v0 = r.predict(queries, include_noise=inc)
+        m1, v1 = back.predict(queries, include_noise=inc)
+        assert np.array_equal(m0, m1) and np.array_equal(v0, v1)  # same arrays, same arithmetic: bit-identical
+    assert back.shape == r.shape and back.extent == r.extent and back.n_queries == 2 * np.asarray(queries)[..., 0].size
+    bad = {
+        "mean_grid": (dict(a, mean_grid=np.full_like(a["mean_grid"], np.nan)), "mean_grid"),
+        "complex": (dict(a, var_grid=a["var_grid"].astype(complex)), "var_grid"),
+        "shape": (dict(a, var_grid=a["var_grid"][:, :-1]), "var_grid"),
+        "spacing": (dict(a, x=a["x"] * 1.01), "'x'"),
+        "extent": (dict(a, extent=a["extent"][[1, 0, 2, 3]]), "extent"),
+        "negative": (dict(a, noise=np.array(-1.0)), "variances"),
+        "missing": ({k: v for k, v in a.items() if k != "y"}, "lack"),
+    }
+    for name, (arrays, match) in bad.items():
+        with pytest.raises(ValueError, match=match):
+            RasterPredictor.from_arrays(arrays)

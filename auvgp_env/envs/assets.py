@@ -9,13 +9,15 @@ from __future__ import annotations
 
 import hashlib
 import os
-import pickle
 import threading
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+
 from auvgp_env.envs.config import ORACLE_MAP, ORACLE_VARIANCE, SharedConfig
 from auvgp_env.envs.default_maps import default_map_path
+from auvgp_env.fileio import atomic_write, open_npz
 from auvgp_env.sim.terrain import Terrain
 from auvgp_env.sim.terrain_io import get_terrain
 from auvgp_env.version import __version__
@@ -24,7 +26,7 @@ from maps.predictor import MapPredictor, make_predictor
 from maps.raster import RasterPredictor
 from maps.svgp_map import SVGPMap
 
-__all__ = ["get_terrain_cached", "resolve_map_path", "get_predictor", "raster_cache_dir"]
+__all__ = ["get_terrain_cached", "resolve_map_path", "get_predictor", "raster_cache_dir", "raster_cache_path"]
 
 _LOCK = threading.Lock()
 _TERRAINS: dict[tuple[str, int], Terrain] = {}
@@ -32,6 +34,8 @@ _MAPS: dict[str, SVGPMap] = {}
 _PREDICTORS: dict[tuple[Any, ...], MapPredictor] = {}
 # The one predictor whose build is worth an on-disk cache (seconds per grid, see _cached_raster).
 _RASTER = "raster"
+# Bump when the cached arrays change meaning; old entries are then ignored and rebuilt.
+_CACHE_FORMAT = 1
 
 
 def get_terrain_cached(name_or_path: str, seed: int = 0) -> Terrain:
@@ -63,7 +67,7 @@ def get_predictor(cfg: SharedConfig, terrain: Terrain) -> tuple[MapPredictor, tu
     """The map predictor of a config and the map extent ``(xmin, xmax, ymin, ymax)`` (m), cached.
 
     ``cfg.predictor`` names it (``maps.predictor.make_predictor``); a raster grid is also cached
-    on disk (:func:`raster_cache_dir`). The oracle map is the terrain itself.
+    on disk (:func:`raster_cache_dir`, a verified ``.npz``, never a pickle). The oracle map is the terrain itself.
     """
     if cfg.map_path == ORACLE_MAP:
         key: tuple[Any, ...] = ("oracle", os.fspath(cfg.terrain), int(cfg.terrain_seed))
@@ -111,33 +115,58 @@ def raster_cache_dir() -> str:
     return os.path.join(base, "auvgp_env")
 
 
+def raster_cache_path(map_path: str, resolution_m: float) -> tuple[str, str]:
+    """``(cache file, map SHA-256 hex)`` of the raster of ``map_path`` at ``resolution_m`` (m).
+
+    The name carries the map file's content hash, the resolution, the package version and the
+    cache format, so an edited map, another resolution or an upgrade never reads a stale grid.
+    """
+    h = hashlib.sha256()
+    with open(map_path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    digest = h.hexdigest()
+    name = f"raster-{digest[:32]}-{resolution_m:.6g}m-v{__version__}-c{_CACHE_FORMAT}.npz"
+    return os.path.join(raster_cache_dir(), name), digest
+
+
+def _read_cached_raster(cpath: str, digest: str, resolution_m: float, extent: Sequence[float]) -> RasterPredictor | None:
+    """The cached raster at ``cpath`` if it is intact and belongs to this map, else None.
+
+    Read as an ``.npz`` with ``allow_pickle=False`` (never unpickled: the cache folder may be
+    writable by others) and verified: cache format, the map's full SHA-256, the resolution, the
+    map extent, then shapes, spacing and finite values (``RasterPredictor.from_arrays``).
+    """
+    try:
+        with open_npz(cpath, what="raster cache") as z:
+            arrays = {k: z[k] for k in z.files}
+        ok = (int(arrays.pop("cache_format", -1)) == _CACHE_FORMAT
+              and str(arrays.pop("map_sha256", "")) == digest
+              and float(arrays["resolution_m"]) == resolution_m
+              and np.array_equal(np.asarray(arrays["extent"], dtype=np.float64), np.asarray(extent, dtype=np.float64)))
+        return RasterPredictor.from_arrays(arrays) if ok else None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 def _cached_raster(path: str, svgp: SVGPMap, resolution_m: float) -> MapPredictor:
     """``make_predictor("raster", svgp, resolution_m=...)``, memoised on disk by the map file's SHA-256.
 
     Building the grid costs seconds (every node needs the full SVGP predictive variance), once
-    per process otherwise: every worker of a vector env would pay it. The cache holds a pickle of
-    the predictor written by this package; an unreadable or stale entry is rebuilt, and an
-    unwritable cache directory only costs the rebuild.
+    per process otherwise: every worker of a vector env would pay it. The cache holds the grid
+    as a verified ``.npz`` (:func:`_read_cached_raster`); an unreadable, foreign or stale entry is
+    rebuilt and replaced (atomically), and an unwritable cache directory only costs the rebuild.
     """
-    with open(path, "rb") as f:
-        digest = hashlib.sha256(f.read()).hexdigest()[:32]
-    name = f"raster-{digest}-{resolution_m:.6g}m-v{__version__}.pkl"
-    cpath = os.path.join(raster_cache_dir(), name)
-    try:
-        with open(cpath, "rb") as f:
-            r = pickle.load(f)
-        if isinstance(r, RasterPredictor) and r.resolution_m == resolution_m:
-            r.reset_counters()
-            return r
-    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError, TypeError, ValueError):
-        pass
+    cpath, digest = raster_cache_path(path, resolution_m)
+    cached = _read_cached_raster(cpath, digest, resolution_m, svgp.extent)
+    if cached is not None:
+        return cached
     r = make_predictor(_RASTER, svgp, resolution_m=resolution_m)
-    try:
-        os.makedirs(os.path.dirname(cpath), exist_ok=True)
-        tmp = f"{cpath}.tmp{os.getpid()}"
-        with open(tmp, "wb") as f:
-            pickle.dump(r, f, protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(tmp, cpath)
-    except OSError:
-        pass
+    if isinstance(r, RasterPredictor):
+        members = {**r.to_arrays(), "cache_format": np.array(_CACHE_FORMAT), "map_sha256": np.array(digest)}
+        try:
+            os.makedirs(os.path.dirname(cpath), exist_ok=True)
+            atomic_write(cpath, lambda f: np.savez(f, **members), force=True, what="raster cache")
+        except (OSError, ValueError):
+            pass
     return r
