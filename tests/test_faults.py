@@ -22,6 +22,7 @@ import auvgp_env  # noqa: F401  (registers the env ids)
 import auvgp_env.envs.active_localization as active_mod
 from agents.localize import run_localization
 from agents.pf_agent import PFSettings, make_pf_agent
+from auvgp_env.sim.dead_reckoning import integrate_odometry
 from auvgp_env.sim.faults import (
     FaultConfig,
     FaultCounts,
@@ -159,7 +160,6 @@ def test_other_area_moves_the_track_rigidly(mission):
     np.testing.assert_allclose(np.cos(f.poses_gt[:, 5] - mission.poses_gt[:, 5]), 0.0, atol=1e-12)
     np.testing.assert_array_equal(f.beams, mission.beams)
     # body-frame odometry is unchanged, so the moved DR is still the integral of the odometry
-    from auvgp_env.sim.dead_reckoning import integrate_odometry
     np.testing.assert_allclose(integrate_odometry(f.poses_dr[0], f.odometry, f.t)[:, :2], f.poses_dr[:, :2], atol=1e-6)
     assert c.map_moved == 1
 
