@@ -164,3 +164,58 @@ def test_constructor_validation(mission):
     kw["ranges"] = mission.ranges
     with pytest.raises(ValueError, match="JSON"):
         Mission(**kw, sonar=mission.sonar, metadata={"x": object()})
+
+
+# ---------------------------------------------------------------------- issue 16: validation
+def _fields(m):
+    return {name: getattr(m, name).copy() for name in ("t", "poses_gt", "poses_dr", "odometry", "odometry_true",
+                                                       "depth_attitude", "beams", "ranges", "valid", "section")}
+
+
+@pytest.mark.parametrize(("name", "value", "match"), [
+    ("poses_gt", np.inf, r"'poses_gt' must be finite, but row 5"),
+    ("poses_dr", np.nan, r"'poses_dr' must be finite, but row 5"),
+    ("odometry", -np.inf, r"'odometry' must be finite, but row 5"),
+    ("t", np.nan, r"'t' must be finite, but row 5"),
+])
+def test_non_finite_poses_refused_with_array_and_row(mission, name, value, match):
+    """issue 16 defect 8: inf poses gave "PF RMSE inf m" / reward -inf, NaN DR was accepted."""
+    kw = _fields(mission)
+    kw[name][5] = value
+    with pytest.raises(ValueError, match=match):
+        Mission(**kw, sonar=mission.sonar)
+
+
+def test_complex_arrays_refused_not_truncated(mission):
+    """issue 16 defect 8: complex arrays were truncated with only a ComplexWarning."""
+    kw = _fields(mission)
+    kw["poses_dr"] = kw["poses_dr"] + 1j
+    with pytest.raises(ValueError, match="poses_dr.*complex"):
+        Mission(**kw, sonar=mission.sonar)
+    kw = _fields(mission)
+    kw["valid"] = kw["valid"].astype(complex)
+    with pytest.raises(ValueError, match="'valid' must be a bool array"):
+        Mission(**kw, sonar=mission.sonar)
+
+
+def test_unknown_section_refused(mission):
+    """issue 16 defect 8: section=7 was accepted."""
+    kw = _fields(mission)
+    kw["section"][4] = 7
+    with pytest.raises(ValueError, match=r"'section' must be 0 .* or 1 .*ping 4 has 7"):
+        Mission(**kw, sonar=mission.sonar)
+
+
+def test_nan_beams_stay_allowed(mission):
+    """No-return beams are NaN by convention and injected faults may put inf there: not refused."""
+    kw = _fields(mission)
+    kw["beams"][0, 0] = np.inf
+    kw["ranges"][0, 1] = np.nan
+    Mission(**kw, sonar=mission.sonar)
+
+
+def test_mission_nbytes_scales_with_pings_and_beams():
+    from auvgp_env.sim.mission import mission_nbytes
+
+    assert mission_nbytes(1000, 256) == pytest.approx(1000 * (256 * 66 + 672))
+    assert mission_nbytes(1e12, 1e7) > 1e20  # float: no overflow on absurd requests

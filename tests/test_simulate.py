@@ -139,3 +139,64 @@ def test_cli_default_terrain_transect(tmp_path, capsys):
     assert m.metadata["terrain"]["name"] != "" and m.n_pings == 21  # 30 m / 1.5 m/s = 20 s
     assert m.valid.mean() > 0.9
     assert "final DR drift" in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------------- issue 16: guards and messages
+def test_long_transect_refused_before_allocating(terrain):
+    """issue 16 defect 6: ``--transect --length 1e9`` used 8.8 GB in 40 s; now refused up front."""
+    import time
+
+    from auvgp_env.limits import ResourceLimitError
+
+    t0 = time.perf_counter()
+    with pytest.raises(ResourceLimitError, match=r"mission of 1e\+09 m .*above the memory limit.*--max-memory"):
+        simulate_transect(terrain, (10.0, 10.0), 0.0, 1e9)
+    assert time.perf_counter() - t0 < 1.0  # nothing was flown or ray cast
+    with pytest.raises(ResourceLimitError, match="1.0 GiB"):
+        simulate_transect(terrain, (10.0, 10.0), 0.0, 100.0, sonar=SonarConfig(n_beams=10**7), max_memory="1G")
+
+
+def test_max_memory_lets_a_small_mission_through_or_refuses_it(terrain):
+    from auvgp_env.limits import ResourceLimitError
+
+    m = simulate_transect(terrain, (10.0, 10.0), 0.0, 30.0, sonar=SonarConfig(n_beams=8), max_memory="64M")
+    assert m.n_pings == 21
+    with pytest.raises(ResourceLimitError):
+        simulate_transect(terrain, (10.0, 10.0), 0.0, 30.0, sonar=SonarConfig(n_beams=8), max_memory="1K")
+
+
+def test_nan_heading_is_reported_as_heading(terrain):
+    """issue 16 defect 10: a NaN heading was reported as a bad start_xy."""
+    with pytest.raises(ValueError, match="heading must be a finite angle"):
+        simulate_transect(terrain, (10.0, 10.0), float("nan"), 30.0)
+
+
+def test_cli_guards_and_heading(tmp_path, capsys):
+    """issue 16 defects 6, 9, 10: --beams 1e7 and --length 1e9 are one-line refusals (exit 2), and
+    --heading-deg nan names --heading-deg."""
+    out = tmp_path / "x.npz"
+    assert main(["simulate", "--out", str(out), "--transect", "--length", "1e9"]) == 2
+    err = capsys.readouterr().err
+    assert "memory limit" in err and "--max-memory" in err and len(err.strip().splitlines()) == 1
+    assert main(["simulate", "--out", str(out), "--beams", "10000000", "--max-memory", "2G"]) == 2
+    assert "2.0 GiB" in capsys.readouterr().err
+    assert main(["simulate", "--out", str(out), "--transect", "--heading-deg", "nan"]) == 2
+    assert "--heading-deg must be a finite angle" in capsys.readouterr().err
+    assert main(["simulate", "--out", str(out), "--fill-holes", "nearest"]) == 2
+    assert "--fill-holes apply to terrain files" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_cli_fill_holes_flag_reaches_the_loader(tmp_path, capsys):
+    """issue 16 defect 10: the hole message suggests --fill-holes, and the flag exists."""
+    grid = tmp_path / "holes.npz"
+    x = np.arange(0.0, 241.0, 3.0)
+    z = np.full((x.size, x.size), -30.0)
+    z[5, 5] = np.nan
+    np.savez(grid, z=z, x=x, y=x)
+    out = tmp_path / "m.npz"
+    args = ["simulate", "--terrain", str(grid), "--out", str(out), "--transect", "--length", "30", "--beams", "8"]
+    assert main(args) == 2
+    assert "--fill-holes nearest" in capsys.readouterr().err
+    assert main([*args, "--fill-holes", "nearest"]) == 0
+    assert out.exists()

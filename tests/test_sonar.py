@@ -129,3 +129,20 @@ def test_beam_geometry_cache_is_read_only_and_handles_unhashable_configs():
     # A config with list fields (unhashable) is recomputed, not an error.
     lst = SonarConfig(n_beams=8, mount_rpy=[0.0, 0.1, 0.2], mount_xyz=[0.5, 0.0, -0.2])
     np.testing.assert_array_equal(_beam_geometry(lst)[1], d_b)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), "16", 2.5, 0, True])
+def test_bad_beam_counts_are_one_line_errors(bad):
+    """issue 16 defect 9: odd --beams values gave tracebacks from int(); now a ValueError naming --beams."""
+    with pytest.raises(ValueError, match=r"n_beams \(--beams\)"):
+        SonarConfig(n_beams=bad)
+
+
+@pytest.mark.parametrize("field", ["swath_deg", "range_noise_std", "max_range", "ping_rate_hz"])
+def test_non_real_sonar_settings_refused(field):
+    """issue 16 defect 8: complex/str settings are refused, not truncated."""
+    for bad in (1 + 1j, "1"):
+        with pytest.raises(ValueError, match=f"sonar {field} must be a real number"):
+            SonarConfig(**{field: bad})
+    with pytest.raises(ValueError, match="range_noise_std must be >= 0"):
+        SonarConfig(range_noise_std=-0.1)

@@ -414,3 +414,39 @@ def test_netcdf_xy_layout_transposed(tmp_path):
     assert "projection" not in t.metadata  # metres, not lon/lat
     np.testing.assert_allclose(t.z, z)
     np.testing.assert_allclose(t.x, x)
+
+
+# ---------------------------------------------------------------------- issue 16
+def test_lonlat_across_the_date_line_has_its_real_extent(tmp_path):
+    """issue 16 defect 8: lon/lat across the date line gave a +-10,345 km extent."""
+    from auvgp_env.sim.terrain_io import unwrap_longitudes
+
+    lon = np.array([179.99, 179.995, -179.995, -179.99])
+    np.testing.assert_allclose(unwrap_longitudes(lon), [179.99, 179.995, 180.005, 180.01])
+    np.testing.assert_array_equal(unwrap_longitudes(np.array([10.0, 11.0])), [10.0, 11.0])
+    lon = (179.99 + 0.001 * np.arange(20) + 180.0) % 360.0 - 180.0  # 179.990 ... 179.999, -180.000 ... -179.991
+    lat = np.arange(0.0, 0.01, 0.001)
+    LON, LAT = np.meshgrid(lon, lat)
+    f = tmp_path / "dateline.csv"
+    _write_xyz(f, LON, LAT, -40.0 + 0 * LON, header="lon,lat,elevation", delim=",")
+    t = load_terrain(f)
+    width = t.extent[1] - t.extent[0]
+    # 0.019 degrees of longitude at the equator = 0.019 * 111.32 km = 2.115 km (not 20,000 km).
+    # The lattice is split by the wrap, so the points are gridded as scattered data at the mean
+    # spacing (~103 m): the grid may end up to one cell short of the span.
+    span = 0.019 * 111_319.5
+    assert span - 110.0 < width <= span + 1e-6
+
+
+def test_grid_messages_name_what_the_user_can_pass(tmp_path):
+    """issue 16 defect 10: grid errors suggested fill_holes=/metres_per_cell=, which the CLI lacked."""
+    x, y, z = _grid()
+    z[3, 3] = np.nan
+    f = tmp_path / "h.npz"
+    np.savez(f, z=z, x=x, y=y)
+    with pytest.raises(ValueError, match=r"fill_holes='nearest' \(Python\) or --fill-holes nearest \(auvgp simulate\)"):
+        load_terrain(f)
+    g = tmp_path / "bed.npy"
+    np.save(g, np.zeros((4, 4)))
+    with pytest.raises(ValueError, match=r"metres_per_cell=<cell m> \(Python\) or --metres-per-cell"):
+        load_terrain(g)

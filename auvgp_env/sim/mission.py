@@ -6,21 +6,29 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from auvgp_env.limits import FLOAT64_BYTES, real_array
 from auvgp_env.sim.dead_reckoning import DRNoise
 from auvgp_env.sim.npz_archive import jsonable, read_archive, write_archive
 from auvgp_env.sim.sonar import SonarConfig, mbes_model
 
-__all__ = ["MISSION_SCHEMA_VERSION", "Mission", "SECTION_OUTER", "SECTION_CENTRE"]
+__all__ = ["MISSION_SCHEMA_VERSION", "Mission", "SECTION_OUTER", "SECTION_CENTRE", "SECTIONS", "mission_nbytes"]
 
 MISSION_SCHEMA_VERSION = 1
 SECTION_OUTER = 0  # training section (outer loops)
 SECTION_CENTRE = 1  # validation section (unseen centre)
+SECTIONS = (SECTION_OUTER, SECTION_CENTRE)
+
+# Arrays that must be finite: a NaN/inf pose or odometry row poisons every later DR pose, point
+# cloud and score. Beams and ranges may be NaN (no return) or inf (injected faults): they are
+# masked by ``valid`` and checked where they are used.
+_FINITE = ("t", "poses_gt", "poses_dr", "odometry", "odometry_true", "depth_attitude")
 
 # Key of the JSON header inside the npz; its presence marks a mission file.
 _HEADER_KEY = "mission_json"
@@ -42,6 +50,36 @@ _ARRAYS: dict[str, tuple[str, Any]] = {
 
 def _shape(code: str, T: int, B: int) -> tuple[int, ...]:
     return {"T": (T,), "T6": (T, 6), "T3": (T, 3), "TB3": (T, B, 3), "TB": (T, B)}[code]
+
+
+def mission_nbytes(n_pings: float, n_beams: float) -> float:
+    """Estimated peak memory (bytes) of simulating and holding a mission of ``n_pings`` x ``n_beams``.
+
+    Per beam: ``beams`` (3 float64), ``ranges``, ``valid`` plus the ray-casting and noise
+    temporaries of the same size (x 2); per ping: seven ``(T, <=6)`` float64 arrays, doubled for
+    the trajectory sampling temporaries. A float, so absurd requests do not overflow.
+    """
+    per_beam = 2 * (4 * FLOAT64_BYTES + 1)
+    per_ping = 2 * 7 * 6 * FLOAT64_BYTES
+    return float(n_pings) * (float(n_beams) * per_beam + per_ping)
+
+
+def _checked_array(name: str, value: Any, want: tuple[int, ...], dtype: Any) -> NDArray[Any]:
+    """One mission field as ``dtype`` with shape ``want``: real, finite where required, sections known."""
+    if dtype is np.bool_:
+        a = np.asarray(value)
+        if np.iscomplexobj(a) or a.dtype.kind not in "biu" or a.shape != want:
+            raise ValueError(f"mission field {name!r} must be a bool array of shape {want}, got {a.dtype} {a.shape}")
+        return a.astype(np.bool_, copy=False)
+    a = real_array(value, f"mission field {name!r}", want, finite=name in _FINITE,
+                   hint="re-simulate the mission with `auvgp simulate`")
+    if name == "section":
+        bad = ~np.isin(a, SECTIONS)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise ValueError(f"mission field 'section' must be {SECTION_OUTER} (outer/training) or {SECTION_CENTRE} "
+                             f"(centre/validation), but ping {k} has {a[k]:g}")
+    return a.astype(dtype, copy=False)
 
 
 @dataclass
@@ -86,9 +124,7 @@ class Mission:
             want = _shape(code, T, B)
             if a.shape != want:
                 raise ValueError(f"mission field {name!r} must have shape {want} (T={T}, B={B}), got {a.shape}")
-            if a.dtype != dtype:
-                a = a.astype(dtype)
-            setattr(self, name, a)
+            setattr(self, name, _checked_array(name, a, want, dtype))
         try:
             self.metadata = jsonable(dict(self.metadata))
             json.dumps(self.metadata)
@@ -210,8 +246,12 @@ class Mission:
         return Mission(**kw, sonar=self.sonar, metadata=md)
 
     # ------------------------------------------------------------------ file
-    def save(self, path: str | os.PathLike) -> None:
-        """Write the mission to ONE ``.npz`` file at exactly ``path`` (uncompressed; see docs/data-formats.md)."""
+    def save(self, path: str | os.PathLike, *, force: bool = True,
+             inputs: Iterable[str | os.PathLike | None] = ()) -> None:
+        """Write the mission to ONE ``.npz`` file at exactly ``path`` (uncompressed; see docs/data-formats.md), atomically.
+
+        The output rule of ``auvgp_env.fileio``: never one of ``inputs``; an existing file only with ``force``.
+        """
         header = {
             "schema_version": MISSION_SCHEMA_VERSION,
             "sonar": self.sonar.to_dict(),
@@ -219,7 +259,8 @@ class Mission:
             "n_pings": self.n_pings,
             "n_beams": self.n_beams,
         }
-        write_archive(path, header, {name: getattr(self, name) for name in _ARRAYS}, _HEADER_KEY)
+        write_archive(path, header, {name: getattr(self, name) for name in _ARRAYS}, _HEADER_KEY,
+                      force=force, inputs=inputs, what="mission")
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Mission:

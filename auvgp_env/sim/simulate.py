@@ -18,11 +18,13 @@ from typing import Any
 
 import numpy as np
 
+from auvgp_env.limits import check_memory, parse_size
 from auvgp_env.sim.dead_reckoning import DRNoise, corrupt_odometry, integrate_odometry, measure_depth_attitude
-from auvgp_env.sim.mission import MISSION_SCHEMA_VERSION, Mission
+from auvgp_env.sim.mission import MISSION_SCHEMA_VERSION, Mission, mission_nbytes
 from auvgp_env.sim.planner import Extent, Plan, outer_loops_then_centre, transect
 from auvgp_env.sim.sonar import SonarConfig, simulate_pings
 from auvgp_env.sim.terrain import Terrain
+from auvgp_env.sim.terrain_gen import terrain_names
 from auvgp_env.sim.terrain_io import get_terrain
 from auvgp_env.sim.vehicle import VehicleConfig, follow_plan
 from auvgp_env.version import __version__
@@ -30,6 +32,18 @@ from auvgp_env.version import __version__
 __all__ = ["simulate_survey", "simulate_transect", "simulate_plan", "add_cli_arguments", "cli_main"]
 
 DEFAULT_ALTITUDE = 20.0  # m above the seabed when neither altitude nor depth is given
+# Pings per metre of plan are 1 / (speed * dt) on straight legs; turns slowed by the turn-rate
+# bound add some. 1.5x covers the outer-loops survey with margin (it is an estimate for a guard).
+_TURN_SLACK = 1.5
+
+
+def check_plan_memory(plan: Plan, vehicle: VehicleConfig, sonar: SonarConfig, max_memory: int | str | None = None,
+                      flag: str = "--max-memory") -> None:
+    """Refuse (``ResourceLimitError``) a plan whose mission would not fit the memory limit, before flying it."""
+    n_pings = _TURN_SLACK * plan.length / (vehicle.speed * sonar.ping_period) + 1
+    check_memory(mission_nbytes(n_pings, sonar.n_beams),
+                 f"a mission of {plan.length:.3g} m with {sonar.n_beams} beams per ping (~{n_pings:.3g} pings)",
+                 max_memory, flag)
 
 
 def _noise(yaw_rate_std: float | None, dr_noise: DRNoise | None) -> DRNoise:
@@ -40,6 +54,16 @@ def _noise(yaw_rate_std: float | None, dr_noise: DRNoise | None) -> DRNoise:
             f"yaw_rate_std={yaw_rate_std} contradicts dr_noise.yaw_rate_std={dr_noise.yaw_rate_std}; give one of them"
         )
     return dr_noise
+
+
+def _check_heading(heading: float, name: str) -> None:
+    """A finite heading, else a ValueError naming ``name`` (a NaN heading used to surface as a bad start_xy)."""
+    try:
+        ok = np.isfinite(float(heading))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"{name} must be a finite angle, got {heading!r}")
 
 
 def _vehicle(speed: float, altitude: float | None, depth: float | None, max_turn_rate_deg: float) -> VehicleConfig:
@@ -61,8 +85,14 @@ def simulate_plan(
     kind: str,
     progress: bool = False,
     extra_metadata: dict[str, Any] | None = None,
+    max_memory: int | str | None = None,
 ) -> Mission:
-    """Fly ``plan`` over ``terrain`` and record everything into a :class:`Mission` (see module docstring)."""
+    """Fly ``plan`` over ``terrain`` and record everything into a :class:`Mission` (see module docstring).
+
+    ``max_memory`` (bytes or a size such as ``"8G"``) overrides the memory limit of
+    :mod:`auvgp_env.limits`; the estimate is checked before anything is allocated.
+    """
+    check_plan_memory(plan, vehicle, sonar, max_memory)
     ss = np.random.SeedSequence(int(seed))
     rng_odom, rng_sensors, rng_sonar = (np.random.default_rng(s) for s in ss.spawn(3))
     traj = follow_plan(plan, vehicle, dt=sonar.ping_period, terrain=terrain)
@@ -122,6 +152,7 @@ def simulate_survey(
     extent: Extent | None = None,
     max_turn_rate_deg: float = 6.0,
     progress: bool = False,
+    max_memory: int | str | None = None,
 ) -> Mission:
     """Simulate the paper's survey over ``terrain``: outer loops (training) then a centre lawnmower (validation).
 
@@ -139,6 +170,7 @@ def simulate_survey(
         extent: survey area ``(xmin, xmax, ymin, ymax)`` (m); default the terrain's extent.
         max_turn_rate_deg: vehicle turn-rate bound (deg/s).
         progress: show a tqdm progress bar over the ray casting.
+        max_memory: memory limit (bytes or ``"8G"``); default :func:`auvgp_env.limits.max_memory_bytes`.
     """
     sonar = SonarConfig() if sonar is None else sonar
     noise = _noise(yaw_rate_std, dr_noise)
@@ -156,7 +188,7 @@ def simulate_survey(
     plan = outer_loops_then_centre(ext, sonar.swath_deg, alt, overlap=overlap, centre_fraction=centre_fraction)
     return simulate_plan(
         terrain, plan, seed=seed, vehicle=veh, sonar=sonar, dr_noise=noise, kind="survey", progress=progress,
-        extra_metadata={"overlap": overlap, "centre_fraction": centre_fraction, "survey_extent": list(ext)},
+        max_memory=max_memory, extra_metadata={"overlap": overlap, "centre_fraction": centre_fraction, "survey_extent": list(ext)},
     )
 
 
@@ -174,19 +206,21 @@ def simulate_transect(
     sonar: SonarConfig | None = None,
     dr_noise: DRNoise | None = None,
     progress: bool = False,
+    max_memory: int | str | None = None,
 ) -> Mission:
     """Simulate a straight mission of ``length_m`` (m) from ``start_xy`` (m, map frame) at ``heading`` (rad, ENU yaw).
 
     Every ping is labelled section 1 (centre/validation), as the PF experiment of the paper flies
     over the unseen centre. Other arguments as :func:`simulate_survey`.
     """
+    _check_heading(heading, "heading")
     sonar = SonarConfig() if sonar is None else sonar
     noise = _noise(yaw_rate_std, dr_noise)
     veh = _vehicle(speed, altitude, depth, 6.0)
     plan = transect(start_xy, heading, length_m, label="centre")
     return simulate_plan(
         terrain, plan, seed=seed, vehicle=veh, sonar=sonar, dr_noise=noise, kind="transect", progress=progress,
-        extra_metadata={"start_xy": [float(v) for v in np.asarray(start_xy).reshape(-1)],
+        max_memory=max_memory, extra_metadata={"start_xy": [float(v) for v in np.asarray(start_xy).reshape(-1)],
                         "heading": float(heading), "length_m": float(length_m)},
     )
 
@@ -196,6 +230,11 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``auvgp simulate``."""
     parser.add_argument("--terrain", default="default", help="terrain name (generator, e.g. 'default') or grid file path")
     parser.add_argument("--terrain-seed", type=int, default=0, help="seed of a procedural terrain")
+    parser.add_argument("--fill-holes", choices=("error", "nearest", "linear"), default=None,
+                        help="terrain files: fill NaN/nodata cells by copying the nearest cell or interpolating "
+                        "(default: refuse a grid with holes)")
+    parser.add_argument("--metres-per-cell", type=float, default=None,
+                        help="terrain files: cell size (m) of a grid without coordinates (.npy), or to rescale one")
     parser.add_argument("--yaw-noise", type=float, default=1e-3, help="DR iid yaw-rate noise std (rad/s)")
     parser.add_argument("--seed", type=int, default=0, help="seed of all mission noise streams")
     parser.add_argument("--out", required=True, help="output mission file (.npz)")
@@ -217,6 +256,8 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--centre-fraction", type=float, default=0.5,
                         help="side of the centre (validation) area as a fraction of the surveyed side")
     parser.add_argument("--progress", action="store_true", help="show a progress bar")
+    parser.add_argument("--max-memory", type=parse_size, default=None, metavar="SIZE",
+                        help="memory limit such as 8G (default: $AUVGP_MAX_MEMORY or half the RAM)")
 
 
 def _summary(m: Mission) -> str:
@@ -233,14 +274,27 @@ def _summary(m: Mission) -> str:
     ])
 
 
+def _terrain_file_options(args: argparse.Namespace) -> dict[str, Any]:
+    """``--fill-holes`` / ``--metres-per-cell`` as load_terrain keywords; refused for a generated terrain."""
+    opts = {k: v for k, v in (("fill_holes", getattr(args, "fill_holes", None)),
+                              ("metres_per_cell", getattr(args, "metres_per_cell", None))) if v is not None}
+    if opts and args.terrain in terrain_names():
+        flags = ", ".join("--" + k.replace("_", "-") for k in opts)
+        raise ValueError(f"{flags} apply to terrain files; {args.terrain!r} is a generated terrain")
+    return opts
+
+
 def cli_main(args: argparse.Namespace) -> int:
     """Run ``auvgp simulate``."""
-    terrain = get_terrain(args.terrain, seed=args.terrain_seed)
+    terrain = get_terrain(args.terrain, seed=args.terrain_seed, **_terrain_file_options(args))
     sonar = SonarConfig(n_beams=args.beams, swath_deg=args.swath_deg, range_noise_std=args.range_noise,
                         ping_rate_hz=args.ping_rate)
     common = dict(seed=args.seed, yaw_rate_std=args.yaw_noise, speed=args.speed, altitude=args.altitude,
-                  depth=args.depth, sonar=sonar, progress=args.progress)
+                  depth=args.depth, sonar=sonar, progress=args.progress, max_memory=args.max_memory)
     if args.transect:
+        _check_heading(args.heading_deg, "--heading-deg")
+        if not (np.isfinite(args.length) and args.length > 0):
+            raise ValueError(f"--length must be a positive transect length (m), got {args.length}")
         heading = float(np.deg2rad(args.heading_deg))
         if args.start is None:
             xmin, xmax, ymin, ymax = terrain.extent

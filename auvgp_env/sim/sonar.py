@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from tqdm import tqdm
 
+from auvgp_env.limits import check_count
 from auvgp_env.sim.geometry import georeference, rotation_matrix
 from auvgp_env.sim.terrain import Terrain
 
@@ -24,6 +25,12 @@ __all__ = ["SonarConfig", "Pings", "simulate_pings", "mbes_model"]
 
 # Rays per raycast call: bounds the temporary memory of the ray marcher (~ tens of MB).
 _RAYS_PER_CHUNK = 1 << 17
+
+
+def _check_real(name: str, value: Any) -> None:
+    """A real number, else a one-line ValueError (a string or complex would fail inside numpy)."""
+    if isinstance(value, (bool, str, bytes, complex)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"sonar {name} must be a real number, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -49,10 +56,9 @@ class SonarConfig:
     ping_rate_hz: float = 1.0
 
     def __post_init__(self) -> None:
-        nb = self.n_beams
-        if isinstance(nb, bool) or int(nb) != nb or int(nb) <= 0:
-            raise ValueError(f"sonar n_beams must be a positive integer, got {nb}")
-        object.__setattr__(self, "n_beams", int(nb))
+        object.__setattr__(self, "n_beams", check_count(self.n_beams, "sonar n_beams (--beams)"))
+        for name in ("swath_deg", "range_noise_std", "max_range", "ping_rate_hz"):
+            _check_real(name, getattr(self, name))
         if not (np.isfinite(self.swath_deg) and 0.0 < self.swath_deg < 180.0):
             raise ValueError(f"sonar swath_deg must be in (0, 180) degrees, got {self.swath_deg}")
         for name in ("mount_xyz", "mount_rpy"):

@@ -47,7 +47,7 @@ from auvgp_env.sim.terrain import Terrain
 from auvgp_env.sim.terrain_gen import make_terrain, terrain_names
 from auvgp_env.sim.terrain_readers import MAX_CELLS, SUPPORTED_EXTENSIONS, RawTerrain, terrain_reader
 
-__all__ = ["load_terrain", "get_terrain", "project_lonlat"]
+__all__ = ["load_terrain", "get_terrain", "project_lonlat", "unwrap_longitudes", "option_hint"]
 
 FillMode = Literal["error", "nearest", "linear"]
 
@@ -57,7 +57,42 @@ _WGS84_E2 = 6.69437999014e-3
 _UNIFORM_RTOL = 1e-6
 
 
+# Terrain options that the terrain-loading commands expose as flags (``auvgp simulate``); the
+# others are keywords of load_terrain/get_terrain only. Messages name what the user can pass.
+_CLI_FLAGS = {"fill_holes": "--fill-holes", "metres_per_cell": "--metres-per-cell"}
+
+
+def option_hint(keyword: str, example: str) -> str:
+    """How to pass a terrain option: the Python keyword, and the CLI flag where one exists.
+
+    ``option_hint("fill_holes", "nearest")`` →
+    ``"fill_holes='nearest' (Python) or --fill-holes nearest (auvgp simulate)"``.
+    """
+    py = f"{keyword}={example!r}" if not example.startswith("<") else f"{keyword}={example}"
+    flag = _CLI_FLAGS.get(keyword)
+    if flag is None:
+        return f"{py} (a load_terrain/get_terrain keyword)"
+    return f"{py} (Python) or {flag} {example} (auvgp simulate)"
+
+
 # ----------------------------------------------------------------------------- projection
+def unwrap_longitudes(lon: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Longitudes (degrees) shifted by 360 where needed so they lie on the shortest arc that holds them.
+
+    Data across the date line (179.9 and -179.9) otherwise has a midpoint near 0 and a
+    ±10,000 km extent. Longitudes already within 180 degrees of each other are returned as is.
+    """
+    a = np.asarray(lon, dtype=np.float64)
+    fin = a[np.isfinite(a)]
+    if fin.size == 0 or float(fin.max() - fin.min()) <= 180.0:
+        return a
+    w = np.mod(a, 360.0)  # all in [0, 360): an arc across the date line becomes contiguous
+    wf = w[np.isfinite(w)]
+    if float(wf.max() - wf.min()) <= 180.0:
+        return w
+    return a  # genuinely spread over more than half the globe: leave it to the range checks
+
+
 def project_lonlat(
     lon: NDArray[np.float64], lat: NDArray[np.float64], lon0: float, lat0: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -80,7 +115,7 @@ def _check_geo_range(lon: NDArray[np.float64], lat: NDArray[np.float64]) -> None
     if np.nanmax(np.abs(lat)) > 90.0 or np.nanmin(lon) < -180.0 or np.nanmax(lon) > 360.0:
         raise ValueError(
             "geographic coordinates out of range (lon must be in [-180, 360], lat in [-90, 90] "
-            "degrees); pass geographic=False if the coordinates are metres"
+            "degrees); pass geographic=False (a load_terrain/get_terrain keyword) if the coordinates are metres"
         )
     if np.nanmax(np.abs(lat)) > 85.0:
         raise ValueError("grids beyond 85° latitude are not supported by the local projection")
@@ -111,8 +146,8 @@ def _fill_holes(z: NDArray[np.float64], mode: str, source: str) -> tuple[NDArray
     if mode == "error":
         raise ValueError(
             f"{source}: {n} of {z.size} grid cells are holes (NaN/nodata); pass "
-            "fill_holes='nearest' (copy the nearest valid cell) or fill_holes='linear' "
-            "(interpolate across the hole) to fill them"
+            f"{option_hint('fill_holes', 'nearest')} to copy the nearest valid cell, or "
+            "'linear' to interpolate across the holes"
         )
     out = z.copy()
     if mode == "linear":
@@ -181,10 +216,10 @@ def _resample(
     if nx < 2 or ny < 2:
         raise ValueError(
             f"resolution ({dx:.6g}, {dy:.6g}) m is coarser than the grid extent "
-            f"({x[-1] - x[0]:.6g} x {y[-1] - y[0]:.6g} m); choose a smaller resolution_m"
+            f"({x[-1] - x[0]:.6g} x {y[-1] - y[0]:.6g} m); choose a smaller {option_hint('resolution_m', '<cell m>')}"
         )
     if nx * ny > MAX_CELLS:
-        raise ValueError(f"resampling to {nx} x {ny} cells exceeds {MAX_CELLS}; use a coarser resolution_m")
+        raise ValueError(f"resampling to {nx} x {ny} cells exceeds {MAX_CELLS}; use a coarser {option_hint('resolution_m', '<cell m>')}")
     xn = x[0] + dx * np.arange(nx)
     yn = y[0] + dy * np.arange(ny)
     interp = RegularGridInterpolator((y, x), z, method="linear", bounds_error=False, fill_value=None)
@@ -210,7 +245,7 @@ def _grid_scattered(
     if nx < 2 or ny < 2:
         raise ValueError(f"{source}: resolution_m={res} m leaves fewer than 2x2 cells over the points")
     if nx * ny > MAX_CELLS:
-        raise ValueError(f"{source}: gridding at {res} m gives {nx} x {ny} cells; use a coarser resolution_m")
+        raise ValueError(f"{source}: gridding at {res} m gives {nx} x {ny} cells; use a coarser {option_hint('resolution_m', '<cell m>')}")
     x = xmin + res * np.arange(nx)
     y = ymin + res * np.arange(ny)
     X, Y = np.meshgrid(x, y)
@@ -245,7 +280,7 @@ def _from_points(
     if metres_per_cell is not None:
         raise ValueError(
             f"{src}: metres_per_cell applies to gridded files; these are scattered points, "
-            "use resolution_m to choose the grid cell size"
+            f"use {option_hint('resolution_m', '<cell m>')} to choose the grid cell size"
         )
     assert raw.points is not None
     pts = raw.points
@@ -253,6 +288,7 @@ def _from_points(
         raise ValueError(f"{src}: no finite x y z rows")
     if _decide_geographic(geographic, raw.geo_hint, pts[:, 0], pts[:, 1]):
         _check_geo_range(pts[:, 0], pts[:, 1])
+        pts = np.column_stack([unwrap_longitudes(pts[:, 0]), pts[:, 1:]])
         lon0 = 0.5 * (pts[:, 0].min() + pts[:, 0].max())
         lat0 = 0.5 * (pts[:, 1].min() + pts[:, 1].max())
         px, py = project_lonlat(pts[:, 0], pts[:, 1], lon0, lat0)
@@ -271,7 +307,7 @@ def _grid_axes(
     if raw.u is None or raw.v is None:
         cell = metres_per_cell if metres_per_cell is not None else raw.cell_size
         if cell is None:
-            raise ValueError(f"{src}: the file has no coordinates; pass metres_per_cell=<cell size in m>")
+            raise ValueError(f"{src}: the file has no coordinates; pass {option_hint('metres_per_cell', '<cell m>')}")
         if geographic:
             raise ValueError(f"{src}: geographic=True but the file has no lon/lat coordinates")
         return np.arange(z.shape[1], dtype=np.float64) * cell, np.arange(z.shape[0], dtype=np.float64) * cell, False
@@ -297,10 +333,12 @@ def _from_grid(
         raise ValueError(f"{src}: terrain needs at least a 2x2 grid of cells, got shape {z.shape}")
     md["source_shape"] = [int(s) for s in z.shape]
     u, v, geo = _grid_axes(raw, z, src, metres_per_cell, geographic)
+    if geo:
+        _check_geo_range(u, v)
+        u = unwrap_longitudes(u)  # a grid across the date line: 179.5 ... 180, -179.5 ... is one axis
     z, u, v = _orient(z, u, v, src, ("lon", "lat") if geo else ("x", "y"))
     z, n_filled = _fill_holes(z, fill_holes, src)
     if geo:
-        _check_geo_range(u, v)
         lon0, lat0 = 0.5 * (u[0] + u[-1]), 0.5 * (v[0] + v[-1])
         u, _ = project_lonlat(u, np.full_like(u, lat0), lon0, lat0)
         _, v = project_lonlat(np.full_like(v, lon0), v, lon0, lat0)
