@@ -26,9 +26,11 @@ import io
 import json
 import math
 import os
+import pickle  # only for its exception type: torch.load(weights_only=True) raises it
 import platform
 import warnings
-from collections.abc import Mapping
+import zipfile
+from collections.abc import Iterable, Mapping
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
@@ -37,6 +39,7 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
+from auvgp_env.fileio import atomic_write
 from maps.compiled import CompiledPredictor
 from maps.predictor import as_queries
 from maps.raster import RasterPredictor
@@ -250,16 +253,16 @@ class SVGPMap:
             "likelihood_state": {k: v.detach().cpu().clone() for k, v in self.likelihood.state_dict().items()},
         }
 
-    def save(self, path: str | os.PathLike[str]) -> None:
-        """Write the map to ONE file (model + likelihood state and metadata), atomically."""
-        path = os.fspath(path)
-        tmp = f"{path}.tmp{os.getpid()}"
-        try:
-            torch.save(self.to_payload(), tmp)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
+    def save(self, path: str | os.PathLike[str], *, force: bool = True,
+             inputs: Iterable[str | os.PathLike[str] | None] = ()) -> None:
+        """Write the map to ONE file (model + likelihood state and metadata), atomically.
+
+        The output rule of ``auvgp_env.fileio.atomic_write``: never one of ``inputs``, never a
+        special file, an existing file only with ``force`` (the CLI passes ``--force``), and
+        the folder must exist; a failed or interrupted save leaves no temporary file.
+        """
+        payload = self.to_payload()
+        atomic_write(path, lambda f: torch.save(payload, f), force=force, inputs=inputs, what="map file")
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> SVGPMap:
@@ -269,14 +272,7 @@ class SVGPMap:
             raise FileNotFoundError(f"map file not found: {path}")
         with open(path, "rb") as fh:
             raw = fh.read()
-        try:
-            payload = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
-        except Exception as exc:  # torch raises many types for truncated/corrupt/non-torch files
-            raise ValueError(
-                f"{path} is not a readable auvgp map file (corrupted, truncated or not a map): "
-                f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
-            ) from None
-        return cls.from_payload(payload, source=path)
+        return cls.from_payload(_load_map_payload(raw, path), source=path)
 
     @classmethod
     def from_payload(cls, payload: Any, source: str = "<payload>") -> SVGPMap:
@@ -381,6 +377,28 @@ class SVGPMap:
         md = {"source": "checkpoint", "checkpoint": source if source != "<state dict>" else None}
         md.update(dict(metadata or {}))
         return cls(model, likelihood, md)
+
+
+def _load_map_payload(raw: bytes, path: str) -> Any:
+    """``torch.load(weights_only=True)`` of a map file's bytes; one clear ``ValueError`` for a bad file.
+
+    torch's own messages are not passed on: for a text file they advise ``weights_only=False``,
+    which would run code from the file.
+    """
+    fix = "make a map with `auvgp train-map` or `auvgp import-map`"
+    if not zipfile.is_zipfile(io.BytesIO(raw)):
+        raise ValueError(f"{path} is not a readable auvgp map file (corrupted, truncated, a text file or another "
+                         f"format: not a PyTorch zip archive); {fix}")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # torch warns about pickle protocols of foreign files
+            return torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        raise ValueError(f"{path} is not a readable auvgp map file: it holds Python objects other than tensors, "
+                         f"which are never unpickled; {fix}") from None
+    except Exception as exc:  # torch raises many types for truncated/corrupt archives
+        raise ValueError(f"{path} is not a readable auvgp map file (corrupted, truncated archive: "
+                         f"{type(exc).__name__}); {fix}") from None
 
 
 def _read_checkpoint(

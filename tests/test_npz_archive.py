@@ -94,3 +94,45 @@ def test_jsonable_converts_numpy_and_tuples():
     assert out == {"1": [0.5, [0, 1]], "k": [3, {"z": True}], "s": "x"}
     assert json.loads(json.dumps(out)) == out
     assert type(out["k"][0]) is int and type(out["k"][1]["z"]) is bool
+
+
+def test_write_archive_is_atomic_and_follows_the_output_rule(good, tmp_path, monkeypatch):
+    """issue 16 defects 2, 3, 4: an interrupted write keeps the older archive; inputs, special files and
+    missing folders are refused; an existing file is replaced only with force."""
+    old = good.read_bytes()
+
+    def boom(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(np, "savez", boom)
+    with pytest.raises(KeyboardInterrupt):
+        write_archive(good, {"schema_version": 3}, {"a": np.zeros(2), "b": np.zeros(2)}, "w_json")
+    monkeypatch.undo()
+    assert good.read_bytes() == old and not [n for n in tmp_path.iterdir() if n.name.endswith(".tmp")]
+    args = ({"schema_version": 3}, {"a": np.zeros(2), "b": np.zeros(2)}, "w_json")
+    with pytest.raises(FileExistsError, match="--force"):
+        write_archive(good, *args, force=False)
+    with pytest.raises(ValueError, match="input file"):
+        write_archive(good, *args, inputs=[good])
+    with pytest.raises(ValueError, match="directory"):
+        write_archive(tmp_path, *args)
+    with pytest.raises(FileNotFoundError, match="create it first"):
+        write_archive(tmp_path / "no" / "x.npz", *args)
+    assert good.read_bytes() == old
+
+
+def test_object_member_gives_no_allow_pickle_hint(good, tmp_path):
+    """issue 16 defect 10: a pickled member is reported as such, without numpy's allow_pickle= advice."""
+    with np.load(good) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["a"] = np.array([{"x": 1}], dtype=object)
+    p = tmp_path / "obj.npz"
+    np.savez(p, **arrays)
+    with pytest.raises(ValueError, match="pickled Python objects") as info:
+        read_archive(p, **KW)
+    assert "allow_pickle" not in str(info.value)
+    text = tmp_path / "text.npz"
+    text.write_text("x,y,z\n1,2,3\n")
+    with pytest.raises(ValueError, match="not a readable .npz") as info:
+        read_archive(text, **KW)
+    assert "allow_pickle" not in str(info.value)

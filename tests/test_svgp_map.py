@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import gpytorch
 import numpy as np
@@ -284,3 +285,58 @@ def test_float32_model_round_trip(tmp_path) -> None:
     assert back.model.variational_strategy.inducing_points.dtype == torch.float32
     q = np.random.default_rng(1).uniform(0, 50, (50, 2))
     np.testing.assert_array_equal(back.predict(q)[0], m.predict(q)[0])  # same dtype, same maths
+
+
+class _Marker:
+    """Unpickling this would create a marker file."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def test_bad_map_files_never_run_code_nor_advise_weights_only(trained: SVGPMap, tmp_path) -> None:
+    """issue 16 defects 1 and 10: a pickle payload (raw or inside a torch archive) is refused without being
+    executed; no message advises weights_only=False."""
+    import pickle
+
+    marker = tmp_path / "PWNED"
+    raw = tmp_path / "raw.map"
+    raw.write_bytes(pickle.dumps(_Marker(str(marker))))
+    wrapped = tmp_path / "wrapped.map"
+    torch.save({"format": "auvgp-svgp-map", "x": _Marker(str(marker))}, wrapped)
+    text = tmp_path / "text.map"
+    text.write_text("x y z\n1 2 3\n")
+    for p in (raw, wrapped, text):
+        with pytest.raises(ValueError, match="not a readable auvgp map file") as info:
+            SVGPMap.load(p)
+        assert "weights_only" not in str(info.value) and "\n" not in str(info.value)
+    assert not marker.exists()
+
+
+def test_save_is_atomic_and_follows_the_output_rule(trained: SVGPMap, tmp_path, monkeypatch) -> None:
+    """issue 16 defects 2, 3, 4: save replaces atomically (no .tmp left), refuses its inputs, devices and
+    missing folders, and replaces an existing file only with force."""
+    p = tmp_path / "m.map"
+    trained.save(p)
+    old = p.read_bytes()
+
+    def boom(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(torch, "save", boom)
+    with pytest.raises(KeyboardInterrupt):
+        trained.save(p)
+    monkeypatch.undo()
+    assert p.read_bytes() == old and sorted(os.listdir(tmp_path)) == ["m.map"]
+    with pytest.raises(FileExistsError, match="--force"):
+        trained.save(p, force=False)
+    with pytest.raises(ValueError, match="input file"):
+        trained.save(p, inputs=[p])
+    with pytest.raises(ValueError, match="device"):
+        trained.save("/dev/null")
+    with pytest.raises(FileNotFoundError, match="create it first"):
+        trained.save(tmp_path / "missing" / "m.map")
+    assert SVGPMap.load(p).num_inducing == trained.num_inducing

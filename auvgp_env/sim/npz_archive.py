@@ -14,11 +14,15 @@ from __future__ import annotations
 import json
 import os
 import zipfile
-from collections.abc import Callable, Mapping, Sequence
+import zlib
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from auvgp_env.fileio import PathLike, atomic_write
 
 __all__ = ["write_archive", "read_archive", "jsonable"]
 
@@ -43,11 +47,17 @@ class _FormatError(ValueError):
 
 
 def write_archive(path: str | os.PathLike, header: Mapping[str, Any], arrays: Mapping[str, NDArray[Any]],
-                  header_key: str) -> None:
-    """Write ``arrays`` and the JSON ``header`` to ONE uncompressed ``.npz`` at exactly ``path``."""
-    with open(path, "wb") as f:  # a file object: numpy would otherwise append ".npz" to the name
-        members: dict[str, Any] = {**arrays, header_key: np.array(json.dumps(header))}
-        np.savez(f, **members)
+                  header_key: str, *, force: bool = True, inputs: Iterable[PathLike | None] = (),
+                  what: str = "archive") -> Path:
+    """Write ``arrays`` and the JSON ``header`` to ONE uncompressed ``.npz`` at exactly ``path``, atomically.
+
+    The output rule of ``auvgp_env.fileio.atomic_write``: never one of ``inputs``, never a
+    special file, an existing file only with ``force`` (the Python API's default; the CLI
+    passes its ``--force``), and the folder must exist. Returns the path written.
+    """
+    members: dict[str, Any] = {**arrays, header_key: np.array(json.dumps(header))}
+    # A file object: numpy would otherwise append ".npz" to the name.
+    return atomic_write(path, lambda f: np.savez(f, **members), force=force, inputs=inputs, what=what)
 
 
 def read_archive(
@@ -105,7 +115,10 @@ def read_archive(
             arrays = {k: z[k] for k in keys}
     except _FormatError:
         raise
-    except (ValueError, zipfile.BadZipFile, EOFError, OSError, KeyError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{what} file {path!r} is corrupted or truncated ({type(exc).__name__}: {exc}); "
+    except (ValueError, zipfile.BadZipFile, EOFError, zlib.error, OSError, KeyError, json.JSONDecodeError) as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else ""
+        if "allow_pickle" in msg:  # an object member: say what it is, not how to unpickle it
+            msg = "a member holds pickled Python objects, which are never loaded"
+        raise ValueError(f"{what} file {path!r} is corrupted or truncated ({type(exc).__name__}: {msg}); "
                          f"{regen_hint}") from None
     return header, arrays

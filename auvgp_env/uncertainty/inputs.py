@@ -9,6 +9,7 @@ trainers through ``maps.points_io``. The file is one uncompressed ``.npz``
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -78,8 +79,9 @@ class UncertainInputs:
         """``(N,)`` horizontal 1-sigma semi-major axis ``sqrt(lambda_max(Sigma^xy))`` (m)."""
         return sigma_xy(self.cov)
 
-    def save(self, path: str | os.PathLike) -> None:
-        """Write ONE ``.npz`` at ``path`` (schema in ``docs/uncertainty.md``)."""
+    def save(self, path: str | os.PathLike, *, force: bool = True,
+             inputs: Iterable[str | os.PathLike | None] = ()) -> None:
+        """Write ONE ``.npz`` at ``path`` atomically (schema in ``docs/uncertainty.md``; output rule of ``auvgp_env.fileio``)."""
         header = {
             "schema_version": UI_SCHEMA_VERSION,
             "n_beams": len(self),
@@ -97,7 +99,7 @@ class UncertainInputs:
         }
         if self.gt_points is not None:
             arrays["gt_points"] = self.gt_points
-        write_archive(path, header, arrays, _HEADER_KEY)
+        write_archive(path, header, arrays, _HEADER_KEY, force=force, inputs=inputs, what="UI dataset")
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> UncertainInputs:
