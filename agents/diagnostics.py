@@ -22,10 +22,19 @@ class FilterDiagnostics:
         n_steps: calls to :meth:`ParticleFilter.step`/``predict``.
         n_updates: successful measurement updates.
         n_predict_only: steps whose ping had no valid beam (no update attempted).
-        n_failed_updates: updates skipped because no particle explained the ping.
+        n_failed_updates: updates skipped because no particle explained the ping or it was off
+            the map (all kinds of ``last_failure``).
+        n_offmap_updates: failed updates whose ping the map could only answer with its prior
+            (``last_failure`` 3; included in ``n_failed_updates``).
         n_respreads: re-spreads after ``respread_after`` consecutive failures.
         n_resamples: resampling events.
-        consecutive_failures: current run of failed updates.
+        consecutive_failures: current run of failed updates towards the next re-spread (kinds 1
+            and 2; reset by a re-spread or a successful update).
+        failures_since_success: failed updates of any kind since the last successful one.
+        lost: 1 while the filter is lost (``lost_after`` failures in a row; dead-reckoning
+            fallback until an update succeeds), else 0.
+        n_lost: times the filter became lost.
+        n_lost_steps: predict steps taken while lost.
         last_update_ok: 1 if the last ping was used, 0 otherwise.
         last_ess: ESS after the last update (before resampling), particles.
         last_log_likelihood: log marginal likelihood ``log sum_j w_j p(ping | r_j)`` of the last
@@ -37,7 +46,10 @@ class FilterDiagnostics:
         normalized_innovation_rms: posterior-weighted RMS of residual / sqrt(total variance);
             about 1 when the filter and the noise model are consistent.
         mean_map_variance: posterior-weighted mean map variance at the beams (m²).
-        last_failure: 0 none, 1 no finite likelihood (off map / NaN), 2 gate exceeded.
+        last_failure: 0 none, 1 no finite likelihood (NaN map answers), 2 gate exceeded,
+            3 off the map (more than ``offmap_threshold`` of the beams outside the map extent).
+        last_offmap_fraction: prior-weighted fraction of the last ping's particle-beam points
+            outside the map extent (0 for a measurement model that does not report it).
     """
 
     n_steps: int = 0
@@ -57,6 +69,12 @@ class FilterDiagnostics:
     normalized_innovation_rms: float = 0.0
     mean_map_variance: float = 0.0
     last_failure: int = 0
+    n_offmap_updates: int = 0
+    failures_since_success: int = 0
+    lost: int = 0
+    n_lost: int = 0
+    n_lost_steps: int = 0
+    last_offmap_fraction: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
         """Plain dict of every field."""

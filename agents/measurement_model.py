@@ -15,10 +15,33 @@ depth offset c ~ N(0, τ²) (a map that is right in shape but biased in depth, a
 are over unseen areas), integrated out in closed form: the beams are jointly Gaussian with
 covariance diag(s²) + τ² 11ᵀ, whose inverse and determinant follow from Sherman–Morrison in
 O(n) per particle. τ → 0 recovers the paper's likelihood; large τ keeps only the profile shape.
+
+Robust beam likelihoods (``beam_likelihood``, beyond the paper; ``"gaussian"`` is the paper's and
+the default), for pings with gross outliers (multipath, fish, a bad bottom detection). With
+residual r and total variance s² = var + Q_z · inflation, per beam:
+
+* ``"student_t"``: Student-t with ``student_t_nu`` = ν degrees of freedom and scale s,
+  ``lgamma((ν+1)/2) − lgamma(ν/2) − ½ log(ν π s²) − (ν+1)/2 · log(1 + r² / (ν s²))``
+  (``scipy.stats.t.logpdf(r, ν, scale=s)``);
+* ``"outlier_mixture"``: ``log((1 − ε) N(r; 0, s²) + ε / R)``, a Gaussian plus a uniform outlier
+  component of weight ``outlier_weight`` = ε over a depth range of ``outlier_depth_range_m`` = R.
+
+With a robust likelihood the filter's gate statistic ``norm_sq`` is robust too: the median over the
+beams of residual² / s², divided by the median of χ²₁ (≈ 1 when consistent), so a few outlier
+beams do not fail an update that the likelihood itself tolerates, while a ping whose beams are
+mostly wrong still fails the gate.
+
+The depth-bias marginal (``depth_bias_std > 0``) is exact only for Gaussian beams, so it is
+supported with ``"gaussian"`` alone; other combinations are a ValueError.
+
+Off the map: ``PingLikelihood.offmap_fraction`` is, per particle, the fraction of its beam points
+outside the predictor's ``extent`` (or answered with a non-finite prediction): there the map can
+only answer with its prior, and the filter counts such an update as failed (``offmap_threshold``).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -28,9 +51,11 @@ from numpy.typing import ArrayLike, NDArray
 from auvgp_env.sim.geometry import rotation_matrix
 from maps.predictor import MapPredictor
 
-__all__ = ["MeasurementModel", "GPMeasurementModel", "PingLikelihood", "select_beams"]
+__all__ = ["BEAM_LIKELIHOODS", "MeasurementModel", "GPMeasurementModel", "PingLikelihood", "select_beams"]
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
+BEAM_LIKELIHOODS = ("gaussian", "student_t", "outlier_mixture")  # "gaussian": the paper's
+_CHI2_1_MEDIAN = 0.454936423119572  # median of a chi-square with 1 dof: scales the robust gate statistic
 
 
 def select_beams(valid: ArrayLike, n: int | None) -> NDArray[np.intp]:
@@ -58,6 +83,8 @@ class PingLikelihood:
         beam_index: ``(n,)`` indices of the beams used in the ping.
         all_finite: every particle-beam term was finite (no off-map or NaN prediction).
         norm_sq: ``(J,)`` mean over the finite beams of residual² / total variance (inf if none).
+        offmap_fraction: ``(J,)`` fraction of each particle's beam points outside the map extent
+            or without a finite prediction (None: the model does not know).
     """
 
     loglik: NDArray[np.float64]
@@ -67,6 +94,7 @@ class PingLikelihood:
     beam_index: NDArray[np.intp]
     all_finite: bool = True
     norm_sq: NDArray[np.float64] | None = None
+    offmap_fraction: NDArray[np.float64] | None = None
 
     @property
     def n_beams(self) -> int:
@@ -107,7 +135,14 @@ class GPMeasurementModel:
         offmap_beam_loglik: log-density given to a beam the map cannot predict (``-inf``: the
             particle is ruled out; a finite floor makes the filter tolerate partial map coverage).
         depth_bias_std: std τ (m) of a per-ping depth offset shared by all beams and integrated
-            out (0, the default: the paper's independent-beam likelihood).
+            out (0, the default: the paper's independent-beam likelihood); Gaussian beams only.
+        beam_likelihood: one of ``BEAM_LIKELIHOODS``: ``"gaussian"`` (the paper's),
+            ``"student_t"`` or ``"outlier_mixture"`` (module docstring).
+        student_t_nu: degrees of freedom ν of ``"student_t"`` (> 0; 4 by default).
+        outlier_weight: weight ε in (0, 1) of the uniform outlier component of ``"outlier_mixture"``.
+        outlier_depth_range_m: depth range R (m) the outlier component is uniform over (> 0).
+
+    ``extent`` is the predictor's ``(xmin, xmax, ymin, ymax)`` (m) when it has a valid one, else None.
     """
 
     def __init__(
@@ -120,6 +155,10 @@ class GPMeasurementModel:
         include_map_noise: bool = False,
         offmap_beam_loglik: float = -np.inf,
         depth_bias_std: float = 0.0,
+        beam_likelihood: str = "gaussian",
+        student_t_nu: float = 4.0,
+        outlier_weight: float = 0.05,
+        outlier_depth_range_m: float = 100.0,
     ) -> None:
         if not callable(getattr(predictor, "predict", None)):
             raise ValueError("predictor must have a predict(xy) -> (mean, var) method (maps.predictor.MapPredictor)")
@@ -145,6 +184,41 @@ class GPMeasurementModel:
         if not np.isfinite(t) or t < 0:
             raise ValueError(f"depth_bias_std must be a finite std >= 0 (m; 0 = off), got {depth_bias_std}")
         self.depth_bias_std = t
+        self._set_beam_likelihood(beam_likelihood, student_t_nu, outlier_weight, outlier_depth_range_m)
+        self.extent = _valid_extent(getattr(predictor, "extent", None))
+
+    def _set_beam_likelihood(self, kind: str, nu: float, eps: float, depth_range: float) -> None:
+        if kind not in BEAM_LIKELIHOODS:
+            raise ValueError(f"beam_likelihood must be one of {list(BEAM_LIKELIHOODS)} (--beam-likelihood), got {kind!r}")
+        if kind != "gaussian" and self.depth_bias_std > 0:
+            raise ValueError(f"depth_bias_std > 0 (got {self.depth_bias_std} m) is supported only with "
+                             f"beam_likelihood='gaussian', got {kind!r}; set one of them to its default")
+        nu, eps, depth_range = float(nu), float(eps), float(depth_range)
+        if not (math.isfinite(nu) and nu > 0):
+            raise ValueError(f"student_t_nu must be a finite number of degrees of freedom > 0, got {nu}")
+        if not 0.0 < eps < 1.0:
+            raise ValueError(f"outlier_weight must be a fraction in (0, 1), got {eps}")
+        if not (math.isfinite(depth_range) and depth_range > 0):
+            raise ValueError(f"outlier_depth_range_m must be a finite depth range > 0 (m), got {depth_range}")
+        self.beam_likelihood = kind
+        self.student_t_nu, self.outlier_weight, self.outlier_depth_range_m = nu, eps, depth_range
+        # Per-beam constants of the robust densities (nats).
+        self._t_const = math.lgamma((nu + 1) / 2) - math.lgamma(nu / 2) - 0.5 * math.log(nu * math.pi)
+        self._mix_log_in = math.log1p(-eps)
+        self._mix_log_out = math.log(eps) - math.log(depth_range)
+
+    def beam_log_density(self, r: ArrayLike, s2: ArrayLike) -> NDArray[np.float64]:
+        """Per-beam log-density (nats) of residuals ``r`` (m) with total variances ``s2`` (m²)."""
+        r = np.asarray(r, dtype=np.float64)
+        s2 = np.asarray(s2, dtype=np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            if self.beam_likelihood == "student_t":
+                nu = self.student_t_nu
+                return self._t_const - 0.5 * np.log(s2) - 0.5 * (nu + 1) * np.log1p(r * r / (nu * s2))
+            gauss = -0.5 * (r * r / s2 + np.log(s2) + _LOG_2PI)
+            if self.beam_likelihood == "outlier_mixture":
+                return np.logaddexp(self._mix_log_in + gauss, self._mix_log_out)
+            return gauss
 
     def log_likelihood(
         self,
@@ -184,29 +258,45 @@ class GPMeasurementModel:
         mu, var = self.predictor.predict(pts[..., :2], include_noise=self.include_map_noise)
         mu = np.asarray(mu, dtype=np.float64)
         var = np.maximum(np.asarray(var, dtype=np.float64), 0.0)  # round-off can give -1e-12
+        offmap = self._offmap_fraction(pts, mu)
         r = pts[..., 2] - mu
         s2 = var + (self.measurement_noise_std ** 2) * float(noise_inflation)
         with np.errstate(invalid="ignore", divide="ignore"):
             q = r * r / s2
             qs = q.sum(axis=1)
-            ll = -0.5 * (qs + np.log(s2).sum(axis=1) + n * _LOG_2PI)
+            if self.beam_likelihood == "gaussian":  # the paper's: summed in closed form, no (J, n) logs
+                ll = -0.5 * (qs + np.log(s2).sum(axis=1) + n * _LOG_2PI)
+            else:
+                ll = self.beam_log_density(r, s2).sum(axis=1)
         if np.isfinite(ll).all():  # the common case: no masking needed
             if self.depth_bias_std > 0:
                 ll = ll + self._bias_correction(r, s2)
-            return PingLikelihood(ll, r, var, s2, idx, True, qs / n)
+            nsq = qs / n if self.beam_likelihood == "gaussian" else _median_rows(q, None) / _CHI2_1_MEDIAN
+            return PingLikelihood(ll, r, var, s2, idx, True, nsq, offmap)
         # Some particle-beam terms are not finite (off the map, NaN prediction): per-beam fallback.
-        with np.errstate(invalid="ignore", divide="ignore"):
-            lb = -0.5 * (q + np.log(s2) + _LOG_2PI)
+        lb = self.beam_log_density(r, s2)
         bad = ~np.isfinite(lb)
         good = np.count_nonzero(~bad, axis=1)
         lb = np.where(bad, self.offmap_beam_loglik, lb)
-        nsq = np.where(good > 0, np.where(bad, 0.0, q).sum(axis=1) / np.maximum(good, 1), np.inf)
+        if self.beam_likelihood == "gaussian":
+            nsq = np.where(good > 0, np.where(bad, 0.0, q).sum(axis=1) / np.maximum(good, 1), np.inf)
+        else:
+            nsq = _median_rows(q, bad) / _CHI2_1_MEDIAN
         total = lb.sum(axis=1)
         if self.depth_bias_std > 0:
             # The shared offset couples only the beams the map can predict.
             corr = self._bias_correction(np.where(bad, 0.0, r), np.where(bad, np.inf, s2))
             total = np.where(good > 0, total + corr, total)
-        return PingLikelihood(total, r, var, s2, idx, False, nsq)
+        return PingLikelihood(total, r, var, s2, idx, False, nsq, offmap)
+
+    def _offmap_fraction(self, pts: NDArray[np.float64], mu: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``(J,)`` fraction of each particle's beam points outside ``extent`` or without a finite mean."""
+        out = ~np.isfinite(mu)
+        if self.extent is not None:
+            x0, x1, y0, y1 = self.extent
+            x, y = pts[..., 0], pts[..., 1]
+            out |= (x < x0) | (x > x1) | (y < y0) | (y > y1)
+        return np.asarray(out.mean(axis=1), dtype=np.float64)
 
     def _bias_correction(self, r: NDArray[np.float64], s2: NDArray[np.float64]) -> NDArray[np.float64]:
         """``(J,)`` log N(r; 0, diag(s2) + τ² 11ᵀ) − Σ_b log N(r_b; 0, s2_b) (Sherman–Morrison).
@@ -232,3 +322,28 @@ class GPMeasurementModel:
         body = beams @ self._R_mount_T + self.mount_xyz  # (n, 3)
         R = rotation_matrix(particles[:, 3], particles[:, 4], particles[:, 5])  # (J, 3, 3)
         return np.matmul(body, R.transpose(0, 2, 1)) + particles[:, None, :3]
+
+
+def _valid_extent(ext: object) -> tuple[float, float, float, float] | None:
+    """``ext`` as an ordered, finite ``(xmin, xmax, ymin, ymax)`` (m), else None (unknown)."""
+    if ext is None:
+        return None
+    try:
+        e = np.asarray(ext, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        return None
+    if e.shape != (4,) or not np.all(np.isfinite(e)) or e[0] > e[1] or e[2] > e[3]:
+        return None
+    return (float(e[0]), float(e[1]), float(e[2]), float(e[3]))
+
+
+def _median_rows(q: NDArray[np.float64], bad: NDArray[np.bool_] | None) -> NDArray[np.float64]:
+    """``(J,)`` median of each row of ``q`` ``(J, n)`` over the entries not ``bad`` (inf for an empty row)."""
+    if bad is None:
+        return np.asarray(np.median(q, axis=1), dtype=np.float64)
+    srt = np.sort(np.where(bad, np.inf, q), axis=1)  # the bad entries sort last
+    good = np.count_nonzero(~bad, axis=1)
+    g = np.maximum(good, 1)
+    lo = np.take_along_axis(srt, ((g - 1) // 2)[:, None], axis=1)[:, 0]
+    hi = np.take_along_axis(srt, (g // 2)[:, None], axis=1)[:, 0]
+    return np.where(good > 0, 0.5 * (lo + hi), np.inf)

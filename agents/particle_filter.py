@@ -6,20 +6,43 @@
 (:mod:`agents.resampling`), in the spirit of the ``particles`` SMC library and Stone Soup.
 Its counters are an :class:`agents.diagnostics.FilterDiagnostics`.
 Weights live in the log domain and are normalised with log-sum-exp. The filter is meant to be
-stepped millions of times inside RL environments, so it never produces NaN: an update in which
-no particle can explain the ping is skipped and counted, and after ``respread_after``
-consecutive failures the particles are re-spread around the estimate. Everything is batched
-over particles and beams; the per-step Python overhead is a few dozen numpy calls.
+stepped millions of times inside RL environments, so it never produces NaN and never diverges.
+Everything is batched over particles and beams; the per-step Python overhead is a few dozen
+numpy calls.
+
+Failure handling, a small state machine (counters in :class:`agents.diagnostics.FilterDiagnostics`):
+
+* **An update fails** (weights untouched, ``n_failed_updates`` + 1, ``last_failure`` says why)
+  when 1) no particle has a finite likelihood, 2) even the best particle's RMS normalised
+  innovation exceeds ``gate_sigma``, or 3) the ping is *off the map*: the prior-weighted
+  fraction of particle-beam points outside the measurement model's ``extent`` (or answered
+  with a non-finite prediction) exceeds ``offmap_threshold``, i.e. the map could only answer
+  with its prior (``n_offmap_updates`` + 1). A ping with no valid beam is predict-only.
+* **Re-spread** (TRACKING only): after ``respread_after`` consecutive failures of kind 1 or 2
+  the particles' x, y, yaw are re-drawn around the estimate with ``respread_inflation`` × its
+  std, at least ``respread_min_std`` and at most ``respread_max_std``, so repeated re-spreads
+  cannot compound; when the extent is known the estimate and the particles are kept inside
+  the extent ± ``extent_margin_m``. Off-map failures never re-spread (a wider cloud cannot make
+  an off-map ping explainable; it would only drag the estimate towards the map).
+* **LOST**: after ``lost_after`` failed updates in a row (of any kind) the filter is lost
+  (``lost`` = 1, ``n_lost`` + 1): it stops re-spreading and falls back to dead reckoning (the
+  cloud is only propagated by the odometry, so the estimate follows it), while every ping is
+  still tried. The first successful update returns it to TRACKING (``lost`` = 0).
+
+::
+
+    TRACKING --fail x respread_after (kind 1, 2)--> re-spread --> TRACKING
+    TRACKING --fail x lost_after (any kind)------> LOST (DR propagation, no re-spread)
+    LOST     --one successful update-------------> TRACKING
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents.diagnostics import FilterDiagnostics
+from agents.filter_config import FilterConfig
 from agents.measurement_model import MeasurementModel, PingLikelihood
 from agents.motion_model import MotionModel
 from agents.resampling import Resampler, get_resampler
@@ -36,54 +59,6 @@ __all__ = [
 
 ANGLE_DOFS = (3, 4, 5)  # roll, pitch, yaw
 ESTIMATED_DOFS = (0, 1, 5)  # x, y, yaw: the rest come from the vehicle's sensors
-
-
-@dataclass
-class FilterConfig:
-    """Static settings of :class:`ParticleFilter` (the runtime knobs start from these).
-
-    Attributes:
-        n_particles: J.
-        resampler: ``residual`` (paper), ``systematic``, ``stratified`` or ``multinomial``.
-        ess_threshold: resample when ESS < ``ess_threshold * J`` (fraction in (0, 1]).
-        process_noise_scale: multiplies the motion model's process-noise std (>= 0).
-        measurement_noise_inflation: multiplies ``Q_z`` (> 0).
-        roughening_scale: K of Gordon's roughening, std ``K * range * J**(-1/3)`` on x, y, yaw
-            after each resampling (0 = off).
-        gate_sigma: an update fails when even the best particle's RMS normalised innovation
-            (residual / sqrt(total variance), over the beams) exceeds this: a garbage ping or a
-            filter that has lost the vehicle. ``inf`` disables the gate.
-        respread_after: re-spread after this many consecutive failed updates (0 = never).
-        respread_inflation: std multiplier of the estimate's covariance for the re-spread.
-        respread_min_std: ``(3,)`` floor of the re-spread std on x, y (m) and yaw (rad).
-    """
-
-    n_particles: int = 100
-    resampler: str = "residual"
-    ess_threshold: float = 0.5
-    process_noise_scale: float = 1.0
-    measurement_noise_inflation: float = 1.0
-    roughening_scale: float = 0.0
-    gate_sigma: float = 10.0
-    respread_after: int = 5
-    respread_inflation: float = 3.0
-    respread_min_std: tuple[float, float, float] = (5.0, 5.0, 0.05)
-
-    def __post_init__(self) -> None:
-        if int(self.n_particles) < 1:
-            raise ValueError(f"n_particles must be >= 1, got {self.n_particles}")
-        self.n_particles = int(self.n_particles)
-        get_resampler(self.resampler)
-        if not np.isfinite(self.gate_sigma) and self.gate_sigma != np.inf or self.gate_sigma <= 0:
-            raise ValueError(f"gate_sigma must be > 0 (or inf to disable), got {self.gate_sigma}")
-        if int(self.respread_after) < 0:
-            raise ValueError(f"respread_after must be >= 0 (0 disables re-spreading), got {self.respread_after}")
-        if not np.isfinite(self.respread_inflation) or self.respread_inflation <= 0:
-            raise ValueError(f"respread_inflation must be finite and > 0, got {self.respread_inflation}")
-        ms = np.asarray(self.respread_min_std, dtype=np.float64).reshape(-1)
-        if ms.shape != (3,) or not np.all(np.isfinite(ms)) or np.any(ms < 0):
-            raise ValueError(f"respread_min_std needs 3 finite stds >= 0 (x m, y m, yaw rad), got {self.respread_min_std}")
-        self.respread_min_std = (float(ms[0]), float(ms[1]), float(ms[2]))
 
 
 def weighted_mean_pose(particles: ArrayLike, weights: ArrayLike) -> NDArray[np.float64]:
@@ -299,13 +274,15 @@ class ParticleFilter:
         )
         self._set(p)
         self.diagnostics.n_steps += 1
+        self.diagnostics.n_lost_steps += self.diagnostics.lost
 
     def update(self, beams: ArrayLike, valid: ArrayLike | None = None) -> bool:
         """Weight the particles by one ping (lines 4-5), resample if ESS is low (lines 8-11).
 
         ``beams`` ``(B, 3)`` sensor frame (NaN allowed), ``valid`` ``(B,)``. Returns True if the
         ping was used. A ping with no valid beam is a predict-only step; a ping no particle can
-        explain leaves the weights untouched and counts as a failed update.
+        explain, or one off the map, leaves the weights untouched and counts as a failed update
+        (see the module docstring for the re-spread and lost states).
         """
         self._check_ready()
         d = self.diagnostics
@@ -317,38 +294,16 @@ class ParticleFilter:
             d.n_predict_only += 1
             d.last_update_ok = 0
             return False
-        ll = lik.loglik
-        finite = np.isfinite(ll)
-        failure = 0
-        if not finite.any():
-            failure = 1
-        elif np.isfinite(self.config.gate_sigma):
-            nsq = lik.norm_sq
-            if nsq is None:  # an updater that does not report it: derive it from the residuals
-                with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-                    q = lik.residual ** 2 / lik.total_var
-                ok = np.isfinite(q)
-                cnt = ok.sum(axis=1)
-                nsq = np.where(cnt > 0, np.where(ok, q, 0.0).sum(axis=1) / np.maximum(cnt, 1), np.inf)
-            nsq = nsq[finite]
-            if not np.min(np.where(np.isfinite(nsq), nsq, np.inf)) <= self.config.gate_sigma ** 2:
-                failure = 2
-        if failure == 0:
-            lw = self._logw + np.where(finite, ll, -np.inf)
-            lse = _logsumexp(lw)
-            if not np.isfinite(lse):
-                failure = 1  # every finite-likelihood particle had zero prior weight
+        finite = np.isfinite(lik.loglik)
+        failure, lw, lse = self._classify(lik, finite)
         if failure:
-            d.n_failed_updates += 1
-            d.consecutive_failures += 1
-            d.last_update_ok = 0
-            d.last_failure = failure
-            if self.config.respread_after and d.consecutive_failures >= self.config.respread_after:
-                self.respread()
+            self._fail(failure)
             return False
         logw = lw - lse
         d.n_updates += 1
         d.consecutive_failures = 0
+        d.failures_since_success = 0
+        d.lost = 0
         d.last_update_ok = 1
         d.last_failure = 0
         d.last_log_likelihood = lse
@@ -361,6 +316,53 @@ class ParticleFilter:
         if ess < self._ess_threshold * self.n_particles:
             self.resample()
         return True
+
+    def _classify(
+        self, lik: PingLikelihood, finite: NDArray[np.bool_]
+    ) -> tuple[int, NDArray[np.float64], float]:
+        """``(failure code, unnormalised log-weights, their log-sum-exp)``; code 0 = usable ping."""
+        empty = np.empty(0)
+        frac = getattr(lik, "offmap_fraction", None)
+        if frac is not None:
+            f = min(1.0, float(np.exp(self._logw) @ np.asarray(frac, dtype=np.float64)))  # round-off
+            self.diagnostics.last_offmap_fraction = f
+            if f > self.config.offmap_threshold:
+                return 3, empty, -np.inf
+        if not finite.any():
+            return 1, empty, -np.inf
+        if np.isfinite(self.config.gate_sigma):
+            nsq = lik.norm_sq
+            if nsq is None:  # an updater that does not report it: derive it from the residuals
+                with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                    q = lik.residual ** 2 / lik.total_var
+                ok = np.isfinite(q)
+                cnt = ok.sum(axis=1)
+                nsq = np.where(cnt > 0, np.where(ok, q, 0.0).sum(axis=1) / np.maximum(cnt, 1), np.inf)
+            nsq = nsq[finite]
+            if not np.min(np.where(np.isfinite(nsq), nsq, np.inf)) <= self.config.gate_sigma ** 2:
+                return 2, empty, -np.inf
+        lw = self._logw + np.where(finite, lik.loglik, -np.inf)
+        lse = _logsumexp(lw)
+        if not np.isfinite(lse):
+            return 1, empty, -np.inf  # every finite-likelihood particle had zero prior weight
+        return 0, lw, lse
+
+    def _fail(self, failure: int) -> None:
+        """Count a failed update of kind ``failure`` and move the state machine (module docstring)."""
+        d, c = self.diagnostics, self.config
+        d.n_failed_updates += 1
+        d.failures_since_success += 1
+        d.last_update_ok = 0
+        d.last_failure = failure
+        if failure == 3:
+            d.n_offmap_updates += 1
+        else:
+            d.consecutive_failures += 1
+        if c.lost_after and d.failures_since_success >= c.lost_after and not d.lost:
+            d.lost = 1
+            d.n_lost += 1
+        if not d.lost and c.respread_after and d.consecutive_failures >= c.respread_after:
+            self.respread()
 
     def _beam_stats(self, lik: PingLikelihood, w: NDArray[np.float64], rows: NDArray[np.bool_]) -> None:
         """Posterior-weighted innovation statistics over the beams of the last ping."""
@@ -406,19 +408,52 @@ class ParticleFilter:
         self.diagnostics.n_resamples += 1
 
     def respread(self) -> None:
-        """Re-draw x, y, yaw around the estimate with the inflated covariance (recovery after failures)."""
+        """Re-draw x, y, yaw around the estimate with the inflated covariance (recovery after failures).
+
+        The std on each axis is ``respread_inflation`` × the estimate's, at least
+        ``respread_min_std`` and at most ``respread_max_std`` (correlations kept); with a known
+        map extent the estimate and the particles are kept inside the extent ± ``extent_margin_m``.
+        """
         self._check_ready()
+        c = self.config
         m, P = self._moments()
         dims = list(ESTIMATED_DOFS)
-        C = P[np.ix_(dims, dims)] * self.config.respread_inflation ** 2
-        C = C + np.diag(np.square(self.config.respread_min_std))
+        C = P[np.ix_(dims, dims)] * c.respread_inflation ** 2
+        if not np.all(np.isfinite(C)):
+            C = np.zeros((3, 3))
+        C = C + np.diag(np.square(c.respread_min_std))
+        sd = np.sqrt(np.diag(C))
+        shrink = np.minimum(1.0, np.asarray(c.respread_max_std) / sd)
+        C = C * np.outer(shrink, shrink)  # the cap: scales each axis, keeps the correlations
         L = _sqrt_psd(C, "respread covariance")
+        centre = m[dims].copy()
+        box = self._box()
+        if box is not None:
+            centre[:2] = np.clip(centre[:2], box[0], box[1])
         p = self._particles.copy()
-        p[:, dims] = m[dims] + self.rng.standard_normal((self.n_particles, 3)) @ L.T
+        p[:, dims] = centre + self.rng.standard_normal((self.n_particles, 3)) @ L.T
+        if box is not None:
+            p[:, :2] = np.clip(p[:, :2], box[0], box[1])
         p[:, 5] = wrap_angle(p[:, 5])
         self._set(p, np.full(self.n_particles, -np.log(self.n_particles)))
         self.diagnostics.n_respreads += 1
         self.diagnostics.consecutive_failures = 0
+
+    def _box(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """``(lower xy, upper xy)`` of the map extent ± ``extent_margin_m`` (m), or None if unknown."""
+        ext = getattr(self.measurement_model, "extent", None)
+        if ext is None:
+            return None
+        e = np.asarray(ext, dtype=np.float64).reshape(-1)
+        if e.shape != (4,) or not np.all(np.isfinite(e)) or e[0] > e[1] or e[2] > e[3]:
+            return None
+        mg = self.config.extent_margin_m
+        return np.array([e[0] - mg, e[2] - mg]), np.array([e[1] + mg, e[3] + mg])
+
+    @property
+    def lost(self) -> bool:
+        """True while the filter is lost (dead-reckoning fallback; see the module docstring)."""
+        return bool(self.diagnostics.lost)
 
     def step(
         self,

@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from agents.base import Observation
 from agents.diagnostics import FilterDiagnostics
-from agents.measurement_model import GPMeasurementModel
+from agents.measurement_model import BEAM_LIKELIHOODS, GPMeasurementModel
 from agents.motion_model import DEFAULT_ATTITUDE_NOISE_STD, DEFAULT_PROCESS_NOISE_STD, OdometryMotionModel
 from agents.particle_filter import FilterConfig, ParticleFilter
 from agents.resampling import resampler_names
@@ -47,6 +47,10 @@ class PFAgentConfig:
         offmap_beam_loglik: log-density of a beam the map cannot predict (see GPMeasurementModel).
         depth_bias_std: std (m) of a per-ping depth offset integrated out of the likelihood
             (0 = the paper's likelihood; see GPMeasurementModel).
+        beam_likelihood: ``"gaussian"`` (the paper's), ``"student_t"`` or ``"outlier_mixture"``
+            (``agents.measurement_model.BEAM_LIKELIHOODS``; robust ones need ``depth_bias_std = 0``).
+        student_t_nu: degrees of freedom of ``"student_t"``.
+        outlier_weight: weight of the uniform outlier component of ``"outlier_mixture"``.
     """
 
     filter: FilterConfig = field(default_factory=lambda: FilterConfig(n_particles=60))
@@ -60,6 +64,9 @@ class PFAgentConfig:
     include_map_noise: bool = False
     offmap_beam_loglik: float = -np.inf
     depth_bias_std: float = 0.0
+    beam_likelihood: str = "gaussian"
+    student_t_nu: float = 4.0
+    outlier_weight: float = 0.05
 
     @classmethod
     def from_sonar(cls, sonar: SonarConfig, **overrides: Any) -> PFAgentConfig:
@@ -91,6 +98,9 @@ class PFSettings:
         initial_std: ``(6,)`` initial-cloud std (m, rad) replacing the one built from
             ``init_std`` and ``init_yaw_std_deg`` (None: built from them); the environments
             use it for their yaw std of 0.05 rad.
+        beam_likelihood: ``"gaussian"`` (the paper's), ``"student_t"`` (ν = 4) or
+            ``"outlier_mixture"`` (ε = 0.05 over 100 m): robust to gross outlier beams; the
+            robust ones need ``depth_bias_std = 0`` (``agents.measurement_model``).
     """
 
     particles: int = 60
@@ -105,6 +115,7 @@ class PFSettings:
     raster_resolution: float = 1.0
     depth_bias_std: float = 0.0
     initial_std: tuple[float, ...] | None = None
+    beam_likelihood: str = "gaussian"
 
     def validate(self) -> None:
         """ValueError naming the first bad field."""
@@ -123,6 +134,11 @@ class PFSettings:
         b = float(self.depth_bias_std)
         if not (math.isfinite(b) and b >= 0):
             raise ValueError(f"depth_bias_std must be a finite std >= 0 (m; 0 = off), got {b}")
+        if self.beam_likelihood not in BEAM_LIKELIHOODS:
+            raise ValueError(f"beam_likelihood must be one of {list(BEAM_LIKELIHOODS)}, got {self.beam_likelihood!r}")
+        if self.beam_likelihood != "gaussian" and b > 0:
+            raise ValueError(f"depth_bias_std > 0 (got {b} m) is supported only with beam_likelihood='gaussian', "
+                             f"got {self.beam_likelihood!r}")
         if self.initial_std is not None:
             s = np.asarray(self.initial_std, dtype=np.float64)
             if s.shape != (6,) or not np.all(np.isfinite(s)) or np.any(s < 0):
@@ -155,6 +171,7 @@ def make_pf_agent(predictor: MapPredictor, settings: PFSettings, sonar: SonarCon
         process_noise_std=settings.process_noise(),
         initial_std=settings.initial_cloud_std(),
         depth_bias_std=float(settings.depth_bias_std),
+        beam_likelihood=settings.beam_likelihood,
     )
     return SVGPPFAgent(predictor, cfg)
 
@@ -178,6 +195,7 @@ class SVGPPFAgent:
             GPMeasurementModel(
                 predictor, c.measurement_noise_std, c.mount_xyz, c.mount_rpy, c.beams_per_ping,
                 c.include_map_noise, c.offmap_beam_loglik, c.depth_bias_std,
+                c.beam_likelihood, c.student_t_nu, c.outlier_weight,
             ),
             c.filter,
         )

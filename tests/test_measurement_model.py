@@ -3,7 +3,10 @@
 import numpy as np
 import pytest
 from _pf_fakes import FakePredictor, bumpy_terrain, transect
-from scipy.stats import norm
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.stats import norm, uniform
+from scipy.stats import t as student_t
 
 from agents.measurement_model import GPMeasurementModel, select_beams
 from auvgp_env.sim.geometry import georeference
@@ -228,3 +231,133 @@ def test_depth_bias_marginal_with_off_map_beams_uses_the_predictable_ones(world)
     floor = GPMeasurementModel(pred, 0.3, offmap_beam_loglik=-50.0, depth_bias_std=2.0)
     res = floor.log_likelihood(parts, m.beams[1], m.valid[1])
     assert res.loglik[1] == pytest.approx(-50.0 * res.n_beams)  # no predictable beam: no coupling
+
+
+# ---------------------------------------------------------------------- robust likelihoods, off-map fraction
+@pytest.mark.parametrize("kind", ["student_t", "outlier_mixture"])
+def test_robust_beam_likelihoods_equal_scipy(world, kind):
+    """The robust per-ping log-likelihoods equal scipy.stats summed over the beams (float64)."""
+    ter, m = world
+    pred = FakePredictor(ter, 0.05)
+    mm = GPMeasurementModel(pred, 0.3, beams_per_ping=None, beam_likelihood=kind, student_t_nu=3.5,
+                            outlier_weight=0.1, outlier_depth_range_m=80.0)
+    rng = np.random.default_rng(0)
+    parts = m.poses_gt[2] + rng.normal(0, 1, (7, 6)) * [3, 3, 0.05, 0.005, 0.005, 0.02]
+    b = m.beams[2].copy()
+    b[::9, 2] += 20.0  # some gross outliers, so the tails matter
+    res = mm.log_likelihood(parts, b, m.valid[2])
+    s = np.sqrt(res.total_var)
+    if kind == "student_t":
+        ref = student_t.logpdf(res.residual, df=3.5, scale=s).sum(axis=1)
+    else:  # uniform over the 80 m depth range around the map mean; every residual here lies inside it
+        assert np.all(np.abs(res.residual) < 40.0)
+        dens = 0.9 * norm.pdf(res.residual, scale=s) + 0.1 * uniform.pdf(res.residual, loc=-40.0, scale=80.0)
+        ref = np.log(dens).sum(axis=1)
+    # Same float64 formulas in a different order: agreement to round-off of sums of ~64 terms.
+    np.testing.assert_allclose(res.loglik, ref, rtol=1e-10, atol=1e-9)
+
+
+def test_gaussian_is_the_default_and_unchanged(world):
+    ter, m = world
+    parts = np.stack([m.poses_gt[1], m.poses_gt[1] + [2, -1, 0, 0, 0, 0.01]])
+    a = GPMeasurementModel(FakePredictor(ter, 0.05), 0.3).log_likelihood(parts, m.beams[1], m.valid[1])
+    b = GPMeasurementModel(FakePredictor(ter, 0.05), 0.3, beam_likelihood="gaussian").log_likelihood(
+        parts, m.beams[1], m.valid[1])
+    np.testing.assert_array_equal(a.loglik, b.loglik)
+    ref = norm.logpdf(a.residual, scale=np.sqrt(a.total_var)).sum(axis=1)
+    np.testing.assert_allclose(a.loglik, ref, rtol=1e-12)
+
+
+def test_robust_likelihood_tolerates_an_outlier_that_rules_out_the_truth(world):
+    """One +20 m beam: the Gaussian prefers a wrong pose over the truth less than the robust ones do."""
+    ter, m = world
+    b = m.beams[1].copy()
+    b[5, 2] += 20.0
+    parts = np.stack([m.poses_gt[1], m.poses_gt[1] + [4, 4, 0, 0, 0, 0]])
+    gaps = {}
+    for kind in ("gaussian", "student_t", "outlier_mixture"):
+        mm = GPMeasurementModel(FakePredictor(ter, 0.05), 0.3, beams_per_ping=None, beam_likelihood=kind)
+        ll = mm.log_likelihood(parts, b, m.valid[1]).loglik
+        gaps[kind] = ll[0] - ll[1]  # how strongly the truth is preferred (nats)
+    assert gaps["student_t"] > 0 and gaps["outlier_mixture"] > 0
+    # The outlier's Gaussian term (~20²/(2·0.14) ≈ 1400 nats) swamps the truth's lead; robust ones cap it.
+    assert gaps["student_t"] > gaps["gaussian"] and gaps["outlier_mixture"] > gaps["gaussian"]
+
+
+def test_robust_options_are_validated(world):
+    ter, _ = world
+    p = FakePredictor(ter)
+    with pytest.raises(ValueError, match="beam_likelihood must be one of"):
+        GPMeasurementModel(p, beam_likelihood="laplace")
+    with pytest.raises(ValueError, match="depth_bias_std > 0 .* only with beam_likelihood='gaussian'"):
+        GPMeasurementModel(p, depth_bias_std=1.0, beam_likelihood="student_t")
+    for kw, msg in ((dict(student_t_nu=0.0), "student_t_nu"), (dict(outlier_weight=1.0), "outlier_weight"),
+                    (dict(outlier_depth_range_m=-1.0), "outlier_depth_range_m")):
+        with pytest.raises(ValueError, match=msg):
+            GPMeasurementModel(p, beam_likelihood="outlier_mixture", **kw)
+    GPMeasurementModel(p, depth_bias_std=1.0)  # the supported combination
+
+
+def test_offmap_fraction_counts_beams_outside_the_extent(world):
+    """Issue 16 defect 5: the likelihood reports, per particle, the beams the map answers only with its prior."""
+
+    class PriorOutside(FakePredictor):
+        """Answers a constant prior outside the grid (like the compiled SVGP), never NaN."""
+
+        def predict(self, xy, include_noise=False):
+            mu, var = super().predict(xy, include_noise)
+            return np.where(np.isfinite(mu), mu, -40.0), np.where(np.isfinite(var), var, 4.0)
+
+    ter, m = world
+    inside = m.poses_gt[1].copy()
+    far = inside.copy()
+    far[:2] += 5000.0
+    edge = inside.copy()
+    edge[0] = ter.extent[1]  # on the east edge, heading roughly along x: part of the swath is off
+    mm = GPMeasurementModel(PriorOutside(ter, 0.05), 0.3, beams_per_ping=None)
+    assert mm.extent == tuple(float(v) for v in ter.extent)
+    res = mm.log_likelihood(np.stack([inside, far, edge]), m.beams[1], m.valid[1])
+    assert np.all(np.isfinite(res.loglik))  # the prior answer is finite: only the fraction shows it
+    assert res.offmap_fraction[0] == 0.0 and res.offmap_fraction[1] == 1.0
+    assert 0.0 < res.offmap_fraction[2] < 1.0
+
+
+def test_robust_gate_statistic_is_the_scaled_median(world):
+    """With a robust likelihood norm_sq is median(r²/s²)/median(χ²₁): a few outliers barely move it."""
+    ter, m = world
+    b = m.beams[1].copy()
+    b[::10, 2] += 20.0
+    parts = m.poses_gt[1][None]
+    for kind in ("student_t", "outlier_mixture"):
+        res = GPMeasurementModel(FakePredictor(ter, 0.05), 0.3, beams_per_ping=None, beam_likelihood=kind
+                                 ).log_likelihood(parts, b, m.valid[1])
+        q = res.residual ** 2 / res.total_var
+        assert res.norm_sq[0] == pytest.approx(np.median(q) / 0.454936423119572, rel=1e-12)
+        assert res.norm_sq[0] < 3.0  # ~1 for the true pose despite the 10 % outlier beams
+    # With a NaN-answering map for part of the swath the median runs over the answered beams only.
+    far = m.poses_gt[1].copy()
+    far[0] = ter.extent[1]
+    res = GPMeasurementModel(FakePredictor(ter, 0.05), 0.3, beams_per_ping=None, beam_likelihood="student_t"
+                             ).log_likelihood(np.stack([far, far + [5000, 0, 0, 0, 0, 0]]), b, m.valid[1])
+    q = res.residual ** 2 / res.total_var
+    assert res.norm_sq[0] == pytest.approx(np.nanmedian(q[0]) / 0.454936423119572, rel=1e-12)
+    assert res.norm_sq[1] == np.inf
+
+
+@settings(max_examples=60, deadline=None)
+@given(r=st.lists(st.floats(-1e3, 1e3), min_size=1, max_size=20), log_s2=st.floats(-8.0, 8.0),
+       nu=st.floats(0.5, 50.0), eps=st.floats(1e-4, 0.5), depth_range=st.floats(1.0, 1e3))
+def test_beam_log_density_matches_scipy_everywhere(r, log_s2, nu, eps, depth_range):
+    """Property: each per-beam density equals scipy's and is finite for any finite residual and variance."""
+    ter = bumpy_terrain(0, size_m=40.0, n_bumps=2)
+    r = np.asarray(r)
+    s2 = np.full(r.shape, np.exp(log_s2))
+    t = GPMeasurementModel(FakePredictor(ter), beam_likelihood="student_t", student_t_nu=nu)
+    np.testing.assert_allclose(t.beam_log_density(r, s2), student_t.logpdf(r, df=nu, scale=np.sqrt(s2)),
+                               rtol=1e-9, atol=1e-9)
+    mix = GPMeasurementModel(FakePredictor(ter), beam_likelihood="outlier_mixture", outlier_weight=eps,
+                             outlier_depth_range_m=depth_range)
+    lm = mix.beam_log_density(r, s2)
+    ref = np.logaddexp(np.log1p(-eps) + norm.logpdf(r, scale=np.sqrt(s2)), np.log(eps / depth_range))
+    assert np.all(np.isfinite(lm))  # the uniform floor: never -inf, however far the outlier
+    np.testing.assert_allclose(lm, ref, rtol=1e-9, atol=1e-9)

@@ -190,7 +190,10 @@ def test_vehicle_off_the_map_gives_no_nan(bumpy):
         pf.step(m.odometry[k], 1.0, m.beams[k], m.valid[k], m.depth_attitude[k])
         assert np.all(np.isfinite(pf.estimate)) and np.all(np.isfinite(pf.covariance))
     d = pf.diagnostics
-    assert d.n_failed_updates == 11 and d.last_failure == 1 and d.n_respreads == 2 and d.n_updates == 0
+    # Issue 16 defect 5 changed this: an off-map ping is now a failure of kind 3 (off the map),
+    # counted in n_offmap_updates, and off-map failures never re-spread (before: kind 1, 2 re-spreads).
+    assert d.n_failed_updates == 11 and d.last_failure == 3 and d.n_respreads == 0 and d.n_updates == 0
+    assert d.n_offmap_updates == 11 and d.last_offmap_fraction == pytest.approx(1.0)
 
 
 def test_randomly_broken_stream_never_produces_nan(bumpy):
@@ -330,3 +333,103 @@ def test_models_satisfy_the_protocols_and_a_custom_motion_model_can_be_swapped_i
     before = pf.particles.copy()
     pf.predict(np.ones(6), 1.0)
     np.testing.assert_array_equal(pf.particles, before)
+
+
+# ---------------------------------------------------------------------- issue 16: a bounded, honest filter
+def _garbage(m, k):
+    b = m.beams[k].copy()
+    b[:, 2] -= 1000.0  # 1 km deeper than any map: no particle can explain it (gate)
+    return b
+
+
+def test_unexplainable_pings_for_1000_steps_stay_bounded(bumpy):
+    """Issue 16 defect 5: repeated re-spreads compounded (x3 each; estimates reached 1.9e153 m).
+
+    A ping stream no particle can explain, for 1,000 steps, with re-spreading never stopped
+    (lost_after=0): every re-spread std stays within respread_max_std and every particle inside
+    the map extent ± extent_margin_m.
+    """
+    ter, m = bumpy
+    pf = make_pf(ter, n=100, lost_after=0)
+    pf.reset(m.poses_gt[0], INIT_STD)
+    x0, x1, y0, y1 = ter.extent
+    mg = pf.config.extent_margin_m
+    for k in range(1000):
+        pf.step(np.zeros(6), 1.0, _garbage(m, 1 + k % 100), m.valid[1], m.depth_attitude[0])
+        if pf.diagnostics.consecutive_failures == 0:  # just re-spread
+            sd = np.sqrt(np.diag(pf.covariance)[[0, 1, 5]])
+            # The sample std of 100 draws exceeds the cap by < 25 % with overwhelming probability.
+            assert np.all(sd <= 1.25 * np.array(pf.config.respread_max_std)), sd
+            p = pf.particles
+            assert p[:, 0].min() >= x0 - mg and p[:, 0].max() <= x1 + mg
+            assert p[:, 1].min() >= y0 - mg and p[:, 1].max() <= y1 + mg
+    d = pf.diagnostics
+    assert d.n_failed_updates == 1000 and d.n_respreads == 200 and d.n_updates == 0 and not pf.lost
+    e = pf.estimate
+    # Between re-spreads the cloud only diffuses (0.1 m/√s for ≤ 5 s): a metre beyond the box at most.
+    assert x0 - mg - 1.0 <= e[0] <= x1 + mg + 1.0 and y0 - mg - 1.0 <= e[1] <= y1 + mg + 1.0
+    assert np.all(np.isfinite(pf.covariance)) and np.all(np.isfinite(d.as_array()))
+
+
+def test_lost_after_consecutive_failures_then_recovers(bumpy):
+    """Issue 16 defect 5: after lost_after failures the filter is lost, stops re-spreading, and a
+    successful update brings it back."""
+    ter, m = bumpy
+    pf = make_pf(ter, n=200, seed=1, respread_after=5, lost_after=12)
+    pf.reset(m.poses_gt[0], INIT_STD * 0.2)
+    for k in range(1, 31):
+        pf.step(m.odometry[k], 1.0, _garbage(m, k), m.valid[k], m.depth_attitude[k])
+    d = pf.diagnostics
+    # Re-spreads at failures 5 and 10; lost at 12; none after that.
+    assert pf.lost and d.lost == 1 and d.n_lost == 1 and d.n_respreads == 2
+    assert d.failures_since_success == 30 and d.n_lost_steps == 30 - 12
+    ok = False
+    for k in range(31, 80):
+        ok = pf.step(m.odometry[k], 1.0, m.beams[k], m.valid[k], m.depth_attitude[k]) or ok
+        if ok:
+            break
+    assert ok and not pf.lost and d.failures_since_success == 0 and d.n_lost == 1
+
+
+def test_lost_filter_follows_dead_reckoning_off_the_map(bumpy):
+    """Issue 16 defect 5: a vehicle off the map fails every update as off-map, the filter reports
+    lost and its estimate follows the odometry (it does not wander or get dragged to the map)."""
+    ter, m = bumpy
+    pf = make_pf(ter, n=60, lost_after=10)
+    start = m.poses_gt[0].copy()
+    start[:2] = [-3000.0, -3000.0]
+    pf.reset(start, INIT_STD * 0.1)
+    for k in range(1, 60):
+        pf.step(m.odometry[k], m.t[k] - m.t[k - 1], m.beams[k], m.valid[k], m.depth_attitude[k])
+    d = pf.diagnostics
+    assert pf.lost and d.n_offmap_updates == 59 and d.n_respreads == 0 and d.last_failure == 3
+    moved_gt = m.poses_gt[59, :2] - m.poses_gt[0, :2]
+    moved_est = pf.estimate[:2] - start[:2]
+    # Same odometry, noise-free mission: only the process noise (0.1 m/√s over 59 s, averaged
+    # over 60 particles) and the initial-cloud mean separate the two displacements.
+    np.testing.assert_allclose(moved_est, moved_gt, atol=3.0)
+
+
+def test_respread_is_capped_and_kept_inside_the_map(bumpy):
+    """Issue 16 defect 5: one re-spread of a huge cloud far off the map is pulled into the extent
+    ± margin with at most respread_max_std."""
+    ter, _ = bumpy
+    pf = make_pf(ter, n=500, respread_max_std=(30.0, 30.0, 0.3), extent_margin_m=20.0)
+    pf.reset([1e7, -1e7, -20.0, 0.0, 0.0, 0.0], [1e6, 1e6, 0.1, 0.0, 0.0, 0.5])
+    pf.respread()
+    x0, x1, y0, y1 = ter.extent
+    p = pf.particles
+    assert p[:, 0].min() >= x0 - 20.0 and p[:, 0].max() <= x1 + 20.0
+    assert p[:, 1].min() >= y0 - 20.0 and p[:, 1].max() <= y1 + 20.0
+    # Drawn around the clamped corner (x1 + 20, y0 - 20) then clipped: the std is at most the cap.
+    sd = np.sqrt(np.diag(pf.covariance)[[0, 1, 5]])
+    assert np.all(sd <= np.array([30.0, 30.0, 0.3]) * 1.1), sd
+
+
+def test_failure_handling_config_is_validated():
+    for kw, msg in ((dict(respread_max_std=(1.0, 1.0, 0.01)), "respread_max_std .* must be >= respread_min_std"),
+                    (dict(respread_max_std=(np.inf, 1.0, 1.0)), "respread_max_std needs 3 finite"),
+                    (dict(extent_margin_m=-1.0), "extent_margin_m"), (dict(offmap_threshold=1.0), "offmap_threshold"),
+                    (dict(lost_after=-1), "lost_after")):
+        with pytest.raises(ValueError, match=msg):
+            FilterConfig(**kw)
