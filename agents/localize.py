@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,9 +20,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents.base import Agent, observations_from_mission
+from agents.measurement_model import BEAM_LIKELIHOODS
 from agents.pf_agent import PFSettings, make_pf_agent
 from agents.resampling import resampler_names
-from auvgp_env.sim.geometry import wrap_angle
+from auvgp_env.sim.geometry import georeference, wrap_angle
 from auvgp_env.sim.mission import Mission
 from maps.predictor import make_predictor, predictor_names
 from maps.svgp_map import SVGPMap
@@ -29,6 +31,7 @@ from maps.svgp_map import SVGPMap
 __all__ = [
     "LocalizationResult",
     "initial_pose_offset",
+    "offmap_pings",
     "run_localization",
     "add_cli_arguments",
     "settings_from_args",
@@ -53,6 +56,11 @@ class LocalizationResult:
         initial_pose: ``(6,)`` pose the agent was reset with.
         diagnostics: the agent's diagnostics as a dict (empty for agents without any).
         seconds: wall-clock time of the run (s).
+        n_failed: failed measurement updates (every kind, off-map included; 0 without diagnostics).
+        n_offmap: failed updates whose ping the map could only answer with its prior.
+        lost: the filter was lost at some point of the run (dead-reckoning fallback).
+        n_offmap_pings: pings whose true swath lies mostly (> half its valid beams) outside the
+            map extent: the transect left the map (0 when the agent's map has no extent).
     """
 
     t: NDArray[np.float64]
@@ -71,6 +79,26 @@ class LocalizationResult:
     initial_pose: NDArray[np.float64]
     diagnostics: dict[str, Any] = field(default_factory=dict)
     seconds: float = 0.0
+    n_failed: int = 0
+    n_offmap: int = 0
+    lost: bool = False
+    n_offmap_pings: int = 0
+
+    def warnings(self, failed_fraction: float = 0.2) -> list[str]:
+        """One-line warnings: the filter got lost, more than ``failed_fraction`` of the updates
+        failed, or the transect left the map (empty when the run was healthy)."""
+        out = []
+        T = max(int(self.t.size), 1)
+        if self.lost:
+            out.append(f"warning: the filter was lost (dead-reckoning fallback; {self.n_failed} of {T} updates "
+                       f"failed, {self.n_offmap} off the map): its estimate is not map-aided")
+        elif self.n_failed > failed_fraction * T:
+            out.append(f"warning: {self.n_failed} of {T} updates failed ({100 * self.n_failed / T:.0f} % > "
+                       f"{100 * failed_fraction:.0f} %; {self.n_offmap} off the map)")
+        if self.n_offmap_pings:
+            out.append(f"warning: {self.n_offmap_pings} of {T} pings ({100 * self.n_offmap_pings / T:.0f} %) have "
+                       "their swath outside the map extent: the transect leaves the map")
+        return out
 
     def summary(self) -> dict[str, Any]:
         """JSON-able summary (RMSEs, final errors, final std, diagnostics)."""
@@ -87,6 +115,10 @@ class LocalizationResult:
             "diagnostics": {k: (float(v) if isinstance(v, (int, float, np.floating, np.integer)) else v)
                             for k, v in self.diagnostics.items()},
             "seconds": self.seconds,
+            "n_failed": int(self.n_failed),
+            "n_offmap": int(self.n_offmap),
+            "lost": bool(self.lost),
+            "n_offmap_pings": int(self.n_offmap_pings),
         }
 
     def save(self, path: str | Path) -> tuple[Path, Path]:
@@ -170,14 +202,36 @@ def run_localization(
     dpe = np.linalg.norm(dr[:, :3] - gt[:, :3], axis=1)
     dhe = wrap_angle(dr[:, 5] - gt[:, 5])
     diag = getattr(agent, "diagnostics", None)
+    dd = diag.as_dict() if diag is not None else {}
     return LocalizationResult(
         t=np.asarray(mission.t, dtype=np.float64), estimates=est, covariances=cov, poses_gt=gt,
         position_error=pe, heading_error=he, dr_position_error=dpe, dr_heading_error=dhe,
         rmse_xyz=float(np.sqrt(np.mean(pe ** 2))), rmse_heading=float(np.sqrt(np.mean(he ** 2))),
         dr_rmse_xyz=float(np.sqrt(np.mean(dpe ** 2))), dr_rmse_heading=float(np.sqrt(np.mean(dhe ** 2))),
         final_covariance=cov[-1].copy(), initial_pose=init,
-        diagnostics=diag.as_dict() if diag is not None else {}, seconds=secs,
+        diagnostics=dd, seconds=secs, n_failed=int(dd.get("n_failed_updates", 0)),
+        n_offmap=int(dd.get("n_offmap_updates", 0)), lost=bool(dd.get("n_lost", 0)),
+        n_offmap_pings=offmap_pings(mission, getattr(getattr(agent, "predictor", None), "extent", None)),
     )
+
+
+def offmap_pings(mission: Mission, extent: ArrayLike | None) -> int:
+    """Pings whose ground-truth swath has more than half of its valid beams outside ``extent``
+    ``(xmin, xmax, ymin, ymax)`` (m, map frame); 0 when ``extent`` is None."""
+    if extent is None:
+        return 0
+    x0, x1, y0, y1 = (float(v) for v in np.asarray(extent, dtype=np.float64).reshape(4))
+    sonar = getattr(mission, "sonar", None)
+    mount = (0.0, 0.0, 0.0) if sonar is None else sonar.mount_xyz
+    rpy = (0.0, 0.0, 0.0) if sonar is None else sonar.mount_rpy
+    pts = georeference(np.asarray(mission.poses_gt, dtype=np.float64),
+                       np.asarray(mission.beams, dtype=np.float64), mount, rpy)  # (T, B, 3); NaN: no return
+    valid = np.asarray(mission.valid, dtype=bool) & np.all(np.isfinite(pts), axis=-1)
+    with np.errstate(invalid="ignore"):
+        out = (pts[..., 0] < x0) | (pts[..., 0] > x1) | (pts[..., 1] < y0) | (pts[..., 1] > y1)
+    n_valid = valid.sum(axis=1)
+    n_out = (out & valid).sum(axis=1)
+    return int(np.count_nonzero((n_valid > 0) & (2 * n_out > n_valid)))
 
 
 # ---------------------------------------------------------------------- CLI
@@ -201,6 +255,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--xy-noise", type=float, default=0.1, help="x/y process noise std per sqrt-second (m/sqrt(s))")
     parser.add_argument("--resampler", choices=resampler_names(), default="residual",
                         help="resampling scheme (the paper uses residual)")
+    parser.add_argument("--beam-likelihood", choices=BEAM_LIKELIHOODS, default="gaussian",
+                        help="per-beam likelihood: gaussian (the paper's) or a robust one for gross outlier "
+                        "beams (student_t, nu = 4; outlier_mixture, 5 %% uniform over 100 m)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the initial offset and the filter")
     parser.add_argument("--out", required=True, help="output file: .npz (or .csv) trajectory and errors, plus <stem>.json summary")
 
@@ -211,7 +268,7 @@ def settings_from_args(args: argparse.Namespace) -> PFSettings:
         particles=args.particles, measurement_noise_std=args.measurement_noise, beams_per_ping=args.beams,
         xy_noise=args.xy_noise, yaw_noise=args.yaw_noise, init_std=args.init_std,
         init_yaw_std_deg=args.init_yaw_std_deg, resampler=args.resampler, predictor=args.predictor,
-        raster_resolution=args.raster_resolution,
+        raster_resolution=args.raster_resolution, beam_likelihood=getattr(args, "beam_likelihood", "gaussian"),
     )
     st.validate()
     return st
@@ -232,5 +289,7 @@ def cli_main(args: argparse.Namespace) -> int:
     print(f"PF  RMSE position {res.rmse_xyz:.3f} m, heading {np.degrees(res.rmse_heading):.3f} deg "
           f"({res.t.size} pings, {res.seconds:.2f} s)")
     print(f"DR  RMSE position {res.dr_rmse_xyz:.3f} m, heading {np.degrees(res.dr_rmse_heading):.3f} deg")
+    for line in res.warnings():
+        print(line, file=sys.stderr)
     print(f"wrote {out} and {js}")
     return 0

@@ -137,3 +137,43 @@ def test_initial_pose_offset_is_one_uniform_draw_of_the_direction():
     expected[:2] += 20.0 * np.array([np.cos(a), np.sin(a)])
     np.testing.assert_array_equal(p, expected)
     assert rng_a.random() == rng_b.random()  # both generators are at the same state
+
+
+def test_transect_off_the_map_warns_and_falls_back_to_dead_reckoning(world, capsys):
+    """Issue 16 defect 5: a transect outside the map failed every update yet reported a PF RMSE of
+    396,013 m (DR 0.04 m) without a word. Now the updates count as off-map failures, the filter is
+    lost and follows the odometry, and the result says so."""
+    ter, m = world
+    pred = FakePredictor(ter, 0.05)
+    pred.extent = (1000.0, 1300.0, 1000.0, 1300.0)  # a map of another area: the swath never touches it
+    agent = SVGPPFAgent(pred, PFAgentConfig(filter=FilterConfig(n_particles=60), measurement_noise_std=0.3))
+    res = run_localization(m, agent, init_offset=20.0, seed=0)
+    assert res.lost and res.n_failed == res.n_offmap == len(m.t) and res.n_offmap_pings == len(m.t)
+    # DR fallback from the 20 m offset start: the error stays about the offset plus the cloud's
+    # mean and process-noise drift (0.1 m/√s over 130 s), nowhere near the old 396 km.
+    assert res.rmse_xyz < 30.0
+    s = res.summary()
+    assert s["lost"] is True and s["n_failed"] == len(m.t) and s["n_offmap"] == len(m.t)
+    w = res.warnings()
+    assert len(w) == 2 and "lost" in w[0] and "outside the map extent" in w[1]
+
+
+def test_healthy_run_has_no_warnings(world):
+    ter, m = world
+    agent = SVGPPFAgent(FakePredictor(ter, 0.05), PFAgentConfig(filter=FilterConfig(n_particles=100),
+                                                                measurement_noise_std=0.3))
+    res = run_localization(m, agent, init_offset=20.0, seed=3)
+    assert res.warnings() == [] and not res.lost and res.n_offmap_pings == 0 and res.n_failed == 0
+
+
+def test_cli_beam_likelihood_flag_reaches_the_measurement_model(world):
+    p = argparse.ArgumentParser()
+    add_cli_arguments(p)
+    st = settings_from_args(p.parse_args(["--map", "m", "--mission", "x", "--out", "o.npz",
+                                          "--beam-likelihood", "student_t"]))
+    assert st.beam_likelihood == "student_t"
+    ter, m = world
+    agent = make_pf_agent(FakePredictor(ter), st, m.sonar)
+    assert agent.filter.measurement_model.beam_likelihood == "student_t"
+    with pytest.raises(SystemExit):
+        p.parse_args(["--map", "m", "--mission", "x", "--out", "o.npz", "--beam-likelihood", "cauchy"])
