@@ -32,7 +32,7 @@ from typing import IO, Any
 import numpy as np
 
 __all__ = [
-    "PathLike", "check_output", "atomic_write", "write_bytes", "write_text", "open_npz", "ensure_output_dir",
+    "PathLike", "check_output", "atomic_write", "write_bytes", "write_text", "open_npz", "load_npy", "ensure_output_dir",
 ]
 
 PathLike = str | os.PathLike[str]
@@ -245,3 +245,29 @@ def open_npz(path: PathLike, *, what: str = "file", hint: str = "") -> Iterator[
                 if "allow_pickle" in str(exc):
                     raise _damaged(what, p, exc, tail) from None
                 raise
+
+
+def load_npy(path: PathLike, *, what: str = "file", hint: str = "") -> np.ndarray[Any, Any]:
+    """A plain ``.npy`` array (never unpickled); one clear ``ValueError`` for anything else.
+
+    A file that does not start with the ``.npy`` magic (a text file, a zip archive, random
+    bytes), a truncated one and one that holds pickled objects are each named as such,
+    followed by ``hint``; a missing file raises ``FileNotFoundError``.
+    """
+    p = os.fspath(path)
+    tail = f"; {hint}" if hint else ""
+    if not os.path.isfile(p):
+        raise FileNotFoundError(f"{what} {p!r} does not exist{tail}")
+    with open(p, "rb") as fh:
+        magic = fh.read(6)
+    if magic != b"\x93NUMPY":
+        kind = "an .npz (zip) archive, not a .npy array" if zipfile.is_zipfile(p) else (
+            "not a .npy array: corrupted, truncated or another format")
+        raise ValueError(f"{what} {p!r} is {kind}{tail}")
+    try:
+        return np.asarray(np.load(p, allow_pickle=False))
+    except (ValueError, OSError, EOFError) as exc:
+        text = str(exc).splitlines()[0] if str(exc) else ""
+        why = ("it holds pickled Python objects, which are never loaded" if "allow_pickle" in text
+               else f"corrupted or truncated ({type(exc).__name__}: {text})")
+        raise ValueError(f"{what} {p!r} is not a readable .npy array: {why}{tail}") from None

@@ -29,12 +29,15 @@ from __future__ import annotations
 import io
 import os
 import re
+import zipfile
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from auvgp_env.fileio import atomic_write, load_npy, open_npz
 from auvgp_env.sim.mission import Mission
 from auvgp_env.sim.terrain_io import project_lonlat
 from auvgp_env.uncertainty.inputs import UncertainInputs
@@ -318,17 +321,14 @@ def load_points(
         data, header = _read_text(p)
         return _from_table(data, header, p, columns, lonlat, z_positive_down, "text")
     if ext in (".npy", ".npz"):
-        try:
-            loaded = np.load(p, allow_pickle=False)
-        except (ValueError, OSError, EOFError) as exc:
-            raise ValueError(f"{p!r} is not a readable .npy/.npz file: {exc}") from None
-        if isinstance(loaded, np.ndarray):
+        if not zipfile.is_zipfile(p):  # by content: a plain .npy named .npz is read as one
+            loaded = load_npy(p, what="point file", hint="a text point cloud needs the extension .xyz, .csv or .txt")
             if loaded.dtype.names:  # structured array: use field names as the header
                 header = list(loaded.dtype.names)
                 data = np.column_stack([np.asarray(loaded[n], dtype=np.float64) for n in header])
                 return _from_table(data, header, p, columns, lonlat, z_positive_down, "npy")
             return _from_table(np.asarray(loaded, dtype=np.float64), None, p, columns, lonlat, z_positive_down, "npy")
-        with loaded as z:
+        with open_npz(p, what="point file", hint="save the points with numpy.savez (arrays 'xy' and 'z')") as z:
             keys = set(z.files)
             if kind == "auto" and "mission_json" in keys:
                 is_mission = True
@@ -353,11 +353,17 @@ def load_points(
     )
 
 
-def save_points_csv(path: str | os.PathLike, points: PointSet) -> None:
-    """Write ``points`` as CSV with header ``x,y,z[,sxx,sxy,syy]`` (m, m²), readable by :func:`load_points`."""
+def save_points_csv(path: str | os.PathLike, points: PointSet, *, force: bool = True,
+                    inputs: Iterable[str | os.PathLike | None] = ()) -> None:
+    """Write ``points`` as CSV with header ``x,y,z[,sxx,sxy,syy]`` (m, m²), readable by :func:`load_points`.
+
+    Atomic, under the output rule of ``auvgp_env.fileio.atomic_write`` (``force``, ``inputs``).
+    """
     cols = [points.xy[:, 0], points.xy[:, 1], points.z]
     names = ["x", "y", "z"]
     if points.cov_xy is not None:
         cols += [points.cov_xy[:, 0, 0], points.cov_xy[:, 0, 1], points.cov_xy[:, 1, 1]]
         names += ["sxx", "sxy", "syy"]
-    np.savetxt(os.fspath(path), np.column_stack(cols), delimiter=",", header=",".join(names), comments="", fmt="%.17g")
+    table = np.column_stack(cols)
+    atomic_write(path, lambda f: np.savetxt(f, table, delimiter=",", header=",".join(names), comments="", fmt="%.17g"),
+                 force=force, inputs=inputs, what="point file")

@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from auvgp_env.fileio import atomic_write, check_output, ensure_output_dir, open_npz, write_bytes, write_text
+from auvgp_env.fileio import atomic_write, check_output, ensure_output_dir, load_npy, open_npz, write_bytes, write_text
 
 
 def _leftovers(folder) -> list[str]:
@@ -208,3 +208,19 @@ def test_open_npz_passes_callers_errors(tmp_path):
     with pytest.raises(ValueError, match="^mine$"):
         with open_npz(p):
             raise ValueError("mine")
+
+
+def test_load_npy_errors(tmp_path):
+    """issue 16 defect 10: a text / zip / pickled / truncated .npy is one line without an allow_pickle hint."""
+    good = tmp_path / "g.npy"
+    np.save(good, np.arange(100.0))
+    assert np.array_equal(load_npy(good), np.arange(100.0))
+    (tmp_path / "t.npy").write_text("1 2 3\n")
+    np.savez(tmp_path / "z.npy", a=np.zeros(2))
+    os.replace(tmp_path / "z.npy.npz", tmp_path / "z.npy")
+    np.save(tmp_path / "o.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    (tmp_path / "tr.npy").write_bytes(good.read_bytes()[:-100])
+    for name, pat in (("t.npy", "not a .npy"), ("z.npy", "zip"), ("o.npy", "pickled"), ("tr.npy", "truncated")):
+        with pytest.raises(ValueError, match=pat) as ei:
+            load_npy(tmp_path / name, hint="make it with numpy.save")
+        assert "allow_pickle" not in str(ei.value) and str(ei.value).endswith("make it with numpy.save")

@@ -154,3 +154,44 @@ def test_ui_dataset_with_and_without_mission_subset(tmp_path):
     assert 0 < len(train) == int(keep.sum()) < len(ui)
     dr = load_points(up, prefer="dr", mission=mp)
     np.testing.assert_array_equal(dr.z, ui.dr_points[keep, 2])
+
+
+def _damaged_numpy_files(tmp_path):
+    """A text file named .npz/.npy, a truncated .npz, an .npz and a .npy holding pickled objects."""
+    text = tmp_path / "text.npz"
+    text.write_text("x y z\n1 2 3\n4 5 6\n")
+    text_npy = tmp_path / "text.npy"
+    text_npy.write_text("x y z\n1 2 3\n")
+    good = tmp_path / "good.npz"
+    np.savez(good, xy=np.zeros((30, 2)), z=np.zeros(30))
+    trunc = tmp_path / "trunc.npz"
+    trunc.write_bytes(good.read_bytes()[:-60])
+    obj = tmp_path / "obj.npz"
+    np.savez(obj, xy=np.array([{"a": 1}], dtype=object), z=np.zeros(1))
+    obj_npy = tmp_path / "obj.npy"
+    np.save(obj_npy, np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    return [text, text_npy, trunc, obj, obj_npy]
+
+
+def test_damaged_numpy_files_give_one_line_without_allow_pickle(tmp_path):
+    """issue 16 defects 9 and 10: truncated / text / pickled .npz and .npy point files: one line naming
+    the file and what is wrong, never numpy's allow_pickle= hint."""
+    for p in _damaged_numpy_files(tmp_path):
+        with pytest.raises(ValueError) as info:
+            load_points(p)
+        msg = str(info.value)
+        assert str(p) in msg and "allow_pickle" not in msg and "\n" not in msg
+        assert any(w in msg for w in ("corrupted", "truncated", "pickled")), msg
+
+
+def test_save_points_csv_is_atomic_and_refuses_inputs(tmp_path, pts):
+    """issue 16 defects 2 and 3: the CSV writer goes through the output rule."""
+    xy, z, cov = pts
+    p = tmp_path / "p.csv"
+    save_points_csv(p, PointSet(xy=xy, z=z, cov_xy=cov))
+    old = p.read_bytes()
+    with pytest.raises(ValueError, match="input file"):
+        save_points_csv(p, PointSet(xy=xy, z=z), inputs=[p])
+    with pytest.raises(FileExistsError, match="--force"):
+        save_points_csv(p, PointSet(xy=xy, z=z), force=False)
+    assert p.read_bytes() == old and sorted(f.name for f in tmp_path.iterdir()) == ["p.csv"]

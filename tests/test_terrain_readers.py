@@ -22,3 +22,22 @@ def test_terrain_reader_dispatch_and_errors(tmp_path):
         R.terrain_reader(tmp_path / "x.bmp")
     with pytest.raises(FileNotFoundError, match="not found"):
         R.terrain_reader(tmp_path / "missing.xyz")
+
+
+def test_damaged_numpy_grids_give_one_line_without_allow_pickle(tmp_path):
+    """issue 16 defects 9 and 10: a text file named .npz/.npy, a truncated .npz and pickled members are
+    one clear ValueError naming the file, never numpy's allow_pickle= hint."""
+    good = tmp_path / "good.npz"
+    np.savez(good, z=np.zeros((20, 20)))
+    cases = {"text.npz": b"1 2 3\n", "text.npy": b"1 2 3\n", "trunc.npz": good.read_bytes()[:-50]}
+    for name, data in cases.items():
+        (tmp_path / name).write_bytes(data)
+    np.savez(tmp_path / "obj.npz", z=np.array([{"a": 1}], dtype=object))
+    np.save(tmp_path / "obj.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    for name in (*cases, "obj.npz", "obj.npy"):
+        p = tmp_path / name
+        with pytest.raises(ValueError) as info:
+            R.terrain_reader(p)(p)
+        msg = str(info.value)
+        assert str(p) in msg and "allow_pickle" not in msg, msg
+        assert any(w in msg for w in ("corrupted", "truncated", "pickled", "not a .npy")), msg

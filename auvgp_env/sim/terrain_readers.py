@@ -16,6 +16,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from auvgp_env.fileio import load_npy, open_npz
+
 __all__ = ["RawTerrain", "TerrainReader", "SUPPORTED_EXTENSIONS", "MAX_CELLS", "GEO_HINT_NAMES", "terrain_reader"]
 
 # Coordinate names that mark lon/lat degrees.
@@ -56,18 +58,19 @@ class RawTerrain:
         self.info = info or {}
 
 
+# How to make a readable numpy terrain grid (appended to every damaged-file message).
+_NUMPY_HINT = "save the heights with numpy.save (a 2-D array) or numpy.savez (arrays 'z' and optionally 'x', 'y')"
+
+
 def _read_npy(path: Path) -> RawTerrain:
-    try:
-        z = np.load(path, allow_pickle=False)
-    except ValueError as exc:
-        raise ValueError(f"{path}: not a plain numeric .npy array ({exc})") from None
+    z = load_npy(path, what="terrain grid", hint=_NUMPY_HINT)
     if z.ndim != 2:
         raise ValueError(f"{path}: a .npy terrain must be a 2-D height array, got shape {z.shape}")
     return RawTerrain(z=np.asarray(z, dtype=np.float64), info={"format": "npy"})
 
 
 def _read_npz(path: Path) -> RawTerrain:
-    with np.load(path, allow_pickle=False) as f:
+    with open_npz(path, what="terrain grid", hint=_NUMPY_HINT) as f:
         keys = {k.lower(): k for k in f.files}
         zkey = next((keys[k] for k in _Z_NAMES if k in keys), None)
         if zkey is None:
