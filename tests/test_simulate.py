@@ -1,5 +1,7 @@
 """Tests of auvgp_env.sim.simulate: survey/transect protocol, determinism under a seed, bad input, the CLI."""
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -200,3 +202,14 @@ def test_cli_fill_holes_flag_reaches_the_loader(tmp_path, capsys):
     assert "--fill-holes nearest" in capsys.readouterr().err
     assert main([*args, "--fill-holes", "nearest"]) == 0
     assert out.exists()
+
+
+def test_transect_leaving_the_terrain_warns(terrain):
+    """Issue 16 defect 5: a transect that leaves the terrain (and so any map of it) now warns,
+    naming the fraction of its track outside; one inside stays silent."""
+    with pytest.warns(UserWarning, match=r"leaves the terrain: 33\.7 % of its track \(34 of 101 pings\)"):
+        # From x = 140 m east at 1.5 m/s on a 240 m terrain: pings 67..100 (x > 240 m) are off.
+        simulate_transect(terrain, (140.0, 120.0), 0.0, 150.0, seed=1, depth=12.0, sonar=SONAR)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        simulate_transect(terrain, (40.0, 120.0), 0.0, 150.0, seed=1, depth=12.0, sonar=SONAR)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from typing import Any
 
 import numpy as np
@@ -218,11 +219,25 @@ def simulate_transect(
     noise = _noise(yaw_rate_std, dr_noise)
     veh = _vehicle(speed, altitude, depth, 6.0)
     plan = transect(start_xy, heading, length_m, label="centre")
-    return simulate_plan(
+    m = simulate_plan(
         terrain, plan, seed=seed, vehicle=veh, sonar=sonar, dr_noise=noise, kind="transect", progress=progress,
         max_memory=max_memory, extra_metadata={"start_xy": [float(v) for v in np.asarray(start_xy).reshape(-1)],
                         "heading": float(heading), "length_m": float(length_m)},
     )
+    _warn_off_terrain(m, terrain)
+    return m
+
+
+def _warn_off_terrain(m: Mission, terrain: Terrain) -> None:
+    """One ``UserWarning`` line when part of the transect's track lies outside the terrain extent
+    (there are no returns there, and a map of the terrain cannot localize the vehicle: issue 16)."""
+    x0, x1, y0, y1 = (float(v) for v in terrain.extent)
+    xy = m.poses_gt[:, :2]
+    off = (xy[:, 0] < x0) | (xy[:, 0] > x1) | (xy[:, 1] < y0) | (xy[:, 1] > y1)
+    if off.any():
+        warnings.warn(f"the transect leaves the terrain: {100 * off.mean():.1f} % of its track ({int(off.sum())} of "
+                      f"{off.size} pings) lies outside the terrain extent ({x0:g}, {x1:g}, {y0:g}, {y1:g}) m; "
+                      "check --start, --heading-deg and --length", UserWarning, stacklevel=3)
 
 
 # ---------------------------------------------------------------------- CLI
