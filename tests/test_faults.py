@@ -317,8 +317,13 @@ def test_matrix_particle_filter(name, terrain, mission, faulty):
     d = res.diagnostics
     assert d["n_updates"] + d["n_predict_only"] + d["n_failed_updates"] == r.n_pings
     assert d["n_predict_only"] == c.dropped_pings
-    if name == "other_area":
-        assert d["n_updates"] == 0 and d["n_failed_updates"] == r.n_pings
+    if name == "other_area":  # every update is on the GP prior: failed, counted off-map, the filter lost
+        assert d["n_updates"] == 0 and d["n_failed_updates"] == d["n_offmap_updates"] == r.n_pings
+        assert d["n_lost"] >= 1 and res.summary()["lost"]
+        # lost -> DR propagation: the estimate stays at the DR offset, no divergence (20 m start + DR drift)
+        assert res.rmse_xyz < 40.0
+    else:
+        assert d["n_offmap_updates"] == 0
     if name in ("none", "nan_beams", "inf_beams", "dropped_pings", "odometry_spikes"):
         assert res.rmse_xyz < 5.0  # converges from the 20 m start on the true seabed (fault-free: ~1 m)
 
