@@ -38,8 +38,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from auvgp_env.fileio import atomic_write, load_npy, open_npz
-from auvgp_env.sim.mission import Mission
-from auvgp_env.sim.terrain_io import project_lonlat
+from auvgp_env.limits import real_array
+from auvgp_env.sim.mission import SECTION_OUTER, Mission
+from auvgp_env.sim.terrain_io import project_lonlat, unwrap_longitudes
 from auvgp_env.uncertainty.inputs import UncertainInputs
 
 __all__ = ["PointSet", "load_points", "lonlat_to_local", "save_points_csv"]
@@ -71,14 +72,13 @@ class PointSet:
     metadata: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self.xy = np.asarray(self.xy, dtype=np.float64)
-        self.z = np.asarray(self.z, dtype=np.float64)
-        if self.xy.ndim != 2 or self.xy.shape[1] != 2:
-            raise ValueError(f"PointSet.xy must have shape (N, 2), got {self.xy.shape}")
+        # NaN rows are allowed (training drops and counts them); complex or non-numeric are not.
+        self.xy = real_array(self.xy, "PointSet.xy", (None, 2), finite=False)
+        self.z = real_array(self.z, "PointSet.z", finite=False)
         if self.z.shape != (self.xy.shape[0],):
             raise ValueError(f"PointSet.z must have shape ({self.xy.shape[0]},), got {self.z.shape}")
         if self.cov_xy is not None:
-            self.cov_xy = np.asarray(self.cov_xy, dtype=np.float64)
+            self.cov_xy = real_array(self.cov_xy, "PointSet.cov_xy", finite=False)
             if self.cov_xy.shape != (self.xy.shape[0], 2, 2):
                 raise ValueError(f"PointSet.cov_xy must have shape ({self.xy.shape[0]}, 2, 2), got {self.cov_xy.shape}")
 
@@ -110,7 +110,9 @@ def lonlat_to_local(
     if origin is None:
         if not np.any(ok):
             raise ValueError("no finite lon/lat to choose a projection origin from")
-        origin = (0.5 * (lon[ok].min() + lon[ok].max()), 0.5 * (lat[ok].min() + lat[ok].max()))
+        ulon = unwrap_longitudes(lon[ok])  # across the date line the centre is near 180, not 0
+        lon0 = 0.5 * (ulon.min() + ulon.max())
+        origin = ((lon0 + 180.0) % 360.0 - 180.0, 0.5 * (lat[ok].min() + lat[ok].max()))
     x, y = project_lonlat(lon, lat, float(origin[0]), float(origin[1]))
     return np.stack([x, y], axis=-1), (float(origin[0]), float(origin[1]))
 
@@ -188,12 +190,15 @@ def _columns_from(
                 "name them x,y,z (or lon,lat,depth) or pass columns='i,j,k'"
             )
     else:
-        if ncol in (3, 4, 5):
+        # Without a header the layout must be exact: a 4th column used to be dropped silently.
+        if ncol == 3:
             idx = {"x": 0, "y": 1, "z": 2}
-        elif ncol >= 6:
+        elif ncol == 6:
             idx = {"x": 0, "y": 1, "z": 2, "sxx": 3, "sxy": 4, "syy": 5}
         else:
-            raise ValueError(f"point file {path!r} has {ncol} columns; expected x y z [sxx sxy syy]")
+            raise ValueError(f"point file {path!r} has {ncol} columns without a header; expected 3 (x y z) or 6 "
+                             "(x y z sxx sxy syy): add a header naming them or pick columns with --columns x,y,z "
+                             "(columns= in Python)")
     for k, v in idx.items():
         if not 0 <= v < ncol:
             raise ValueError(f"point file {path!r}: column {v} for {k} is out of range (file has {ncol} columns)")
@@ -214,6 +219,8 @@ def _from_table(
 ) -> PointSet:
     if data.ndim != 2:
         raise ValueError(f"point file {path!r}: expected a 2-D table (N, 3) or (N, 6), got shape {data.shape}")
+    if data.shape[0] == 0:
+        raise ValueError(f"point file {path!r} holds no points (0 rows)")
     idx, lonlat_hint, depth_hint = _columns_from(data.shape[1], header, columns, path)
     is_lonlat = lonlat_hint if lonlat is None else bool(lonlat)
     down = depth_hint if z_positive_down is None else bool(z_positive_down)
@@ -237,9 +244,9 @@ def _from_table(
 def _from_npz_points(z: np.lib.npyio.NpzFile, path: str, lonlat: bool | None, z_positive_down: bool | None) -> PointSet | None:
     keys = set(z.files)
     if {"xy", "z"} <= keys:
-        xy = np.asarray(z["xy"], dtype=np.float64)
-        zz = np.asarray(z["z"], dtype=np.float64).reshape(-1)
-        cov = np.asarray(z["cov_xy"], dtype=np.float64) if "cov_xy" in keys else None
+        xy = real_array(z["xy"], f"{path!r}: array 'xy'", finite=False)
+        zz = real_array(z["z"], f"{path!r}: array 'z'", finite=False).reshape(-1)
+        cov = real_array(z["cov_xy"], f"{path!r}: array 'cov_xy'", finite=False) if "cov_xy" in keys else None
         if xy.ndim != 2 or xy.shape[1] != 2 or zz.shape[0] != xy.shape[0]:
             raise ValueError(f"{path!r}: arrays 'xy' (N, 2) and 'z' (N,) expected, got {xy.shape} and {zz.shape}")
         table = np.column_stack([xy, zz])
@@ -248,7 +255,8 @@ def _from_npz_points(z: np.lib.npyio.NpzFile, path: str, lonlat: bool | None, z_
             ps = PointSet(ps.xy, ps.z, cov, ps.metadata)
         return ps
     if "points" in keys:
-        return _from_table(np.asarray(z["points"], dtype=np.float64), None, path, None, lonlat, z_positive_down, "npz")
+        pts = real_array(z["points"], f"{path!r}: array 'points'", finite=False)
+        return _from_table(pts, None, path, None, lonlat, z_positive_down, "npz")
     return None
 
 
@@ -256,6 +264,11 @@ def _from_npz_points(z: np.lib.npyio.NpzFile, path: str, lonlat: bool | None, z_
 def _from_mission(path: str) -> PointSet:
     mission = Mission.load(path)
     pts = np.asarray(mission.point_cloud(source="dr", subset="train"), dtype=np.float64)
+    if pts.shape[0] == 0:
+        train, _ = mission.split()
+        why = "it has no pings there" if not train.any() else "none of its beams there returned"
+        raise ValueError(f"mission {path!r} has no training rows in section {SECTION_OUTER} (outer loops): {why}; "
+                         f"a --transect mission is all validation section, train on a survey mission")
     md = {"source": os.path.abspath(path), "kind": "mission", "subset": "train", "points": "dr"}
     return PointSet(xy=pts[:, :2], z=pts[:, 2], cov_xy=None, metadata=md)
 
@@ -325,9 +338,10 @@ def load_points(
             loaded = load_npy(p, what="point file", hint="a text point cloud needs the extension .xyz, .csv or .txt")
             if loaded.dtype.names:  # structured array: use field names as the header
                 header = list(loaded.dtype.names)
-                data = np.column_stack([np.asarray(loaded[n], dtype=np.float64) for n in header])
+                data = np.column_stack([real_array(loaded[n], f"{p!r}: field {n!r}", finite=False) for n in header])
                 return _from_table(data, header, p, columns, lonlat, z_positive_down, "npy")
-            return _from_table(np.asarray(loaded, dtype=np.float64), None, p, columns, lonlat, z_positive_down, "npy")
+            data = real_array(loaded, f"point file {p!r}", finite=False)
+            return _from_table(data, None, p, columns, lonlat, z_positive_down, "npy")
         with open_npz(p, what="point file", hint="save the points with numpy.savez (arrays 'xy' and 'z')") as z:
             keys = set(z.files)
             if kind == "auto" and "mission_json" in keys:

@@ -21,7 +21,6 @@ import dataclasses
 import json
 import logging
 import math
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -33,13 +32,15 @@ import torch
 from linear_operator.utils.errors import NotPSDError
 from numpy.typing import ArrayLike
 
+from auvgp_env.fileio import add_force_argument, check_output
+from auvgp_env.limits import check_memory, parse_size
 from maps.inducing import INDUCING_INITS
 from maps.points_io import PointSet, load_points
 from maps.svgp_map import SVGPMap
 from maps.train_data import Minibatches, setup_data
 from maps.train_loop import LoopSettings, NumericalBreakdown, full_elbo, run_loop
 from maps.train_result import finish_model, map_metadata
-from maps.train_setup import build_model, make_optimisers, start_hyperparameters
+from maps.train_setup import build_model, make_optimisers, start_hyperparameters, training_nbytes
 
 __all__ = ["TrainConfig", "train_map", "train_map_from_points", "add_cli_arguments", "cli_main"]
 
@@ -176,6 +177,7 @@ def train_map(
     config: TrainConfig | None = None,
     progress: bool = True,
     callback: Callable[[int, float, float], bool] | None = None,
+    max_memory: int | str | None = None,
 ) -> SVGPMap:
     """Train an SVGP map on inputs ``xy`` ``(N, 2)`` (m, map frame) and depths ``z`` ``(N,)`` (m, up).
 
@@ -192,6 +194,10 @@ def train_map(
     ``callback(step, elbo, smoothed_elbo)`` (ELBO per datum) is called after every step; returning
     True stops training (``stopped_by="callback"``), e.g. on reaching a target ELBO.
 
+    The memory of a step (S x S matrices, m x S kernels) is estimated after S is reduced to N
+    and refused above the limit (``max_memory``, bytes or ``"8G"``; :mod:`auvgp_env.limits`)
+    before anything is allocated.
+
     A float32 run that breaks down numerically anywhere in training (K_ZZ not positive definite:
     ``NotPSDError``, in the loop or the start; a non-finite ELBO; a ``FloatingPointError``) is
     retrained from scratch in float64 when ``config.float64_fallback`` (default), with
@@ -202,7 +208,7 @@ def train_map(
     cfg = config if config is not None else TrainConfig()
     cfg.validate()
     try:
-        return _train_map(xy, z, cov_xy, cfg, progress, callback)
+        return _train_map(xy, z, cov_xy, cfg, progress, callback, max_memory)
     except (NumericalBreakdown, NotPSDError, FloatingPointError) as exc:
         if cfg.dtype != "float32" or not cfg.float64_fallback:
             if isinstance(exc, NumericalBreakdown):
@@ -210,7 +216,7 @@ def train_map(
             raise
         note = f"float32 training broke down ({type(exc).__name__}: {exc}); retrained in float64"
         log.warning(note)
-        smap = _train_map(xy, z, cov_xy, dataclasses.replace(cfg, dtype="float64"), progress, callback)
+        smap = _train_map(xy, z, cov_xy, dataclasses.replace(cfg, dtype="float64"), progress, callback, max_memory)
         smap.metadata["precision_fallback"] = note
         smap.metadata["messages"].append(note)
         return smap
@@ -223,12 +229,17 @@ def _train_map(
     cfg: TrainConfig,
     progress: bool,
     callback: Callable[[int, float, float], bool] | None,
+    max_memory: int | str | None = None,
 ) -> SVGPMap:
     """One training run in ``cfg.dtype`` (``train_map`` without the float64 fallback)."""
     messages: list[str] = []
     t0 = time.perf_counter()
     td = setup_data(xy, z, cov_xy, mode=cfg.mode, num_inducing=cfg.num_inducing, batch_size=cfg.batch_size,
                     standardize=cfg.standardize_inputs, messages=messages)
+    n_hyper = 0 if cfg.hyper_init != "collapsed" else min(td.n, cfg.hyper_init_points or max(2000, 8 * td.num_inducing))
+    check_memory(training_nbytes(td.num_inducing, td.batch_size, n_hyper, 4 if cfg.dtype == "float32" else 8),
+                 f"training with {td.num_inducing} inducing points and {td.batch_size}-point minibatches "
+                 "(--inducing, --batch)", max_memory)
     dtype = torch.float64 if cfg.dtype == "float64" else torch.float32
     device = torch.device(cfg.device)
     natural = cfg.optimizer == "ngd"
@@ -261,11 +272,12 @@ def _train_map(
     return SVGPMap(model, lik, md)
 
 
-def train_map_from_points(points: PointSet, config: TrainConfig | None = None, progress: bool = True) -> SVGPMap:
+def train_map_from_points(points: PointSet, config: TrainConfig | None = None, progress: bool = True,
+                          max_memory: int | str | None = None) -> SVGPMap:
     """:func:`train_map` on a :class:`maps.points_io.PointSet`; its source metadata goes into ``metadata["data_source"]``."""
     if not isinstance(points, PointSet):
         raise ValueError(f"points must be a maps.points_io.PointSet, got {type(points).__name__}")
-    smap = train_map(points.xy, points.z, points.cov_xy, config=config, progress=progress)
+    smap = train_map(points.xy, points.z, points.cov_xy, config=config, progress=progress, max_memory=max_memory)
     src = {k: v for k, v in points.metadata.items() if _jsonable(v)}
     smap.metadata["data_source"] = src
     return smap
@@ -289,7 +301,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
         "(auvgp propagate), or a point cloud .xyz/.csv/.txt/.npy/.npz with columns x y z [sxx sxy syy] "
         "(m, m²; lon/lat in degrees with --lonlat)",
     )
-    parser.add_argument("--out", "-o", required=True, help="output map file (one file, SVGPMap format)")
+    parser.add_argument("--out", "-o", required=True,
+                        help="output map file (one file, SVGPMap format); its folder must exist")
+    add_force_argument(parser)
     parser.add_argument("--mode", choices=("di", "ui"), default=d.mode,
                         help="ui: sample each input from its covariance every step (needs covariances, else DI); di: input means")
     parser.add_argument("--inducing", type=int, default=d.num_inducing, help="number of inducing points S")
@@ -329,11 +343,15 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
                         help="point clouds: z column is a positive-down depth (m), negated to z up "
                         "(default: only for a column named depth)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    parser.add_argument("--max-memory", type=parse_size, default=None, metavar="SIZE",
+                        help="memory limit such as 8G (default: $AUVGP_MAX_MEMORY or half the RAM)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def cli_main(args: argparse.Namespace) -> int:
     """Run ``auvgp train-map``: load the points, train, write the map, print a summary."""
+    inputs = [args.input, args.mission]
+    check_output(args.out, inputs=inputs, force=args.force, what="map file")  # before the training, not after
     if args.threads is not None:
         if args.threads < 1:
             raise ValueError(f"--threads must be >= 1, got {args.threads}")
@@ -368,11 +386,8 @@ def cli_main(args: argparse.Namespace) -> int:
     )
     if args.mode == "ui" and points.cov_xy is None:
         print(f"{args.input}: no input covariances: training with deterministic inputs (DI)", file=sys.stderr)
-    smap = train_map_from_points(points, cfg, progress=not args.quiet)
-    out_dir = os.path.dirname(os.path.abspath(args.out))
-    if not os.path.isdir(out_dir):
-        raise FileNotFoundError(f"output directory {out_dir!r} does not exist")
-    smap.save(args.out)
+    smap = train_map_from_points(points, cfg, progress=not args.quiet, max_memory=getattr(args, "max_memory", None))
+    smap.save(args.out, force=args.force, inputs=inputs)
     md = smap.metadata
     for msg in md["messages"]:
         print(f"note: {msg}", file=sys.stderr)

@@ -17,10 +17,18 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
+from auvgp_env.limits import real_array
+
 __all__ = ["PreparedData", "TrainingData", "BatchSampler", "Minibatches", "prepare_data", "setup_data",
            "input_scaling", "fingerprint", "note"]
 
 log = logging.getLogger("maps.train")
+
+# Largest |z| (m) and |x|, |y| (m) accepted: the deepest ocean is 11 km and the Earth's
+# circumference 40,000 km. Beyond these the data is not metres (or is garbage), and values such
+# as 1e300 overflow the data-scaled hyperparameter start (GPyTorch's Positive() constraint fails).
+MAX_ABS_Z_M = 1e6
+MAX_ABS_XY_M = 1e8
 
 # Relative size of a negative covariance eigenvalue that is treated as round-off and clamped
 # (counted in metadata) rather than rejected.
@@ -62,11 +70,9 @@ def _as_arrays(
     xy: ArrayLike, z: ArrayLike, cov_xy: ArrayLike | None
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
     """Float64 ``(N, 2)``, ``(N,)`` and ``(N, 2, 2)`` arrays (packed ``(N, 3)`` covariances unpacked)."""
-    try:
-        xy_a = np.asarray(xy, dtype=np.float64)
-        z_a = np.asarray(z, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"xy and z must be numeric arrays: {exc}") from None
+    # Non-finite rows are allowed here (dropped and counted later); complex and non-numeric are not.
+    xy_a = real_array(xy, "training inputs xy", finite=False)
+    z_a = real_array(z, "training depths z", finite=False)
     if xy_a.ndim != 2 or xy_a.shape[1] != 2:
         raise ValueError(f"xy must have shape (N, 2) (map-frame x, y in m), got {xy_a.shape}")
     n = xy_a.shape[0]
@@ -76,10 +82,7 @@ def _as_arrays(
         raise ValueError(f"z must have shape ({n},) to match xy {xy_a.shape}, got {z_a.shape}")
     cov_a = None
     if cov_xy is not None:
-        try:
-            cov_a = np.asarray(cov_xy, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"cov_xy must be a numeric array: {exc}") from None
+        cov_a = real_array(cov_xy, "input covariances cov_xy", finite=False)
         if cov_a.shape == (n, 3):  # packed [sxx, sxy, syy] rows are accepted too
             cov_a = np.stack([cov_a[:, [0, 1]], cov_a[:, [1, 2]]], axis=1)
         if cov_a.shape != (n, 2, 2):
@@ -111,6 +114,31 @@ def _check_covariances(cov_a: NDArray[np.float64]) -> int:
     return int((lmin < 0).sum())
 
 
+def _check_magnitudes(xy: NDArray[np.float64], z: NDArray[np.float64]) -> None:
+    """Refuse depths and coordinates too large to be metres (they overflow the training start)."""
+    zmax, xymax = float(np.max(np.abs(z))), float(np.max(np.abs(xy)))
+    if zmax > MAX_ABS_Z_M:
+        i = int(np.argmax(np.abs(z)))
+        raise ValueError(f"training depth z = {z[i]:.6g} m at row {i} is beyond +-{MAX_ABS_Z_M:g} m: z must be in "
+                         "metres (check the z column, its units, or --depth-positive-down)")
+    if xymax > MAX_ABS_XY_M:
+        i = int(np.argmax(np.max(np.abs(xy), axis=1)))
+        raise ValueError(f"training input xy = {xy[i].tolist()} m at row {i} is beyond +-{MAX_ABS_XY_M:g} m: x, y "
+                         "must be metres in a local frame (pass --lonlat for longitude/latitude degrees)")
+
+
+def _check_footprint(xy: NDArray[np.float64]) -> None:
+    """Refuse data that cannot make a map: fewer than 3 points, or points that span no area."""
+    n = xy.shape[0]
+    if n < 3:
+        raise ValueError(f"need at least 3 training points spanning an area, got {n}; a map needs a survey, not "
+                         "single soundings")
+    span = np.ptp(xy, axis=0)
+    if not (span[0] > 0 and span[1] > 0):
+        raise ValueError(f"the {n} training points span no area (x range {span[0]:.3g} m, y range {span[1]:.3g} m: "
+                         "all at one xy or on one line); a map needs points spread in both x and y")
+
+
 def prepare_data(
     xy: ArrayLike, z: ArrayLike, cov_xy: ArrayLike | None = None
 ) -> PreparedData:
@@ -132,8 +160,12 @@ def prepare_data(
     if n_bad:
         xy_a, z_a = xy_a[ok], z_a[ok]
         cov_a = cov_a[ok] if cov_a is not None else None
+    if n == 0:
+        raise ValueError("no training points: the input is empty (0 rows); check the file, the --columns "
+                         "or, for a mission, that it has a training section")
     if xy_a.shape[0] == 0:
         raise ValueError(f"no finite training points: all {n} rows have NaN/inf in xy, z or cov_xy")
+    _check_magnitudes(xy_a, z_a)
     chol = None
     n_rep = 0
     if cov_a is not None:
@@ -207,6 +239,7 @@ def setup_data(
     Every drop, repair or reduction is reported in ``messages`` (and logged).
     """
     data = prepare_data(xy, z, cov_xy)
+    _check_footprint(data.xy)
     if data.n_dropped_nonfinite:
         note(
             f"dropped {data.n_dropped_nonfinite} of {data.n_input} training points with NaN/inf in xy, z or cov_xy",

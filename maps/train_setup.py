@@ -20,7 +20,23 @@ from maps.inducing import init_inducing
 from maps.svgp_model import SVGPModel, init_hyperparameters, make_model
 from maps.train_data import note
 
-__all__ = ["Optimisers", "build_model", "start_hyperparameters", "make_optimisers"]
+__all__ = ["Optimisers", "build_model", "start_hyperparameters", "make_optimisers", "training_nbytes"]
+
+# Float copies per S x S matrix in one training step: K_ZZ, its Cholesky factor, the variational
+# Cholesky factor with its gradient and two Adam moments, and the predictive temporaries.
+_SS_COPIES = 12
+# Float copies per (minibatch point, inducing point): K_xZ, the whitened solve, their gradients.
+_MS_COPIES = 8
+
+
+def training_nbytes(num_inducing: int, batch_size: int, n_hyper: int = 0, itemsize: int = 8) -> float:
+    """Estimated peak memory (bytes) of one SVGP training step with S inducing points, m-point minibatches.
+
+    ``n_hyper`` > 0 adds the collapsed-bound start (an ``n_hyper x S`` kernel and its solves).
+    A float, so ``--inducing 1e7`` is estimated, not overflowed.
+    """
+    S, m = float(num_inducing), float(batch_size)
+    return itemsize * (_SS_COPIES * S * S + _MS_COPIES * m * S + 4.0 * float(n_hyper) * S)
 
 
 def build_model(

@@ -3,6 +3,9 @@
 import numpy as np
 import pytest
 
+from auvgp_env.sim.simulate import simulate_transect
+from auvgp_env.sim.sonar import SonarConfig
+from auvgp_env.sim.terrain_gen import make_terrain
 from maps.points_io import PointSet, load_points, lonlat_to_local, save_points_csv
 
 
@@ -195,3 +198,52 @@ def test_save_points_csv_is_atomic_and_refuses_inputs(tmp_path, pts):
     with pytest.raises(FileExistsError, match="--force"):
         save_points_csv(p, PointSet(xy=xy, z=z), force=False)
     assert p.read_bytes() == old and sorted(f.name for f in tmp_path.iterdir()) == ["p.csv"]
+
+
+# ---------------------------------------------------------------------- issue 16
+def test_four_column_cloud_without_header_is_refused(tmp_path, pts):
+    """issue 16 defect 8: an (N,4) cloud had its 4th column dropped silently."""
+    xy, z, _ = pts
+    for ext, save in ((".xyz", np.savetxt), (".npy", np.save)):
+        p = tmp_path / f"four{ext}"
+        save(p, np.column_stack([xy, z, z]))
+        with pytest.raises(ValueError, match=r"4 columns without a header; expected 3 .* or 6 .*--columns"):
+            load_points(p)
+    ok = tmp_path / "four.csv"  # with a header the columns are chosen by name: an extra one is ignored
+    ok.write_text("x,y,z,intensity\n" + "\n".join(f"{a},{b},{c},1" for (a, b), c in zip(xy, z)))
+    assert len(load_points(ok)) == 20
+    picked = load_points(tmp_path / "four.xyz", columns="0,1,3")
+    np.testing.assert_allclose(picked.z, z)
+
+
+def test_complex_clouds_are_refused(tmp_path, pts):
+    """issue 16 defect 8: complex arrays were truncated with a ComplexWarning."""
+    xy, z, _ = pts
+    np.save(tmp_path / "c.npy", np.column_stack([xy, z]).astype(complex))
+    with pytest.raises(ValueError, match="complex"):
+        load_points(tmp_path / "c.npy")
+    np.savez(tmp_path / "c.npz", xy=xy.astype(complex), z=z)
+    with pytest.raises(ValueError, match="'xy' must be real"):
+        load_points(tmp_path / "c.npz")
+    with pytest.raises(ValueError, match="complex"):
+        PointSet(xy + 1j, z)
+
+
+def test_lonlat_across_the_date_line(tmp_path):
+    """issue 16 defect 8: lon/lat across the date line gave a +-10,345 km extent."""
+    lon = np.array([179.999, 179.9995, -179.9995, -179.999])
+    lat = np.array([0.0, 0.001, 0.0, 0.001])
+    xy, origin = lonlat_to_local(lon, lat)
+    assert origin[0] == pytest.approx(180.0) or origin[0] == pytest.approx(-180.0)
+    # 0.002 degrees of longitude at the equator = 222.6 m
+    assert np.ptp(xy[:, 0]) == pytest.approx(0.002 * 111_319.5, rel=1e-3)
+
+
+def test_transect_mission_has_no_training_section(tmp_path):
+    """issue 16 defect 10: an empty training section said "all 0 rows have NaN/inf"."""
+    ter = make_terrain("default", seed=0, size_m=(120, 120), resolution_m=2.0)
+    m = simulate_transect(ter, (20.0, 60.0), 0.0, 30.0, sonar=SonarConfig(n_beams=8))
+    p = tmp_path / "t.npz"
+    m.save(p)
+    with pytest.raises(ValueError, match=r"no training rows in section 0 \(outer loops\): it has no pings there"):
+        load_points(p)

@@ -340,3 +340,96 @@ def test_save_is_atomic_and_follows_the_output_rule(trained: SVGPMap, tmp_path, 
     with pytest.raises(FileNotFoundError, match="create it first"):
         trained.save(tmp_path / "missing" / "m.map")
     assert SVGPMap.load(p).num_inducing == trained.num_inducing
+
+
+# ---------------------------------------------------------------------- issue 16 defect 7: map validation
+_VD = "variational_strategy._variational_distribution."
+
+
+@pytest.mark.parametrize(("key", "index", "value", "match"), [
+    ("mean.constant", 0, float("nan"), "mean.raw_constant"),
+    (_VD + "chol_variational_covar", (3, 3), float("nan"), "chol_variational_covar"),
+    ("variational_strategy.inducing_points", (2, 0), float("inf"), "inducing_points"),
+    ("cov.base_kernel.raw_lengthscale", (0, 0), float("inf"), "raw_lengthscale"),
+    ("likelihood.noise_covar.raw_noise", 0, float("inf"), "raw_noise"),
+    (_VD + "variational_mean", 1, float("-inf"), "variational_mean"),
+])
+def test_import_refuses_non_finite_parameters(trained25: SVGPMap, tmp_path, capsys, key, index, value, match) -> None:
+    """issue 16 defects 7 and 9: import-map wrote maps with a NaN mean / NaN Cholesky / inf inducing
+    point (localize then refused them, or GPyTorch raised NanError/NotPSDError)."""
+    st = _old_layout_state(trained25)
+    st[key] = st[key].clone()
+    st[key][index] = value
+    with pytest.raises(ValueError, match=f"{match}.*not finite"):
+        SVGPMap.from_checkpoint(st, nu=2.5)
+    ck, out = tmp_path / "bad.pth", tmp_path / "bad.map"
+    torch.save(st, ck)
+    assert cli(["import-map", str(ck), "--nu", "2.5", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "not finite" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()  # nothing invalid is written
+
+
+def test_import_refuses_a_singular_cholesky_and_inverted_extent(trained25: SVGPMap, tmp_path, capsys) -> None:
+    """issue 16 defect 7: a PSD variational covariance (nonzero Cholesky diagonal) and an ordered extent."""
+    st = _old_layout_state(trained25)
+    st[_VD + "chol_variational_covar"] = st[_VD + "chol_variational_covar"].clone()
+    st[_VD + "chol_variational_covar"][5, 5] = 0.0
+    with pytest.raises(ValueError, match="Cholesky factor has a zero at diagonal entry 5"):
+        SVGPMap.from_checkpoint(st, nu=2.5)
+    ck = tmp_path / "good.pth"
+    torch.save(_old_layout_state(trained25), ck)
+    out = tmp_path / "inv.map"
+    assert cli(["import-map", str(ck), "--nu", "2.5", "--out", str(out), "--extent", "100", "0", "0", "100"]) == 2
+    assert "xmin < xmax" in capsys.readouterr().err and not out.exists()
+
+
+def _payload_with(trained: SVGPMap, key: str, value: float, part: str = "model_state") -> dict:
+    payload = trained.to_payload()
+    t = payload[part][key].clone()
+    t.view(-1)[0] = value
+    payload[part][key] = t
+    return payload
+
+
+@pytest.mark.parametrize(("part", "key", "value"), [
+    ("model_state", "cov.base_kernel.raw_lengthscale", float("inf")),
+    ("likelihood_state", "noise_covar.raw_noise", float("inf")),
+    ("model_state", "mean.raw_constant", float("-inf")),
+    ("model_state", "variational_strategy.inducing_points", float("inf")),
+])
+def test_load_refuses_inf_parameters(trained: SVGPMap, tmp_path, part, key, value) -> None:
+    """issue 16 defect 7: the loader accepted inf length-scales, inf noise and a -inf mean (RMSE 396 km, exit 0)."""
+    path = tmp_path / "m.map"
+    torch.save(_payload_with(trained, key, value, part), path)
+    with pytest.raises(ValueError, match=rf"{path}.*not finite"):
+        SVGPMap.load(path)
+
+
+def test_load_refuses_inverted_or_degenerate_extent(trained: SVGPMap, tmp_path) -> None:
+    """issue 16 defect 7: an inverted extent made the raster return -50.89 everywhere."""
+    for ext in ([120.0, 0.0, 0.0, 120.0], [0.0, 120.0, 5.0, 5.0], [0.0, float("inf"), 0.0, 1.0]):
+        payload = trained.to_payload()
+        md = json.loads(payload["metadata_json"])
+        md["extent"] = ext
+        payload["metadata_json"] = json.dumps(md)
+        path = tmp_path / "e.map"
+        torch.save(payload, path)
+        with pytest.raises(ValueError, match=r"extent"):
+            SVGPMap.load(path)
+    with pytest.raises(ValueError, match="xmin < xmax"):
+        SVGPMap(trained.model, trained.likelihood, {"extent": [1.0, 0.0, 0.0, 1.0]})
+
+
+def test_zero_byte_and_truncated_map_files_are_clear_errors(trained: SVGPMap, tmp_path) -> None:
+    """issue 16 defect 10: a 0-byte or truncated map file is a one-line ValueError naming the file."""
+    empty = tmp_path / "empty.map"
+    empty.write_bytes(b"")
+    with pytest.raises(ValueError, match=r"empty\.map is not a readable auvgp map file"):
+        SVGPMap.load(empty)
+    good = tmp_path / "good.map"
+    torch.save(trained.to_payload(), good)
+    cut = tmp_path / "cut.map"
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(ValueError, match=r"cut\.map is not a readable auvgp map file"):
+        SVGPMap.load(cut)

@@ -4,6 +4,7 @@ import csv
 import io
 import json
 import math
+import shutil
 
 import pytest
 
@@ -105,6 +106,29 @@ def test_resume_keeps_finished_runs_without_retraining(cli_run, monkeypatch):
     # Other settings than the saved run: refuse rather than mix two experiments in one table.
     assert main(["table1", "--yaw-noise", "0", "--seeds", "1", *TINY_ARGS[:-2], "--grid", "31", "--out", str(out),
                  "--resume", "--quiet"]) == 2
+
+
+class _Retrained(Exception):
+    """Raised by the stand-in train_pair: resume decided to retrain a run."""
+
+
+def test_resume_rejects_a_zero_byte_map_and_retrains_that_run(cli_run, tmp_path, monkeypatch, capsys):
+    """issue 16 defect 10: ``table1 --resume`` accepted a 0-byte map (a run killed while saving it)."""
+    _, src = cli_run
+    out = tmp_path / "copy"
+    shutil.copytree(src, out)
+    broken = out / "maps" / map_filename("ui", 2e-3, 0)
+    broken.write_bytes(b"")
+
+    def retrain(*a, **k):
+        raise _Retrained
+
+    monkeypatch.setattr("auvgp_env.experiments.table1.train_pair", retrain)
+    with pytest.raises(_Retrained):
+        main(["table1", "--yaw-noise", "0", "2e-3", "--seeds", "1", *TINY_ARGS, "--out", str(out),
+              "--resume", "--quiet", "--no-figures"])
+    err = capsys.readouterr().err
+    assert "rejecting the saved ui map of yaw 0.002 seed 0" in err and str(broken) in err
 
 
 def test_precision_fallbacks_are_counted_in_rows_and_config(monkeypatch):

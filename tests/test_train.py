@@ -1,6 +1,7 @@
 """SVGP map training: surface recovery, ELBO, DI/UI equivalence, seeding, bad input, interrupt, CLI."""
 
 import json
+import time
 
 import gpytorch
 import numpy as np
@@ -11,6 +12,7 @@ from linear_operator.utils.errors import NotPSDError
 import maps.train_data as train_data_mod
 import maps.train_setup as train_setup_mod
 from auvgp_env.cli import main as cli
+from auvgp_env.limits import ResourceLimitError
 from maps.points_io import PointSet, save_points_csv
 from maps.svgp_map import SVGPMap
 from maps.train import TrainConfig, train_map, train_map_from_points
@@ -343,3 +345,35 @@ def test_float32_breakdown_outside_the_loop_falls_back_too(data, monkeypatch, er
     # Without the fallback (or in float64) the original error propagates.
     with pytest.raises(type(error)):
         train_map(xy, z, config=TrainConfig(dtype="float32", float64_fallback=False, **FAST), progress=False)
+
+
+# ---------------------------------------------------------------------- issue 16
+def test_huge_inducing_count_is_refused_before_allocating(data, tmp_path, capsys):
+    """issue 16 defect 6: ``train-map --inducing 10000000`` hung at 6-17.7 GB."""
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 1000, (200_000, 2))
+    t0 = time.perf_counter()
+    with pytest.raises(ResourceLimitError, match=r"200000 inducing points.*--inducing.*--max-memory"):
+        train_map(xy, np.zeros(len(xy)), config=TrainConfig(num_inducing=10_000_000), progress=False)
+    assert time.perf_counter() - t0 < 5.0  # refused after validation, before the model exists
+    with pytest.raises(ResourceLimitError, match="1.0 KiB"):
+        train_map(*data, config=TrainConfig(**FAST), progress=False, max_memory="1K")
+    pts = tmp_path / "p.csv"
+    save_points_csv(pts, PointSet(data[0], data[1]))
+    out = tmp_path / "m.map"
+    assert cli(["train-map", str(pts), "--out", str(out), "--inducing", "32", "--max-memory", "1K", "--quiet"]) == 2
+    assert "memory limit of 1.0 KiB" in capsys.readouterr().err and not out.exists()
+
+
+def test_degenerate_and_absurd_training_data_via_cli(tmp_path, capsys):
+    """issue 16 defects 7 and 9: one point, one xy, z = 1e300 are one-line errors (exit 2), no map."""
+    cases = {"one.xyz": "1 2 -30\n", "same.xyz": "5 5 -30\n" * 50,
+             "huge.xyz": "".join(f"{i} {i % 7} 1e300\n" for i in range(30))}
+    for name, text in cases.items():
+        f = tmp_path / name
+        f.write_text(text)
+        out = tmp_path / (name + ".map")
+        assert cli(["train-map", str(f), "--out", str(out), "--mode", "di", "--quiet"]) == 2, name
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+        assert not out.exists()

@@ -1,9 +1,11 @@
 """Tests for maps.train_data: input validation and covariance repair, the minibatch stream."""
 
 import numpy as np
+import pytest
 import torch
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 from maps.train_data import BatchSampler, Minibatches, prepare_data, setup_data
 
@@ -79,3 +81,61 @@ def test_minibatches_ui_samples_do_not_change_the_minibatch_sequence():
         (xd, yd), (xu, yu) = bd.next(), bu.next()
         torch.testing.assert_close(yd, yu)  # same indices
         assert not torch.equal(xd, xu)  # UI inputs are samples around the DI ones
+
+
+# ---------------------------------------------------------------------- issue 16: degenerate data
+
+
+def _setup(xy, z, cov=None):
+    return setup_data(xy, z, cov, mode="di", num_inducing=8, batch_size=16, standardize=True, messages=[])
+
+
+@pytest.mark.parametrize(("xy", "match"), [
+    (np.array([[1.0, 2.0]]), "at least 3 training points"),
+    (np.full((3000, 2), 5.0), "span no area"),
+    (np.zeros((3, 2)), "span no area"),
+    (np.column_stack([np.arange(50.0), np.zeros(50)]), r"y range 0 m"),
+])
+def test_degenerate_training_data_is_refused(xy, match):
+    """issue 16 defect 7: 1 point, 3,000 points at one xy and a (3,3) array of zeros made zero-area maps."""
+    with pytest.raises(ValueError, match=match):
+        _setup(xy, np.zeros(xy.shape[0]))
+
+
+def test_empty_input_is_not_called_non_finite():
+    """issue 16 defect 10: an empty training set said "all 0 rows have NaN/inf"."""
+    with pytest.raises(ValueError, match=r"no training points: the input is empty \(0 rows\)"):
+        prepare_data(np.zeros((0, 2)), np.zeros(0))
+
+
+@pytest.mark.parametrize(("z", "xy_scale", "match"), [(1e300, 1.0, r"z = 1e\+300 m at row 7"),
+                                                     (-2e6, 1.0, "z must be in metres"),
+                                                     (0.0, 1e200, "x, y must be metres")])
+def test_absurd_magnitudes_are_refused(z, xy_scale, match):
+    """issue 16 defect 9: z = 1e300 ended in a GPyTorch Positive() traceback."""
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 100, (20, 2)) * xy_scale
+    zz = np.zeros(20)
+    zz[7] = z
+    with pytest.raises(ValueError, match=match):
+        prepare_data(xy, zz)
+
+
+def test_complex_training_arrays_are_refused():
+    """issue 16 defect 8: complex clouds were truncated with a ComplexWarning."""
+    with pytest.raises(ValueError, match="complex"):
+        prepare_data(np.zeros((4, 2)) + 1j, np.zeros(4))
+    with pytest.raises(ValueError, match="cov_xy must be real"):
+        prepare_data(np.zeros((4, 2)), np.zeros(4), np.zeros((4, 2, 2), complex))
+
+
+@settings(max_examples=80, deadline=None)
+@given(hnp.arrays(st.sampled_from([np.float64, np.complex128, np.int32]),
+                  hnp.array_shapes(min_dims=1, max_dims=3, max_side=6)),
+       st.integers(0, 6))
+def test_prepare_and_setup_raise_only_valueerror(xy, nz):
+    """Property: random arrays (NaN, inf, complex, wrong shapes) -> a result or a ValueError, nothing else."""
+    try:
+        _setup(xy, np.zeros(nz))
+    except ValueError:
+        pass

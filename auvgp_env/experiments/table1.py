@@ -60,6 +60,7 @@ from auvgp_env.experiments.survey import (
     survey_from_args,
 )
 from auvgp_env.experiments.table1_result import NEEDS_REEVAL, Table1Result
+from auvgp_env.fileio import ensure_output_dir
 from auvgp_env.sim.terrain import Terrain
 from maps.ground_truth import GroundTruthPredictor
 from maps.metrics import (
@@ -256,6 +257,27 @@ def _check_resumable(prev: Table1Result, config: dict[str, Any], path: Path) -> 
                          "settings; use another --out or the same options")
 
 
+def _drop_unreadable_maps(run: _Run, out: Path) -> None:
+    """Retrain the finished runs whose saved map file is unreadable (0-byte, truncated, invalid).
+
+    A run killed while saving its map used to be taken as done, with the broken map kept.
+    Each rejected file is named on stderr.
+    """
+    for nz, s in sorted(run.done):
+        for kind in ("di", "ui"):
+            rel = run.map_files.get(kind, {}).get(f"{nz:g}", {}).get(str(s))
+            if rel is None:
+                continue
+            try:
+                SVGPMap.load(out / str(rel))
+            except (OSError, ValueError) as exc:
+                print(f"[table1] resume: rejecting the saved {kind} map of yaw {nz:g} seed {s} ({exc}); "
+                      "that run is retrained", file=sys.stderr, flush=True)
+                run.done.discard((nz, s))
+                run.rows = [r for r in run.rows if (r["yaw_noise"], int(r["seed"])) != (nz, s)]
+                break
+
+
 def _resume(run: _Run, out: Path, ter: Terrain, opts: SurveyOptions, grid: int, figures: bool, progress: bool) -> None:
     """Take the finished runs of ``<out>/table1.json`` into ``run``; re-evaluate outdated ones from their maps."""
     prev = Table1Result.load(out)
@@ -267,6 +289,7 @@ def _resume(run: _Run, out: Path, ter: Terrain, opts: SurveyOptions, grid: int, 
     run.rows = [r for r in rows if not r.get(NEEDS_REEVAL)]
     run.done = {(r["yaw_noise"], int(r["seed"])) for r in run.rows}
     run.map_files = prev.map_files or run.map_files
+    _drop_unreadable_maps(run, out)
     run.fig_files = list(prev.config.get("figures", []))
     run.geometry = {k: prev.config[k] for k in ("extent", "centre_extent") if k in prev.config}
     if progress and run.done:
@@ -365,9 +388,8 @@ def table1(
     if int(grid) < 2:
         raise ValueError(f"grid must be >= 2 cells per side, got {grid}")
     ter = build_terrain(opts)
-    out = Path(out_dir) if out_dir is not None else None
+    out = ensure_output_dir(out_dir) if out_dir is not None else None  # its parent must exist
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
         if save_maps:
             (out / "maps").mkdir(exist_ok=True)
     config = {
