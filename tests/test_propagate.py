@@ -10,6 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from auvgp_env.cli import main
+from auvgp_env.limits import ResourceLimitError
 from auvgp_env.sim.dead_reckoning import DRNoise, corrupt_odometry, integrate_odometry, odometry_from_poses
 from auvgp_env.sim.geometry import georeference, rotation_matrix
 from auvgp_env.sim.mission import Mission
@@ -434,3 +435,29 @@ def test_cli_propagate(tmp_path, capsys):
     assert main(["propagate", str(tmp_path / "nope.npz")]) == 2
     assert "does not exist" in capsys.readouterr().err
     assert main(["propagate", str(path), "--kappa", "-2"]) == 2
+
+
+# ---------------------------------------------------------------------- issue 16
+@pytest.mark.parametrize(("flag", "value"), [("--range-std", "-0.1"), ("--angular-std-deg", "-1"),
+                                             ("--kappa", "nan"), ("--yaw-rate-std", "inf")])
+def test_cli_refuses_negative_or_non_finite_noise(tmp_path, capsys, flag, value):
+    """issue 16 defect 8: negative --range-std and --angular-std-deg were accepted (squared away)."""
+    _, path = _mission(tmp_path)
+    out = tmp_path / "out.npz"
+    assert main(["propagate", str(path), "--out", str(out), flag, value]) == 2
+    err = capsys.readouterr().err
+    assert f"({flag}) must be a finite number >= 0" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_propagation_memory_guard(tmp_path, capsys):
+    """issue 16 defect 6: the propagation's memory is estimated before allocating; --max-memory overrides."""
+    m, path = _mission(tmp_path)
+    assert U.propagation_nbytes(10, 1000, 4096) == pytest.approx(1000 * 384 + 10 * 1152 + 4096 * 4096)
+    with pytest.raises(ResourceLimitError, match=f"propagating {m.n_valid} beams"):
+        U.propagate_mission(m, max_memory="1K")
+    out = tmp_path / "o.npz"
+    assert main(["propagate", str(path), "--out", str(out), "--max-memory", "1K"]) == 2
+    assert "--max-memory" in capsys.readouterr().err and not out.exists()
+    with pytest.raises(ValueError, match="chunk_beams"):
+        U.PropagationConfig(chunk_beams=0)

@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from auvgp_env.fileio import add_force_argument, check_output
+from auvgp_env.limits import FLOAT64_BYTES, check_memory, parse_size
 from auvgp_env.sim.mission import Mission
 from auvgp_env.uncertainty.ekf import (
     DEFAULT_RATE_FLOOR,
@@ -31,6 +33,7 @@ __all__ = [
     "PropagationConfig",
     "propagate_mission",
     "mission_process_noise",
+    "propagation_nbytes",
     "add_cli_arguments",
     "cli_main",
 ]
@@ -68,9 +71,42 @@ class PropagationConfig:
     depth_attitude_update: bool = False
     chunk_beams: int = DEFAULT_CHUNK_BEAMS
 
+    def __post_init__(self) -> None:
+        # name -> (CLI flag, None allowed): every setting is a finite number >= 0
+        checks = {
+            "kappa": ("--kappa", False), "yaw_rate_std": ("--yaw-rate-std", True),
+            "process_noise_factor": ("--process-noise-factor", False), "velocity_std": ("", False),
+            "rate_std": ("", False), "p0_position_std": ("", False), "p0_angle_std": ("", False),
+            "range_std": ("--range-std", True), "angular_std_deg": ("--angular-std-deg", False),
+        }
+        for name, (flag, optional) in checks.items():
+            v = getattr(self, name)
+            if v is None and optional:
+                continue
+            label = f"{name} ({flag})" if flag else name
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not (
+                    np.isfinite(v) and v >= 0):
+                raise ValueError(f"PropagationConfig {label} must be a finite number >= 0, got {v!r}")
+        if isinstance(self.chunk_beams, bool) or int(self.chunk_beams) != self.chunk_beams or self.chunk_beams < 1:
+            raise ValueError(f"PropagationConfig chunk_beams (--chunk-beams) must be an integer >= 1, got "
+                             f"{self.chunk_beams!r}")
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-able dict (stored in the UI metadata)."""
         return asdict(self)
+
+
+# Bytes per propagated beam: the UI dataset's 24 float64 (mean, cov, cov_xy, DR and GT points,
+# two int64 indices), held twice (accumulator and result); per ping the 6x6 covariance W and
+# the EKF's temporaries; per beam of a chunk about 4 kB of sigma-point temporaries (generic path).
+_UI_BEAM_BYTES = 2 * 24 * FLOAT64_BYTES
+_PING_BYTES = 4 * 36 * FLOAT64_BYTES
+_CHUNK_BEAM_BYTES = 4096
+
+
+def propagation_nbytes(n_pings: int, n_beams: int, chunk_beams: int) -> float:
+    """Estimated peak memory (bytes) of propagating ``n_beams`` valid beams over ``n_pings`` pings."""
+    return float(n_beams) * _UI_BEAM_BYTES + float(n_pings) * _PING_BYTES + float(chunk_beams) * _CHUNK_BEAM_BYTES
 
 
 def mission_process_noise(mission: Mission, config: PropagationConfig = PropagationConfig()) -> NDArray[np.float64]:
@@ -92,8 +128,15 @@ def mission_process_noise(mission: Mission, config: PropagationConfig = Propagat
     return odometry_noise_covariance(float(yaw), config.process_noise_factor, vel, rates)
 
 
-def propagate_mission(mission: Mission, config: PropagationConfig = PropagationConfig()) -> UncertainInputs:
-    """The UI dataset of a mission: EKF DR covariance at every ping, then sigma points per beam."""
+def propagate_mission(mission: Mission, config: PropagationConfig = PropagationConfig(),
+                      max_memory: int | str | None = None) -> UncertainInputs:
+    """The UI dataset of a mission: EKF DR covariance at every ping, then sigma points per beam.
+
+    ``max_memory`` (bytes or ``"8G"``) overrides the memory limit (:mod:`auvgp_env.limits`),
+    checked before the propagation allocates anything.
+    """
+    check_memory(propagation_nbytes(mission.n_pings, mission.n_valid, config.chunk_beams),
+                 f"propagating {mission.n_valid} beams of {mission.n_pings} pings", max_memory)
     Q_c = mission_process_noise(mission, config)
     P0 = np.array([config.p0_position_std] * 3 + [config.p0_angle_std] * 3) ** 2
     da = None
@@ -132,7 +175,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``auvgp propagate``."""
     d = PropagationConfig()
     parser.add_argument("mission", metavar="MISSION", help="mission .npz written by `auvgp simulate`")
-    parser.add_argument("--out", default=None, help="output UI dataset .npz (default: MISSION with suffix .ui.npz)")
+    parser.add_argument("--out", default=None,
+                        help="output UI dataset .npz (default: MISSION with suffix .ui.npz); its folder must exist")
+    add_force_argument(parser)
     parser.add_argument("--kappa", type=float, default=d.kappa, help="sigma-point parameter kappa (dimensionless, >= 0)")
     parser.add_argument("--yaw-rate-std", type=float, default=None,
                         help="yaw-rate noise std for the EKF (rad/s); default: the mission's metadata")
@@ -146,11 +191,15 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
                         help="fuse the depth (m) and roll/pitch (rad) sensors in the EKF")
     parser.add_argument("--chunk-beams", type=int, default=d.chunk_beams,
                         help="beams per batch (count); bounds memory at about 1 kB per beam")
+    parser.add_argument("--max-memory", type=parse_size, default=None, metavar="SIZE",
+                        help="memory limit such as 8G (default: $AUVGP_MAX_MEMORY or half the RAM)")
 
 
 def cli_main(args: argparse.Namespace) -> int:
     """Run ``auvgp propagate``: load the mission, propagate, save, print a summary."""
     t0 = time.perf_counter()
+    out = args.out or default_ui_path(args.mission)
+    check_output(out, inputs=[args.mission], force=args.force, what="UI dataset")  # before the propagation
     mission = Mission.load(args.mission)
     config = PropagationConfig(
         kappa=args.kappa,
@@ -161,9 +210,8 @@ def cli_main(args: argparse.Namespace) -> int:
         depth_attitude_update=args.depth_attitude_update,
         chunk_beams=args.chunk_beams,
     )
-    ui = propagate_mission(mission, config)
-    out = args.out or default_ui_path(args.mission)
-    ui.save(out)
+    ui = propagate_mission(mission, config, max_memory=args.max_memory)
+    ui.save(out, force=args.force, inputs=[args.mission])
     st = ui.stats
     print(f"beams: {st['n_beams']} propagated, {st['n_skipped_nan']} skipped (no return / NaN), "
           f"{st['n_repaired']} repaired covariances, {st['n_zero_noise']} zero-noise")
