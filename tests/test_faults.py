@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -22,6 +23,7 @@ import auvgp_env  # noqa: F401  (registers the env ids)
 import auvgp_env.envs.active_localization as active_mod
 from agents.localize import run_localization
 from agents.pf_agent import PFSettings, make_pf_agent
+from auvgp_env.cli import main
 from auvgp_env.sim.dead_reckoning import integrate_odometry
 from auvgp_env.sim.faults import (
     FaultConfig,
@@ -393,3 +395,39 @@ def test_matrix_active_localization(name, monkeypatch):
     if name != "none":
         assert total.total > 0
     env.close()
+
+
+# ----------------------------------------------------------------------------------- the CLI
+DEFAULT_MAP = str(Path(auvgp_env.__file__).parent / "data" / "default_ui.map")
+
+
+def _cli(argv: list[str], capsys) -> tuple[int, list[str]]:
+    rc = main(argv)
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    return rc, err
+
+
+@pytest.mark.parametrize("name", ["repeated_stamps", "out_of_order"])
+def test_matrix_cli_refuses_stamp_faults_in_one_line(name, faulty, tmp_path, capsys):
+    """``auvgp propagate`` / ``auvgp localize`` on a mission with non-increasing stamps: exit 2, one line."""
+    f, _ = faulty[name]
+    f.save(tmp_path / "m.npz")
+    rc, err = _cli(["propagate", str(tmp_path / "m.npz"), "--out", str(tmp_path / "m.ui.npz")], capsys)
+    assert rc == 2 and len(err) == 1 and "strictly increasing" in err[0], err
+    assert not (tmp_path / "m.ui.npz").exists()
+    if name == "out_of_order":  # a repeated stamp is a dt = 0 step for the filter, not an error
+        rc, err = _cli(["localize", "--mission", str(tmp_path / "m.npz"), "--map", DEFAULT_MAP, "--particles", "30", "--predictor", "compiled",
+                        "--out", str(tmp_path / "loc.npz")], capsys)
+        assert rc == 2 and len(err) == 1 and "dt must be" in err[0], err
+
+
+def test_matrix_cli_warns_on_a_mission_of_another_area(faulty, tmp_path, capsys):
+    """``auvgp localize`` on a mission 2 km off the map: exit 0 (the DR result is written) with the
+    lost and off-map warnings, never a map-aided RMSE presented as valid."""
+    f, _ = faulty["other_area"]
+    f.save(tmp_path / "m.npz")
+    rc, err = _cli(["localize", "--mission", str(tmp_path / "m.npz"), "--map", DEFAULT_MAP, "--particles", "30", "--predictor", "compiled",
+                    "--out", str(tmp_path / "loc.npz")], capsys)
+    assert rc == 0
+    text = " ".join(err)
+    assert "the filter was lost" in text and "outside the map extent" in text, err
