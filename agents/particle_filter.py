@@ -46,6 +46,7 @@ from agents.filter_config import FilterConfig
 from agents.measurement_model import MeasurementModel, PingLikelihood
 from agents.motion_model import MotionModel
 from agents.resampling import Resampler, get_resampler
+from auvgp_env.limits import check_memory
 from auvgp_env.sim.geometry import wrap_angle
 
 __all__ = [
@@ -55,6 +56,8 @@ __all__ = [
     "weighted_covariance",
     "ANGLE_DOFS",
     "ESTIMATED_DOFS",
+    "filter_nbytes",
+    "check_filter_memory",
 ]
 
 ANGLE_DOFS = (3, 4, 5)  # roll, pitch, yaw
@@ -83,6 +86,31 @@ def weighted_covariance(
     d = p - m
     d[:, 3:6] = wrap_angle(d[:, 3:6])
     return (d * w[:, None]).T @ d
+
+
+# Peak bytes per (particle, beam) pair of one update: 162 measured with tracemalloc for the
+# Gaussian likelihood on a grid map (georeferenced beams, xy, map mean/variance, residuals and
+# their temporaries); 256 leaves room for the robust likelihoods. Per particle: the (J, 6) state,
+# its proposal and resampling copies and the weights, about 8 x 6 float64.
+_PAIR_BYTES = 256
+_PARTICLE_BYTES = 8 * 6 * 8
+
+
+def filter_nbytes(n_particles: float, n_beams: float, n_inducing: float = 0) -> float:
+    """Estimated peak memory (bytes) of a filter step with J particles and B beams per update.
+
+    ``n_inducing`` S > 0 adds the exact SVGP predictor's ``(J B, S)`` kernel block (float64, x 3).
+    A float, so absurd requests are estimated rather than overflowed.
+    """
+    J, B, S = float(n_particles), float(n_beams), float(n_inducing)
+    return J * _PARTICLE_BYTES + J * B * (_PAIR_BYTES + 3 * 8 * S)
+
+
+def check_filter_memory(n_particles: float, n_beams: float, n_inducing: float = 0, limit: int | str | None = None,
+                        flag: str = "--max-memory") -> None:
+    """Refuse (``ResourceLimitError``) a filter whose step would exceed the memory limit (:mod:`auvgp_env.limits`)."""
+    check_memory(filter_nbytes(n_particles, n_beams, n_inducing),
+                 f"a particle filter of {n_particles:g} particles x {n_beams:g} beams per update", limit, flag)
 
 
 def _logsumexp(a: NDArray[np.float64]) -> float:
@@ -122,6 +150,8 @@ class ParticleFilter:
         self.resampler = get_resampler(resampler if resampler is not None else self.config.resampler)
         self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         self.n_particles = self.config.n_particles
+        # The particle state alone (one beam); callers that know B check J x B first.
+        check_filter_memory(self.n_particles, 1)
         self.process_noise_scale = self.config.process_noise_scale
         self.measurement_noise_inflation = self.config.measurement_noise_inflation
         self.ess_threshold = self.config.ess_threshold

@@ -185,7 +185,7 @@ def real_array(
         if not ok:
             want = "(" + ", ".join("N" if w is None else str(w) for w in shape) + ("," if len(shape) == 1 else "") + ")"
             raise ValueError(f"{name} must have shape {want}, got {raw.shape}{tail}")
-    arr = raw.astype(dtype, copy=False)
+    arr: NDArray[Any] = raw.astype(dtype, copy=False)
     if finite and arr.dtype.kind == "f" and arr.size and not np.isfinite(arr).all():
         bad = np.argwhere(~np.isfinite(arr))[0]
         where = f"row {int(bad[0])}" if arr.ndim >= 1 else "the value"

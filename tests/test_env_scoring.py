@@ -2,6 +2,9 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 from auvgp_env.envs.scoring import check_action, clip_into, pose_error
 
@@ -33,3 +36,24 @@ def test_pose_error_is_the_documented_formula():
     assert ep == pytest.approx(5.0, abs=1e-12)
     assert eh == pytest.approx(0.2, abs=1e-12)
     assert r == pytest.approx(-(5.0 + 10.0 * 0.2), abs=1e-12)
+
+
+@pytest.mark.parametrize("bad", [None, "abc", b"\x00", [1 + 1j, 0, 0], np.array([0, 0, 0], dtype=object),
+                                 {"a": 1}, [[0, 1], [2]]])
+def test_non_numeric_actions_say_what_an_action_must_be(bad):
+    """issue 16 defect 10: a None action gave "contains NaN or inf"; complex was truncated."""
+    with pytest.raises(ValueError, match=r"action must be 3 real numbers in \[-1, 1\]") as info:
+        check_action(bad, 3)
+    assert "NaN or inf" not in str(info.value)
+
+
+@settings(max_examples=150, deadline=None)
+@given(hnp.arrays(st.sampled_from([np.float64, np.float32, np.int8, np.complex64, np.bool_]),
+                  hnp.array_shapes(min_dims=0, max_dims=2, max_side=4)))
+def test_check_action_property(arr):
+    """Property: any array -> a finite, clipped (3,) float64 action or a ValueError, nothing else."""
+    try:
+        a, n = check_action(arr, 3)
+    except ValueError:
+        return
+    assert a.shape == (3,) and a.dtype == np.float64 and np.all(np.abs(a) <= 1.0) and 0 <= n <= 3

@@ -31,7 +31,7 @@ class AUVEnvBase(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
-        self.cfg = SharedConfig(**kwargs)
+        self.cfg = SharedConfig.from_kwargs(kwargs)  # unknown kwargs: a ValueError naming the valid ones
         self.terrain = get_terrain_cached(self.cfg.terrain, self.cfg.terrain_seed)
         self.predictor: MapPredictor
         self.predictor, self.map_extent = get_predictor(self.cfg, self.terrain)

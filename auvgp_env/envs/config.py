@@ -3,18 +3,44 @@
 from __future__ import annotations
 
 import math
+import numbers
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from agents.measurement_model import BEAM_LIKELIHOODS
+from agents.particle_filter import check_filter_memory
+from auvgp_env.limits import check_count, check_memory, parse_size
+from auvgp_env.sim.mission import mission_nbytes
+from auvgp_env.sim.sonar import SonarConfig
 from maps.predictor import predictor_names
 
-__all__ = ["ORACLE_MAP", "ORACLE_VARIANCE", "SharedConfig"]
+__all__ = ["ORACLE_MAP", "ORACLE_VARIANCE", "SharedConfig", "real_number", "whole_number"]
 
 # map_path value that uses the ground-truth terrain as the map (GroundTruthPredictor): no SVGP
 # map at all, useful for tests and as an upper bound on what the filter can do.
 ORACLE_MAP = "oracle"
 ORACLE_VARIANCE = 0.25  # m²: the oracle map's constant variance, about a trained map's inside the survey
+
+
+def real_number(name: str, value: Any, *, positive: bool, maximum: float | None = None) -> float:
+    """``value`` as a finite float ``> 0`` (``positive``) or ``>= 0``, else a ValueError naming the kwarg ``name``.
+
+    Strings, complex numbers, None and bools are refused rather than converted (``float("1")``
+    would pass a string through; ``float(1j)`` is a TypeError).
+    """
+    bound = "> 0" if positive else ">= 0"
+    upper = "" if maximum is None else f" and <= {maximum:g}"
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    v = float(value) if ok else math.nan
+    if not (math.isfinite(v) and (v > 0 if positive else v >= 0) and (maximum is None or v <= maximum)):
+        raise ValueError(f"{name} must be a finite number {bound}{upper}, got {value!r}")
+    return v
+
+
+def whole_number(name: str, value: Any, minimum: int) -> int:
+    """``value`` as an int ``>= minimum``, else a ValueError naming the kwarg ``name`` (1e3 is accepted)."""
+    return check_count(value, name, minimum)
 
 
 @dataclass(frozen=True)
@@ -42,6 +68,11 @@ class SharedConfig:
         altitude: vehicle altitude above the seabed of generated missions (m).
         yaw_rate_std: DR iid yaw-rate noise std of generated missions (rad/s).
         measurement_noise_std: the PF's beam depth noise std sqrt(Q_z) (m).
+        beam_likelihood: the PF's per-beam likelihood, one of
+            ``agents.measurement_model.BEAM_LIKELIHOODS``: ``"gaussian"`` (the paper's),
+            ``"student_t"`` or ``"outlier_mixture"`` (robust to gross outlier beams).
+        max_memory: memory limit for the filter and the missions (bytes or a size such as
+            ``"8G"``); None: ``$AUVGP_MAX_MEMORY`` or half the RAM (``auvgp_env.limits``).
     """
 
     map_path: str | None = None
@@ -60,31 +91,52 @@ class SharedConfig:
     altitude: float = 20.0
     yaw_rate_std: float = 1e-3
     measurement_noise_std: float = 0.5
+    beam_likelihood: str = "gaussian"
+    max_memory: int | str | None = None
 
     def __post_init__(self) -> None:
         if self.map_path is not None and not isinstance(self.map_path, (str, os.PathLike)):
             raise ValueError(f"map_path must be a file path, None (bundled default) or 'oracle', got {self.map_path!r}")
         if self.map_path is not None:
             object.__setattr__(self, "map_path", os.fspath(self.map_path))
-        if self.map_kind not in ("di", "ui"):
-            raise ValueError(f"map_kind must be 'di' or 'ui', got {self.map_kind!r}")
-        if self.predictor not in predictor_names():
-            raise ValueError(f"predictor must be one of {list(predictor_names())}, got {self.predictor!r}")
-        for name, lo in (("n_particles", 1), ("beams_per_ping", 1), ("episode_steps", 1)):
+        if not isinstance(self.terrain, (str, os.PathLike)):
+            raise ValueError(f"terrain must be a terrain name or a grid file path, got {self.terrain!r}")
+        object.__setattr__(self, "terrain", os.fspath(self.terrain))
+        for name, allowed in (("map_kind", ("di", "ui")), ("beam_likelihood", tuple(BEAM_LIKELIHOODS)),
+                              ("predictor", tuple(predictor_names()))):
             v = getattr(self, name)
-            if isinstance(v, bool) or int(v) != v or int(v) < lo:
-                raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
-            object.__setattr__(self, name, int(v))
+            if not isinstance(v, str) or v not in allowed:
+                raise ValueError(f"{name} must be one of {list(allowed)}, got {v!r}")
+        for name, lo in (("n_particles", 1), ("beams_per_ping", 1), ("episode_steps", 1), ("terrain_seed", 0)):
+            object.__setattr__(self, name, whole_number(name, getattr(self, name), lo))
         for name in ("mission_length_m", "raster_resolution_m", "speed", "altitude", "measurement_noise_std"):
-            v = float(getattr(self, name))
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, v)
+            object.__setattr__(self, name, real_number(name, getattr(self, name), positive=True))
         for name in ("init_offset_m", "heading_weight_m_per_rad", "yaw_rate_std"):
-            v = float(getattr(self, name))
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, v)
+            object.__setattr__(self, name, real_number(name, getattr(self, name), positive=False))
+        if self.max_memory is not None:
+            object.__setattr__(self, "max_memory", parse_size(self.max_memory, "max_memory"))
+        self.check_memory()
+
+    def check_memory(self) -> None:
+        """Refuse (``ResourceLimitError``) a configuration whose filter step or missions exceed the memory limit.
+
+        ``n_particles=10**7`` used to hang at 17 GB. The limit is ``max_memory`` (bytes or ``"8G"``),
+        else ``$AUVGP_MAX_MEMORY``, else half the RAM; the messages name the ``max_memory`` kwarg.
+        """
+        check_filter_memory(self.n_particles, self.beams_per_ping, limit=self.max_memory, flag="max_memory")
+        n_pings = self.mission_length_m / (self.speed * SonarConfig().ping_period) + 1
+        check_memory(mission_nbytes(n_pings, self.beams_per_ping),
+                     f"missions of mission_length_m={self.mission_length_m:g} (~{n_pings:.3g} pings)",
+                     self.max_memory, "max_memory")
+
+    @classmethod
+    def from_kwargs(cls, kwargs: dict[str, Any]) -> SharedConfig:
+        """``SharedConfig(**kwargs)`` with unknown names a ValueError listing the valid ones (not a TypeError)."""
+        known = [f.name for f in fields(cls)]
+        unknown = sorted(set(kwargs) - set(known))
+        if unknown:
+            raise ValueError(f"unknown environment arguments {unknown}; the shared ones are {known}")
+        return cls(**kwargs)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict of the arguments."""

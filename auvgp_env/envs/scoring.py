@@ -28,12 +28,20 @@ def pose_error(estimate_xy_yaw: ArrayLike, pose_gt: ArrayLike, heading_weight: f
 def check_action(action: Any, n: int) -> tuple[NDArray[np.float64], int]:
     """Validate an action for a ``Box(-1, 1, (n,))`` space: ``(clipped float64 action, n clipped)``.
 
-    NaN/inf or a wrong shape is a ValueError; out-of-bounds values are clipped and counted.
+    None, strings, complex or object arrays, NaN/inf or a wrong shape are a ValueError naming
+    what an action must be; out-of-bounds values are clipped and counted.
     """
+    want = f"action must be {n} real numbers in [-1, 1] (an array of shape ({n},))"
+    if action is None or isinstance(action, (str, bytes)):
+        raise ValueError(f"{want}, got {action!r}")
     try:
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"action must be {n} numbers in [-1, 1], got {action!r} ({exc})") from None
+        raw = np.asarray(action)
+    except (TypeError, ValueError) as exc:  # ragged nested sequences
+        raise ValueError(f"{want}, got {action!r} ({exc})") from None
+    if np.iscomplexobj(raw) or raw.dtype.kind not in "biuf":
+        # complex used to be truncated (ComplexWarning), None/objects reported as "NaN or inf"
+        raise ValueError(f"{want}, got {raw.dtype} values {action!r}")
+    a = raw.astype(np.float64).reshape(-1)
     if a.shape != (n,):
         raise ValueError(f"action must have shape ({n},), got {np.shape(action)}")
     if not np.all(np.isfinite(a)):
