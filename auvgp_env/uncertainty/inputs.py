@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from auvgp_env.limits import real_array
 from auvgp_env.sim.npz_archive import jsonable, read_archive, write_archive
 
 __all__ = ["UI_SCHEMA_VERSION", "UncertainInputs", "sigma_xy", "default_ui_path"]
@@ -52,10 +53,11 @@ class UncertainInputs:
     metadata: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self.mean = np.asarray(self.mean, dtype=np.float64)
-        N = self.mean.shape[0] if self.mean.ndim == 2 else -1
-        if self.mean.shape != (N, 3):
-            raise ValueError(f"UncertainInputs.mean must have shape (N, 3), got {self.mean.shape}")
+        # Every array real and finite: a NaN/inf mean or covariance would poison training, and
+        # complex input used to be truncated with only a ComplexWarning.
+        hint = "regenerate it with `auvgp propagate`"
+        self.mean = real_array(self.mean, "UncertainInputs.mean", (None, 3), hint=hint)
+        N = self.mean.shape[0]
         want = {"cov": (N, 3, 3), "dr_points": (N, 3), "ping_index": (N,), "beam_index": (N,)}
         if self.gt_points is not None:
             want["gt_points"] = (N, 3)
@@ -64,7 +66,11 @@ class UncertainInputs:
             if a.shape != shape:
                 raise ValueError(f"UncertainInputs.{name} must have shape {shape} (N={N} beams), got {a.shape}")
             dtype = np.int64 if name.endswith("index") else np.float64
-            setattr(self, name, a.astype(dtype, copy=False))
+            setattr(self, name, real_array(a, f"UncertainInputs.{name}", shape, dtype=dtype, hint=hint))
+        for name in ("ping_index", "beam_index"):
+            idx = getattr(self, name)
+            if idx.size and int(idx.min()) < 0:
+                raise ValueError(f"UncertainInputs.{name} must be >= 0, got {int(idx.min())}; {hint}")
 
     def __len__(self) -> int:
         return int(self.mean.shape[0])
