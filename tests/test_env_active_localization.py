@@ -159,3 +159,62 @@ def test_ppo_smoke(tmp_path):
     obs, _ = e.reset(seed=0)
     a, _ = loaded.predict(obs, deterministic=True)
     assert a.shape == (1,) and np.allclose(a, model.predict(obs, deterministic=True)[0])
+
+
+class _DeeperMap:
+    """The env's map answering 1 km too deep: no particle can explain any ping (a wrong map)."""
+
+    def __init__(self, predictor):
+        self.inner = predictor
+        self.extent = predictor.extent
+
+    def predict(self, xy, include_noise=False):
+        mu, var = self.inner.predict(xy, include_noise)
+        return mu - 1000.0, var
+
+
+def test_200_steps_with_a_map_that_explains_nothing_stay_bounded():
+    """Issue 16 defect 5: a filter that cannot explain its pings re-spread x3 each time (rewards to
+    -1.9e19, then a ValueError mid-episode). Now: capped re-spreads, lost, DR fallback; every
+    reward in [-reward_bound, 0] and a full 200-step episode without an exception."""
+    e = gym.make(ID, **FAST)
+    base = e.unwrapped
+    obs, info = e.reset(seed=2)
+    mm = base.agent.filter.measurement_model
+    mm.predictor = _DeeperMap(mm.predictor)
+    x0, x1, y0, y1 = base.map_extent
+    assert base.reward_bound == pytest.approx(math.hypot(x1 - x0, y1 - y0) + 10.0 * math.pi + 20.0 * 200)
+    n = 0
+    for _ in range(200):
+        # Turn steadily so the vehicle stays on the map for the whole budget.
+        obs, r, te, tr, info = e.step(np.array([0.5], np.float32))
+        n += 1
+        assert np.all(np.isfinite(obs)) and -base.reward_bound <= r <= 0
+        if te or tr:
+            break
+    assert n == 200 and tr and not te
+    assert info["lost"] is True and info["filter_failures"] == 200 and info["n_lost"] == 1
+
+
+def test_faults_option_injects_into_every_ping_and_step():
+    """Issue 16 fault matrix, ActiveLocalization: per-ping beam faults and per-step odometry faults,
+    counted in info["faults"]; a map of another area is refused with a clear error."""
+    faults = {"outlier_beam_rate": 0.05, "nan_beam_rate": 0.02, "inf_beam_rate": 0.02, "drop_ping_rate": 0.1,
+              "odometry_gap_rate": 0.1, "odometry_spike_rate": 0.1}
+    e = gym.make(ID, faults=faults, n_particles=40, **FAST)
+    obs, info = e.reset(seed=0)
+    assert sum(info["faults"].values()) == 0
+    for _ in range(40):
+        obs, r, te, tr, info = e.step(np.array([0.2], np.float32))
+        assert np.all(np.isfinite(obs)) and -e.unwrapped.reward_bound <= r <= 0
+        if te or tr:
+            break
+    c = info["faults"]
+    assert c["outlier_beams"] > 0 and c["nan_beams"] > 0 and c["inf_beams"] > 0 and c["dropped_pings"] > 0
+    assert c["odometry_gap_rows"] > 0 and c["odometry_spikes"] > 0
+    with pytest.raises(ValueError, match="map_offset_m"):
+        ActiveLocalizationEnv(faults={"map_offset_m": (100.0, 0.0)}, **FAST)
+    # Same seed, same faults and the same episode.
+    a = rollout(gym.make(ID, faults=faults, n_particles=40, **FAST), 3, [np.array([0.1], np.float32)] * 5, 5)
+    b = rollout(gym.make(ID, faults=faults, n_particles=40, **FAST), 3, [np.array([0.1], np.float32)] * 5, 5)
+    assert equal(a, b)

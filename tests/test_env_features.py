@@ -1,9 +1,13 @@
 """Tests of auvgp_env.envs.features: the diagnostics vector and the env's PF agent."""
 
 import math
+from types import SimpleNamespace
 
+import gymnasium as gym
 import numpy as np
+import pytest
 
+from agents.diagnostics import FilterDiagnostics
 from agents.particle_filter import FilterConfig
 from agents.pf_agent import PFAgentConfig
 from auvgp_env.envs import assets, features
@@ -35,3 +39,22 @@ def test_env_agent_is_the_pre_factory_configuration():
     assert agent.predictor is pred
     st = features.pf_settings(cfg)
     assert st.particles == 17 and st.beams_per_ping == 12 and st.initial_std == (15.0, 15.0, 0.1, 0.01, 0.01, 0.05)
+
+
+
+def test_beam_likelihood_reaches_the_env_filter_and_is_validated():
+    """Issue 16: the robust beam likelihood is a gym.make kwarg (SharedConfig.beam_likelihood)."""
+    assert features.pf_settings(SharedConfig(beam_likelihood="student_t")).beam_likelihood == "student_t"
+    assert features.pf_settings(SharedConfig()).beam_likelihood == "gaussian"  # the paper's, unchanged
+    with pytest.raises(ValueError, match="beam_likelihood must be one of"):
+        SharedConfig(beam_likelihood="cauchy")
+    e = gym.make("auvgp_env/FilterTuning-v0", map_path="oracle", beam_likelihood="outlier_mixture")
+    e.reset(seed=0)
+    assert e.unwrapped.agent.filter.measurement_model.beam_likelihood == "outlier_mixture"
+
+
+def test_filter_info_and_position_error_cap():
+    assert features.position_error_cap((0.0, 300.0, 0.0, 400.0)) == pytest.approx(500.0)
+    d = FilterDiagnostics(n_failed_updates=7, n_offmap_updates=3, lost=1, n_lost=2)
+    agent = SimpleNamespace(filter=SimpleNamespace(diagnostics=d))
+    assert features.filter_info(agent) == {"lost": True, "filter_failures": 7, "offmap_updates": 3, "n_lost": 2}

@@ -164,3 +164,53 @@ def test_a_mission_off_the_map_stays_finite(env):
             break
     est = env.unwrapped.agent.filter.estimate
     assert est[0] > 4000.0 and est[1] > 4000.0  # the filter really ran off the 1 km map
+
+
+def test_200_step_episode_of_unexplainable_pings_keeps_rewards_bounded():
+    """Issue 16 defect 5: 200-step episodes reached rewards of -1.9e19 (re-spreads x3 each time,
+    estimates to 1.9e153 m, then a ValueError mid-episode). Every ping 1 km off the map now: the
+    filter fails, re-spreads (capped) and reports lost; each reward stays in [-reward_bound, 0]."""
+    e = gym.make(ID, mission_length_m=300.0, **FAST)
+    m = default_transect(SharedConfig(mission_length_m=300.0), get_terrain_cached("default"), np.random.default_rng(0))
+    m.beams[:, :, 2] -= 1000.0
+    obs, info = e.reset(seed=0, options={"mission": m})
+    base = e.unwrapped
+    bound = base.reward_bound
+    x0, x1, y0, y1 = base.map_extent
+    assert bound == pytest.approx(np.hypot(x1 - x0, y1 - y0) + 10.0 * np.pi)
+    rewards = []
+    for _ in range(200):
+        obs, r, te, tr, info = e.step(FilterTuningEnv.baseline_action())
+        rewards.append(r)
+        assert np.all(np.isfinite(obs)) and e.observation_space.contains(obs)
+        est = info["estimate"]
+        # Inside the map ± the filter's margin (50 m) plus the process-noise drift of a lost cloud.
+        assert x0 - 60 <= est[0] <= x1 + 60 and y0 - 60 <= est[1] <= y1 + 60
+        if tr:
+            break
+    rewards = np.array(rewards)
+    assert rewards.size == 200 and np.all(rewards >= -bound) and np.all(rewards <= 0)
+    assert info["lost"] is True and info["n_lost"] == 1 and info["filter_failures"] == 200
+    assert info["offmap_updates"] == 0  # the swath is on the map; the depths are wrong (gate)
+
+
+def test_faults_option_is_injected_counted_and_stays_finite():
+    """Issue 16 fault matrix, FilterTuning: outlier, NaN and inf beams, dropped pings, odometry
+    spikes and repeated stamps, counted in info["faults"]; no NaN, rewards in their bound."""
+    faults = {"outlier_beam_rate": 0.05, "nan_beam_rate": 0.02, "inf_beam_rate": 0.02, "drop_ping_rate": 0.1,
+              "odometry_spike_rate": 0.05, "repeated_stamp_rate": 0.05}
+    e = gym.make(ID, faults=faults, n_particles=40, **FAST)
+    obs, info = e.reset(seed=1)
+    c = info["faults"]
+    assert c["outlier_beams"] > 0 and c["nan_beams"] > 0 and c["dropped_pings"] > 0 and c["repeated_stamps"] > 0
+    for _ in range(60):
+        obs, r, te, tr, info = e.step(FilterTuningEnv.baseline_action())
+        assert np.all(np.isfinite(obs)) and -e.unwrapped.reward_bound <= r <= 0
+    assert info["faults"] == c  # the episode's totals, on every step
+    # Same seed, same faults: deterministic.
+    obs2, info2 = e.reset(seed=1)
+    assert info2["faults"] == c
+    # Without faults the episode is the one of an env built without the option.
+    a = rollout(gym.make(ID, n_particles=40, **FAST), 2, [FilterTuningEnv.baseline_action()] * 5, 5)
+    b = rollout(gym.make(ID, n_particles=40, faults=None, **FAST), 2, [FilterTuningEnv.baseline_action()] * 5, 5)
+    assert equal(a, b)

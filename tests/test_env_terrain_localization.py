@@ -223,3 +223,31 @@ def test_mission_with_too_few_beams_is_a_clear_error(env):
                          np.random.default_rng(0))
     with pytest.raises(ValueError, match="beams_per_ping"):
         env.reset(seed=0, options={"mission": m})
+
+
+def test_rewards_are_bounded_and_faults_are_counted():
+    """Issue 16 defect 5 and the fault matrix, TerrainLocalization: with injected faults (outliers,
+    NaN/inf beams, dropped pings, odometry gaps, out-of-order stamps) the SVGP-PF policy's rewards
+    stay in [-reward_bound, 0] and the faults show in info["faults"]; observations stay finite."""
+    faults = {"outlier_beam_rate": 0.05, "inf_beam_rate": 0.02, "drop_ping_rate": 0.1, "odometry_gap_rate": 0.05,
+              "out_of_order_rate": 0.05}
+    e = gym.make(ID, faults=faults, n_particles=40, **FAST)
+    base = e.unwrapped
+    x0, x1, y0, y1 = base.map_extent
+    assert base.reward_bound == pytest.approx(np.hypot(x1 - x0, y1 - y0) + 10.0 * np.pi)
+    obs, info = e.reset(seed=4)
+    c = info["faults"]
+    assert c["outlier_beams"] > 0 and c["inf_beams"] > 0 and c["dropped_pings"] > 0
+    assert c["odometry_gap_rows"] > 0 and c["out_of_order_stamps"] > 0
+    policy = EstimateToAction.svgp_pf(e)
+    policy.reset(obs, info)
+    for _ in range(60):
+        obs, r, te, tr, info = e.step(policy.act(obs))
+        assert all(np.all(np.isfinite(v)) for v in obs.values()) and -base.reward_bound <= r <= 0
+    assert info["faults"] == c
+    # A position error beyond the map diagonal is capped in the reward, not in info.
+    far = base.mission.poses_gt[base._k].copy()
+    far[0] += 1e9
+    base._dr[base._k] = far
+    *_, r, te, tr, info = e.step(np.zeros(3, np.float32))
+    assert info["position_error"] > 1e8 and r >= -base.reward_bound

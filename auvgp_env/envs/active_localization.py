@@ -12,9 +12,18 @@ from numpy.typing import ArrayLike, NDArray
 from agents.localize import initial_pose_offset
 from auvgp_env.envs.base import AUVEnvBase
 from auvgp_env.envs.episodes import child_seeds
-from auvgp_env.envs.features import DIAG_HIGH, DIAG_LOW, DIAG_NAMES, filter_features, make_pf_agent
+from auvgp_env.envs.features import (
+    DIAG_HIGH,
+    DIAG_LOW,
+    DIAG_NAMES,
+    filter_features,
+    filter_info,
+    make_pf_agent,
+    position_error_cap,
+)
 from auvgp_env.envs.scoring import check_action, pose_error
 from auvgp_env.sim.dead_reckoning import DRNoise, corrupt_step, propagate_poses
+from auvgp_env.sim.faults import FaultConfig, FaultCounts, inject_odometry_faults, inject_ping_faults, with_faults
 from auvgp_env.sim.sonar import SonarConfig, simulate_pings
 from auvgp_env.sim.vehicle import MIN_DEPTH, altitude_hold_depth, kinematic_step
 
@@ -28,11 +37,11 @@ class ActiveLocalizationEnv(AUVEnvBase):
     |---|---|
     | Observation | ``Box((73,), float32)``: filter diagnostics, 5×5 map patch (relative depth, log variance), estimate position and heading |
     | Action | ``Box(-1, 1, (1,), float32)``: turn rate ±6 deg/s (``(2,)`` with speed when ``control_speed``) |
-    | Reward | ``-(position error (m) + 10 m/rad * |heading error|) - control_cost * a0²``, off-map penalty on leaving |
+    | Reward | ``-(min(position error, D) + 10 m/rad * |heading error|) - control_cost * a0²``, off-map penalty on leaving; in ``[-reward_bound, 0]`` |
     | Start state | random pose in the central half of the map, estimate 20 m off |
     | Termination | the vehicle leaves the mapped area |
     | Truncation | ``episode_steps`` (200) time budget |
-    | Arguments | shared (``SharedConfig``), ``control_speed``, ``max_turn_rate_deg``, ``control_cost``, ``off_map_penalty_per_step``, ``patch_size``, ``patch_spacing_m``, ``render_mode`` |
+    | Arguments | shared (``SharedConfig``), ``control_speed``, ``max_turn_rate_deg``, ``control_cost``, ``off_map_penalty_per_step``, ``patch_size``, ``patch_spacing_m``, ``faults``, ``render_mode`` |
     | Import | ``gym.make("auvgp_env/ActiveLocalization-v0")`` |
 
     Every step the vehicle moves for one ping period with the commanded turn rate (and optionally
@@ -60,10 +69,13 @@ class ActiveLocalizationEnv(AUVEnvBase):
     default). Out-of-bounds actions are clipped and counted; NaN/inf raise ``ValueError``.
 
     ## Rewards
-    ``r = -(|(x, y) - (x_gt, y_gt)| + heading_weight_m_per_rad |wrap(yaw - yaw_gt)|)
-    - control_cost * a0²`` for the filter's estimate after the ping (m; 10 m/rad and 0 by default);
-    on the step that leaves the map, additionally ``- off_map_penalty_per_step`` (20 m) for every
-    step left in the budget, so leaving early never pays.
+    ``r = -(min(|(x, y) - (x_gt, y_gt)|, D) + heading_weight_m_per_rad |wrap(yaw - yaw_gt)|)
+    - control_cost * a0²`` for the filter's estimate after the ping (m; 10 m/rad and 0 by default;
+    ``D`` the diagonal of the map extent, so a lost filter costs at most ``D``); on the step that
+    leaves the map, additionally ``- off_map_penalty_per_step`` (20 m) for every step left in the
+    budget, so leaving early never pays. Every reward lies in ``[-reward_bound, 0]``,
+    ``reward_bound = D + heading_weight_m_per_rad π + control_cost + off_map_penalty_per_step
+    episode_steps`` (an attribute of the env); the bounded filter never raises mid-episode.
 
     ## Starting State
     True start uniform in the central half of the map (each axis), heading uniform in [0, 2π);
@@ -77,13 +89,18 @@ class ActiveLocalizationEnv(AUVEnvBase):
     ## Arguments
     The shared arguments (:class:`auvgp_env.envs.config.SharedConfig`; ``mission_length_m`` is
     unused) plus ``control_speed`` (False), ``max_turn_rate_deg`` (6), ``control_cost`` (0),
-    ``off_map_penalty_per_step`` (20 m), ``patch_size`` (5), ``patch_spacing_m`` (10) and
-    ``render_mode``.
+    ``off_map_penalty_per_step`` (20 m), ``patch_size`` (5), ``patch_spacing_m`` (10), ``faults``
+    (an ``auvgp_env.sim.faults.FaultConfig`` or its dict, default none: ``inject_ping_faults`` on
+    every simulated ping and ``inject_odometry_faults`` on every step's odometry, a gap being one
+    step; a map of another area, ``map_offset_m``/``map_rotation_deg``, does not apply to a vehicle
+    flown live and is refused) and ``render_mode``.
 
     ## Info
     ``pose_gt``, ``estimate``, ``position_error`` (m), ``heading_error`` (rad),
-    ``dr_position_error`` (m), ``off_map``, ``filter_failures``, ``action_clipped``,
-    ``n_action_clipped``, ``n_obs_clipped``, ``step``.
+    ``dr_position_error`` (m), ``off_map``, ``filter_failures`` (every kind), ``offmap_updates``,
+    ``lost`` (the filter is lost now: dead-reckoning fallback), ``n_lost``, ``faults`` (the
+    episode's injected fault counts so far), ``action_clipped``, ``n_action_clipped``,
+    ``n_obs_clipped``, ``step``.
     """
 
     def __init__(
@@ -95,9 +112,16 @@ class ActiveLocalizationEnv(AUVEnvBase):
         off_map_penalty_per_step: float = 20.0,
         patch_size: int = 5,
         patch_spacing_m: float = 10.0,
+        faults: FaultConfig | dict[str, Any] | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__(render_mode=render_mode, **kwargs)
+        self.faults = with_faults(faults)
+        if self.faults.moves_map:
+            raise ValueError("faults: map_offset_m / map_rotation_deg (a map of another area) apply to mission "
+                             "replays (TerrainLocalization, FilterTuning), not to ActiveLocalization's live vehicle")
+        self._fault_counts = FaultCounts()
+        self._fault_rng: np.random.Generator | None = None
         for name, v in (("max_turn_rate_deg", max_turn_rate_deg), ("patch_spacing_m", patch_spacing_m)):
             if not (math.isfinite(float(v)) and float(v) > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
@@ -110,6 +134,9 @@ class ActiveLocalizationEnv(AUVEnvBase):
         self.max_turn_rate = math.radians(float(max_turn_rate_deg))
         self.control_cost = float(control_cost)
         self.off_map_penalty_per_step = float(off_map_penalty_per_step)
+        self._pos_cap = position_error_cap(self.map_extent)
+        self.reward_bound = (self._pos_cap + self.cfg.heading_weight_m_per_rad * math.pi + self.control_cost
+                             + self.off_map_penalty_per_step * self.cfg.episode_steps)
         P = int(patch_size)
         self.patch_size = P
         g = (np.arange(P) - (P - 1) / 2.0) * float(patch_spacing_m)
@@ -152,13 +179,17 @@ class ActiveLocalizationEnv(AUVEnvBase):
         init = initial_pose_offset(self._pose, self.cfg.init_offset_m, rng)
         pf_seed, sim_seed = child_seeds(rng, 2)
         self._sim_rng = np.random.default_rng(sim_seed)
+        self._fault_counts = FaultCounts()
+        # Drawn only with faults on, so fault-free episodes keep their streams.
+        self._fault_rng = np.random.default_rng(child_seeds(rng, 1)[0]) if self.faults.any else None
         self._dr = init.copy()
         self.agent.reset(init, seed=pf_seed)
         self._k = 0
         self._begin_episode()
         self._record(self._pose, self._dr, init, self.agent.filter.particles)
         obs = self._observe(np.zeros(6), 0.0)
-        info = {"pose_gt": self._pose.copy(), "initial_estimate": init, **self._counters()}
+        info = {"pose_gt": self._pose.copy(), "initial_estimate": init, **filter_info(self.agent),
+                "faults": self._fault_counts.as_dict(), **self._counters()}
         if self.render_mode == "human":
             self.render()
         return obs, info
@@ -194,28 +225,36 @@ class ActiveLocalizationEnv(AUVEnvBase):
         pose, odo_true = kinematic_step(self._pose, u, r, dt, self.terrain, self.cfg.altitude)
         rng = self._sim_rng
         odo, da = corrupt_step(odo_true, pose, self.dr_noise, rng)
+        if self._fault_rng is not None:  # faulty odometry feeds DR and the filter, as on a real vehicle
+            odo, oc = inject_odometry_faults(odo, self.faults, self._fault_rng)
+            self._fault_counts = self._fault_counts + oc
         self._dr = propagate_poses(self._dr, odo, dt)
         pings = simulate_pings(self.terrain, pose[None], self.sonar, rng)
+        beams, valid = pings.beams[0], pings.valid[0]
+        if self._fault_rng is not None:
+            beams, valid, pc = inject_ping_faults(beams, valid, self.faults, self._fault_rng)
+            self._fault_counts = self._fault_counts + pc
         self._pose = pose
         f = self.agent.filter
         f.predict(odo, dt, da)
-        f.update(pings.beams[0], pings.valid[0])
+        f.update(beams, valid & np.all(np.isfinite(beams), axis=-1))
         est = f.estimate
         e3 = est[[0, 1, 5]]
-        ep, eh, reward = pose_error(e3, pose, self.cfg.heading_weight_m_per_rad)
+        ep, eh, _ = pose_error(e3, pose, self.cfg.heading_weight_m_per_rad)
+        reward = -(min(ep, self._pos_cap) + self.cfg.heading_weight_m_per_rad * eh)
         reward -= self.control_cost * float(a[0]) ** 2
         self._k += 1
         self._steps = self._k
         off_map = not self._inside(pose)
         if off_map:
             reward -= self.off_map_penalty_per_step * (self.cfg.episode_steps - self._k)
-        if not math.isfinite(reward):  # documented fail-safe; a finite filter never gets here
-            reward = -1e6
+        if not math.isfinite(reward):  # documented fail-safe; the bounded filter never gets here
+            reward = -self.reward_bound
         self._record(pose, self._dr, est, f.particles)
         obs = self._observe(odo, dt)
         info = {"pose_gt": pose.copy(), "estimate": e3, "position_error": ep, "heading_error": eh,
                 "dr_position_error": float(math.hypot(self._dr[0] - pose[0], self._dr[1] - pose[1])),
-                "off_map": off_map, "filter_failures": int(f.diagnostics.n_failed_updates),
+                "off_map": off_map, **filter_info(self.agent), "faults": self._fault_counts.as_dict(),
                 "action_clipped": nclip, **self._counters()}
         if self.render_mode == "human":
             self.render()

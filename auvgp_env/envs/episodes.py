@@ -1,4 +1,4 @@
-"""Episode set-up shared by the environments: child seeds, the default transect, mission options, DR replay."""
+"""Episode set-up shared by the environments: child seeds, the default transect, mission options, DR replay, faults."""
 
 from __future__ import annotations
 
@@ -9,12 +9,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from auvgp_env.envs.config import SharedConfig
 from auvgp_env.sim.dead_reckoning import integrate_odometry
+from auvgp_env.sim.faults import FaultConfig, FaultCounts, inject_faults, repair_stamps
 from auvgp_env.sim.mission import Mission
 from auvgp_env.sim.simulate import simulate_transect
 from auvgp_env.sim.sonar import SonarConfig
 from auvgp_env.sim.terrain import Terrain
 
-__all__ = ["child_seeds", "default_transect", "load_mission_option", "redo_dead_reckoning"]
+__all__ = ["apply_faults", "child_seeds", "default_transect", "load_mission_option", "redo_dead_reckoning"]
 
 
 def child_seeds(rng: np.random.Generator, n: int) -> list[int]:
@@ -52,3 +53,19 @@ def load_mission_option(mission: Mission | str | os.PathLike[str]) -> Mission:
 def redo_dead_reckoning(mission: Mission, initial_pose: ArrayLike) -> NDArray[np.float64]:
     """DR poses ``(T, 6)`` of ``mission``'s measured odometry integrated from ``initial_pose`` (map frame)."""
     return integrate_odometry(np.asarray(initial_pose, dtype=np.float64), mission.odometry, mission.t)
+
+
+def apply_faults(mission: Mission, faults: FaultConfig, rng: np.random.Generator) -> tuple[Mission, FaultCounts]:
+    """The replay envs' ``faults=`` option: ``inject_faults`` then ``repair_stamps`` on an episode's
+    mission, and the counts of both (``auvgp_env.sim.faults``).
+
+    With no fault configured the mission is returned as it is and ``rng`` is not drawn from, so
+    episodes without faults are identical to those of an env built without the option.
+    """
+    if not faults.any:
+        return mission, FaultCounts()
+    (seed,) = child_seeds(rng, 1)
+    faulty, counts = inject_faults(mission, faults, np.random.default_rng(seed))
+    # repair_stamps counts the same stamp faults it undoes: the injected counts are kept, not both.
+    repaired, _ = repair_stamps(faulty)
+    return repaired, counts

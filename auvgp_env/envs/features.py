@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -13,17 +14,18 @@ from auvgp_env.envs.config import SharedConfig
 from auvgp_env.sim.sonar import SonarConfig
 from maps.predictor import MapPredictor
 
-__all__ = ["make_pf_agent", "pf_settings", "DIAG_NAMES", "DIAG_LOW", "DIAG_HIGH", "filter_features"]
+__all__ = ["make_pf_agent", "pf_settings", "DIAG_NAMES", "DIAG_LOW", "DIAG_HIGH", "filter_features", "filter_info",
+           "position_error_cap"]
 
 
 def pf_settings(cfg: SharedConfig) -> PFSettings:
     """The env's filter as ``agents.pf_agent.PFSettings``: ``n_particles``, ``beams_per_ping`` and
-    ``measurement_noise_std`` from ``cfg``; the agent's default process noise and initial cloud
-    (15 m in x, y; 0.05 rad in yaw), residual resampling."""
+    ``measurement_noise_std``, ``beam_likelihood`` from ``cfg``; the agent's default process noise
+    and initial cloud (15 m in x, y; 0.05 rad in yaw), residual resampling."""
     return PFSettings(
         particles=cfg.n_particles, measurement_noise_std=cfg.measurement_noise_std,
         beams_per_ping=cfg.beams_per_ping, predictor=cfg.predictor, raster_resolution=cfg.raster_resolution_m,
-        initial_std=PFAgentConfig.initial_std,
+        initial_std=PFAgentConfig.initial_std, beam_likelihood=cfg.beam_likelihood,
     )
 
 
@@ -72,3 +74,21 @@ def filter_features(agent: SVGPPFAgent, odometry: ArrayLike, dt: float, beams_pe
          float(d.last_update_ok), d.consecutive_failures / ra, d.last_n_beams / beams_per_ping],
         np.asarray(odometry, dtype=np.float64).reshape(6), [float(dt)],
     ])
+
+
+def filter_info(agent: SVGPPFAgent) -> dict[str, Any]:
+    """The filter's health for an env's ``info``: ``lost`` (bool, now), ``filter_failures`` (failed
+    updates so far, every kind), ``offmap_updates`` (those off the map) and ``n_lost`` (times lost)."""
+    d = agent.filter.diagnostics
+    return {"lost": bool(d.lost), "filter_failures": int(d.n_failed_updates),
+            "offmap_updates": int(d.n_offmap_updates), "n_lost": int(d.n_lost)}
+
+
+def position_error_cap(extent: tuple[float, float, float, float]) -> float:
+    """The reward's cap on the position error: the diagonal of the map ``extent`` (m).
+
+    A filter that is wrong by more than the map diagonal is simply lost; capping keeps every
+    reward inside its documented bound however far an estimate strays.
+    """
+    x0, x1, y0, y1 = extent
+    return float(math.hypot(x1 - x0, y1 - y0))

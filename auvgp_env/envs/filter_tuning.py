@@ -12,9 +12,24 @@ from agents.base import swath_subsample
 from agents.localize import initial_pose_offset
 from agents.pf_agent import SVGPPFAgent
 from auvgp_env.envs.base import AUVEnvBase
-from auvgp_env.envs.episodes import child_seeds, default_transect, load_mission_option, redo_dead_reckoning
-from auvgp_env.envs.features import DIAG_HIGH, DIAG_LOW, DIAG_NAMES, filter_features, make_pf_agent
+from auvgp_env.envs.episodes import (
+    apply_faults,
+    child_seeds,
+    default_transect,
+    load_mission_option,
+    redo_dead_reckoning,
+)
+from auvgp_env.envs.features import (
+    DIAG_HIGH,
+    DIAG_LOW,
+    DIAG_NAMES,
+    filter_features,
+    filter_info,
+    make_pf_agent,
+    position_error_cap,
+)
 from auvgp_env.envs.scoring import check_action, pose_error
+from auvgp_env.sim.faults import FaultConfig, FaultCounts, with_faults
 from auvgp_env.sim.mission import Mission
 
 __all__ = ["FilterTuningEnv", "knobs_from_action", "action_from_knobs", "KNOB_NAMES"]
@@ -50,11 +65,11 @@ class FilterTuningEnv(AUVEnvBase):
     |---|---|
     | Observation | ``Box((19,), float32)``: filter diagnostics and odometry |
     | Action | ``Box(-1, 1, (4,), float32)``: process-noise scale, measurement-noise inflation, ESS threshold, roughening |
-    | Reward | ``-(position error (m) + 10 m/rad * |heading error|)`` of the filter's estimate |
+    | Reward | ``-(min(position error, D) + 10 m/rad * |heading error|)`` of the filter's estimate, in ``[-(D + 10 π), 0]`` (D: map diagonal, m) |
     | Start state | seeded centre transect (or ``options["mission"]``), particles around an estimate 20 m off |
     | Termination | never |
     | Truncation | mission or ``episode_steps`` exhausted (200) |
-    | Arguments | shared (``SharedConfig``), ``render_mode`` |
+    | Arguments | shared (``SharedConfig``), ``faults``, ``render_mode`` |
     | Import | ``gym.make("auvgp_env/FilterTuning-v0")`` |
 
     ## Observation Space
@@ -85,8 +100,12 @@ class FilterTuningEnv(AUVEnvBase):
     NaN/inf raise ``ValueError``.
 
     ## Rewards
-    ``r = -(|(x, y) - (x_gt, y_gt)| + heading_weight_m_per_rad * |wrap(yaw - yaw_gt)|)`` of the
-    filter's weighted-mean estimate after the ping (m; 10 m per rad by default).
+    ``r = -(min(|(x, y) - (x_gt, y_gt)|, D) + heading_weight_m_per_rad * |wrap(yaw - yaw_gt)|)`` of
+    the filter's weighted-mean estimate after the ping (m; 10 m per rad by default), where ``D`` is
+    the diagonal of the map extent: every reward lies in ``[-reward_bound, 0]`` with
+    ``reward_bound = D + heading_weight_m_per_rad * π`` (an attribute of the env). The filter is
+    bounded (``agents.particle_filter``: capped re-spreads inside the map, a lost state with a
+    dead-reckoning fallback), so no step raises or diverges however bad the pings are.
 
     ## Starting State
     A mission as in TerrainLocalization (seeded centre transect, or ``options={"mission": ...}``);
@@ -99,16 +118,26 @@ class FilterTuningEnv(AUVEnvBase):
     adds a ``TimeLimit`` of 200.
 
     ## Arguments
-    The shared arguments (:class:`auvgp_env.envs.config.SharedConfig`) and ``render_mode``.
+    The shared arguments (:class:`auvgp_env.envs.config.SharedConfig`; ``beam_likelihood``
+    picks the filter's per-beam likelihood), ``faults`` (an ``auvgp_env.sim.faults.FaultConfig`` or
+    its dict, default none: injected into each episode's mission with ``inject_faults`` then
+    ``repair_stamps``, seeded from the episode) and ``render_mode``.
 
     ## Info
     ``pose_gt``, ``estimate``, ``position_error`` (m), ``heading_error`` (rad), ``knobs`` (dict),
-    ``filter_failures`` (failed updates so far), ``action_clipped``, ``n_action_clipped``,
-    ``n_obs_clipped``, ``step``.
+    ``filter_failures`` (failed updates so far, every kind), ``offmap_updates`` (those off the
+    map), ``lost`` (the filter is lost now: dead-reckoning fallback), ``n_lost``, ``faults`` (the
+    episode's injected fault counts, ``FaultCounts.as_dict``), ``action_clipped``,
+    ``n_action_clipped``, ``n_obs_clipped``, ``step``.
     """
 
-    def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
+    def __init__(self, render_mode: str | None = None, faults: FaultConfig | dict[str, Any] | None = None,
+                 **kwargs: Any) -> None:
         super().__init__(render_mode=render_mode, **kwargs)
+        self.faults = with_faults(faults)
+        self._pos_cap = position_error_cap(self.map_extent)
+        self.reward_bound = self._pos_cap + self.cfg.heading_weight_m_per_rad * float(np.pi)
+        self._fault_counts: dict[str, int] = FaultCounts().as_dict()
         self.observation_space = spaces.Box(DIAG_LOW.astype(np.float32), DIAG_HIGH.astype(np.float32), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self.feature_names = DIAG_NAMES
@@ -131,6 +160,8 @@ class FilterTuningEnv(AUVEnvBase):
         rng = self.np_random
         m = load_mission_option(options["mission"]) if options.get("mission") is not None else \
             default_transect(self.cfg, self.terrain, rng)
+        m, counts = apply_faults(m, self.faults, rng)
+        self._fault_counts = counts.as_dict()
         init = initial_pose_offset(m.poses_gt[0], self.cfg.init_offset_m, rng)
         (pf_seed,) = child_seeds(rng, 1)
         self.mission = m
@@ -152,7 +183,7 @@ class FilterTuningEnv(AUVEnvBase):
         x = filter_features(agent, m.odometry[0], self._dt[0], self.cfg.beams_per_ping)
         obs = self._clip_obs(x, self.observation_space)
         info = {"pose_gt": m.poses_gt[0].copy(), "initial_estimate": init, "n_pings": int(m.n_pings),
-                **self._counters()}
+                **filter_info(agent), "faults": dict(self._fault_counts), **self._counters()}
         if self.render_mode == "human":
             self.render()
         return obs, info
@@ -183,16 +214,18 @@ class FilterTuningEnv(AUVEnvBase):
         est = f.estimate
         e3 = est[[0, 1, 5]]
         gt = m.poses_gt[k]
-        ep, eh, reward = pose_error(e3, gt, self.cfg.heading_weight_m_per_rad)
-        if not np.isfinite(reward):  # cannot happen with a finite filter; kept as the documented fail-safe
-            reward = -1e6
+        ep, eh, _ = pose_error(e3, gt, self.cfg.heading_weight_m_per_rad)
+        reward = -(min(ep, self._pos_cap) + self.cfg.heading_weight_m_per_rad * eh)
+        if not np.isfinite(reward):  # cannot happen with the bounded filter; the documented fail-safe
+            reward = -self.reward_bound
         self._k = k + 1
         self._steps = self._k
         self._record(gt, self._dr[k], est, f.particles)
         x = filter_features(self.agent, m.odometry[k], self._dt[k], self.cfg.beams_per_ping)
         obs = self._clip_obs(x, self.observation_space)
         info = {"pose_gt": gt.copy(), "estimate": e3, "position_error": ep, "heading_error": eh, "knobs": knobs,
-                "filter_failures": int(f.diagnostics.n_failed_updates), "action_clipped": nclip, **self._counters()}
+                **filter_info(self.agent), "faults": dict(self._fault_counts), "action_clipped": nclip,
+                **self._counters()}
         if self.render_mode == "human":
             self.render()
         return obs, float(reward), False, bool(self._k >= self._n_steps), info

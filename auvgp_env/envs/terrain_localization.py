@@ -13,9 +13,16 @@ from agents.base import Agent, Observation, swath_subsample
 from agents.localize import initial_pose_offset
 from agents.pf_agent import SVGPPFAgent
 from auvgp_env.envs.base import AUVEnvBase
-from auvgp_env.envs.episodes import child_seeds, default_transect, load_mission_option, redo_dead_reckoning
-from auvgp_env.envs.features import make_pf_agent
+from auvgp_env.envs.episodes import (
+    apply_faults,
+    child_seeds,
+    default_transect,
+    load_mission_option,
+    redo_dead_reckoning,
+)
+from auvgp_env.envs.features import make_pf_agent, position_error_cap
 from auvgp_env.envs.scoring import check_action, pose_error
+from auvgp_env.sim.faults import FaultConfig, FaultCounts, with_faults
 from auvgp_env.sim.geometry import wrap_angle
 from auvgp_env.sim.mission import Mission
 from auvgp_env.sim.sonar import SonarConfig
@@ -35,11 +42,11 @@ class TerrainLocalizationEnv(AUVEnvBase):
     |---|---|
     | Observation | ``Dict``: odometry (6,), dt (1,), beams (3B,), valid (B,), depth_attitude (3,), dr_pose (6,) (float32) |
     | Action | ``Box(-1, 1, (3,), float32)``: estimate offset from DR, ±50 m, ±50 m, ±π/4 rad |
-    | Reward | ``-(position error (m) + 10 m/rad * |heading error|)`` of the estimate |
+    | Reward | ``-(min(position error, D) + 10 m/rad * |heading error|)`` of the estimate, in ``[-(D + 10 π), 0]`` (D: map diagonal, m) |
     | Start state | seeded centre transect (or ``options["mission"]``), DR 20 m off the true start |
     | Termination | never |
     | Truncation | mission or ``episode_steps`` exhausted (200) |
-    | Arguments | shared (``SharedConfig``), ``action_range_m``, ``action_range_rad``, ``render_mode`` |
+    | Arguments | shared (``SharedConfig``), ``action_range_m``, ``action_range_rad``, ``faults``, ``render_mode`` |
     | Import | ``gym.make("auvgp_env/TerrainLocalization-v0")`` |
 
     ## Observation Space
@@ -63,9 +70,11 @@ class TerrainLocalizationEnv(AUVEnvBase):
     ``[x, y, yaw]`` acts through :class:`EstimateToAction` (or :meth:`estimate_to_action`).
 
     ## Rewards
-    ``r = -(|(x, y) - (x_gt, y_gt)| + heading_weight_m_per_rad * |wrap(yaw - yaw_gt)|)``: minus the
-    horizontal position error (m) plus 10 m per rad of heading error (default), of the estimate
-    for the ping shown in the previous observation.
+    ``r = -(min(|(x, y) - (x_gt, y_gt)|, D) + heading_weight_m_per_rad * |wrap(yaw - yaw_gt)|)``:
+    minus the horizontal position error (m, capped at the diagonal ``D`` of the map extent) plus
+    10 m per rad of heading error (default), of the estimate for the ping shown in the previous
+    observation. Every reward lies in ``[-reward_bound, 0]``, ``reward_bound = D +
+    heading_weight_m_per_rad * π`` (an attribute of the env); ``info["position_error"]`` is uncapped.
 
     ## Starting State
     A mission: by default a straight transect of ``mission_length_m`` through the centre of the
@@ -84,12 +93,17 @@ class TerrainLocalizationEnv(AUVEnvBase):
     The shared arguments of :class:`auvgp_env.envs.config.SharedConfig` (``map_path``,
     ``map_kind``, ``terrain``, ``mission_length_m``, ``init_offset_m``, ``n_particles`` (used by
     :meth:`make_pf_agent`), ``beams_per_ping``, ``predictor``, ``episode_steps``, ...) plus
-    ``action_range_m`` (50 m), ``action_range_rad`` (π/4) and ``render_mode``.
+    ``action_range_m`` (50 m), ``action_range_rad`` (π/4), ``faults`` (an
+    ``auvgp_env.sim.faults.FaultConfig`` or its dict, default none: injected into each episode's
+    mission with ``inject_faults`` then ``repair_stamps``, seeded from the episode) and ``render_mode``.
 
     ## Info
     ``pose_gt``, ``estimate`` (x, y, yaw), ``position_error`` (m), ``heading_error`` (rad),
     ``dr_position_error`` (m), ``action_clipped`` (this step), ``n_action_clipped``,
-    ``n_obs_clipped`` (episode totals), ``step``; on reset also ``agent_seed`` and ``n_pings``.
+    ``n_obs_clipped`` (episode totals), ``faults`` (the episode's injected fault counts,
+    ``FaultCounts.as_dict``), ``step``; on reset also ``agent_seed`` and ``n_pings``. The localizer
+    is the agent here, not the env, so the filter's health (``lost``, ``filter_failures``) is the
+    agent's own (``agents.pf_agent.SVGPPFAgent.diagnostics``).
     """
 
     def __init__(
@@ -97,13 +111,18 @@ class TerrainLocalizationEnv(AUVEnvBase):
         render_mode: str | None = None,
         action_range_m: float = 50.0,
         action_range_rad: float = float(np.pi / 4),
+        faults: FaultConfig | dict[str, Any] | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__(render_mode=render_mode, **kwargs)
+        self.faults = with_faults(faults)
+        self._fault_counts: dict[str, int] = FaultCounts().as_dict()
         ar, ay = float(action_range_m), float(action_range_rad)
         if not (np.isfinite(ar) and ar > 0 and np.isfinite(ay) and 0 < ay <= np.pi):
             raise ValueError(f"action_range_m must be > 0 (m) and action_range_rad in (0, π], got {action_range_m}, {action_range_rad}")
         self.action_scale = np.array([ar, ar, ay])
+        self._pos_cap = position_error_cap(self.map_extent)
+        self.reward_bound = self._pos_cap + self.cfg.heading_weight_m_per_rad * float(np.pi)
         B = self.cfg.beams_per_ping
         x0, x1, y0, y1 = self.map_extent
         f32 = np.float32
@@ -138,6 +157,8 @@ class TerrainLocalizationEnv(AUVEnvBase):
             m = load_mission_option(options["mission"])
         else:
             m = default_transect(self.cfg, self.terrain, rng)
+        m, counts = apply_faults(m, self.faults, rng)
+        self._fault_counts = counts.as_dict()
         if m.n_pings < 2:
             raise ValueError(f"the mission needs at least 2 pings, got {m.n_pings}")
         self._sel = swath_subsample(m.n_beams, self.cfg.beams_per_ping)
@@ -156,7 +177,7 @@ class TerrainLocalizationEnv(AUVEnvBase):
         (agent_seed,) = child_seeds(rng, 1)
         self._record(m.poses_gt[0], self._dr[0], None)
         info = {"pose_gt": m.poses_gt[0].copy(), "initial_estimate": init, "agent_seed": agent_seed,
-                "n_pings": int(m.n_pings), **self._counters()}
+                "n_pings": int(m.n_pings), "faults": dict(self._fault_counts), **self._counters()}
         obs = self._obs(0)
         if self.render_mode == "human":
             self.render()
@@ -184,7 +205,8 @@ class TerrainLocalizationEnv(AUVEnvBase):
         k = self._k
         est = self.action_to_estimate(a, self._dr[k])
         gt = self.mission.poses_gt[k]
-        ep, eh, reward = pose_error(est, gt, self.cfg.heading_weight_m_per_rad)
+        ep, eh, _ = pose_error(est, gt, self.cfg.heading_weight_m_per_rad)
+        reward = -(min(ep, self._pos_cap) + self.cfg.heading_weight_m_per_rad * eh)
         self._record(gt, self._dr[k], est)
         self._k = k + 1
         self._steps = self._k
@@ -194,7 +216,7 @@ class TerrainLocalizationEnv(AUVEnvBase):
         info = {
             "pose_gt": gt.copy(), "estimate": est, "position_error": ep, "heading_error": eh,
             "dr_position_error": float(np.hypot(dr[0] - gt[0], dr[1] - gt[1])), "action_clipped": nclip,
-            **self._counters(),
+            "faults": dict(self._fault_counts), **self._counters(),
         }
         if self.render_mode == "human":
             self.render()
