@@ -41,3 +41,15 @@ def test_damaged_numpy_grids_give_one_line_without_allow_pickle(tmp_path):
         msg = str(info.value)
         assert str(p) in msg and "allow_pickle" not in msg, msg
         assert any(w in msg for w in ("corrupted", "truncated", "pickled", "not a .npy")), msg
+
+
+def test_complex_terrain_grids_are_refused(tmp_path):
+    """issue 16 defect 8: complex arrays are refused, not truncated with a ComplexWarning."""
+    f = tmp_path / "c.npy"
+    np.save(f, np.zeros((4, 4), complex))
+    with pytest.raises(ValueError, match="terrain heights must be real numbers"):
+        R.terrain_reader(f)(f)
+    g = tmp_path / "c.npz"
+    np.savez(g, z=np.zeros((4, 4)), x=np.arange(4) + 0j, y=np.arange(4.0))
+    with pytest.raises(ValueError, match="coordinates 'x' must be real numbers"):
+        R.terrain_reader(g)(g)

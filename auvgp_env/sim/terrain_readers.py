@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from auvgp_env.fileio import load_npy, open_npz
+from auvgp_env.limits import real_array
 
 __all__ = ["RawTerrain", "TerrainReader", "SUPPORTED_EXTENSIONS", "MAX_CELLS", "GEO_HINT_NAMES", "terrain_reader"]
 
@@ -66,7 +67,8 @@ def _read_npy(path: Path) -> RawTerrain:
     z = load_npy(path, what="terrain grid", hint=_NUMPY_HINT)
     if z.ndim != 2:
         raise ValueError(f"{path}: a .npy terrain must be a 2-D height array, got shape {z.shape}")
-    return RawTerrain(z=np.asarray(z, dtype=np.float64), info={"format": "npy"})
+    # NaN cells are holes (filled or refused later); complex or non-numeric grids are refused here
+    return RawTerrain(z=real_array(z, f"{path}: terrain heights", finite=False), info={"format": "npy"})
 
 
 def _read_npz(path: Path) -> RawTerrain:
@@ -78,12 +80,12 @@ def _read_npz(path: Path) -> RawTerrain:
                 f"{path}: .npz needs a height array under key 'z' (or elevation/height/depth); "
                 f"found keys {sorted(f.files)}"
             )
-        z = np.asarray(f[zkey], dtype=np.float64)
+        z = real_array(f[zkey], f"{path}: terrain heights {zkey!r}", finite=False)
         raw = RawTerrain(z=z, info={"format": "npz", "z_key": zkey})
         for ukey, vkey, geo in (("x", "y", False), ("lon", "lat", True), ("longitude", "latitude", True)):
             if ukey in keys and vkey in keys:
-                raw.u = np.asarray(f[keys[ukey]], dtype=np.float64).ravel()
-                raw.v = np.asarray(f[keys[vkey]], dtype=np.float64).ravel()
+                raw.u = real_array(f[keys[ukey]], f"{path}: coordinates {keys[ukey]!r}", finite=False).ravel()
+                raw.v = real_array(f[keys[vkey]], f"{path}: coordinates {keys[vkey]!r}", finite=False).ravel()
                 raw.geo_hint = geo
                 break
         for ckey in ("metres_per_cell", "cell_size", "resolution"):
