@@ -4,9 +4,10 @@ Setup (paired, seeded): procedural seabeds (``make_terrain``), the true seabed a
 (``maps.ground_truth.GroundTruthPredictor``, an oracle, so the only error source is the
 ping), straight transects through the map (``simulate_transect``), the SVGP-PF
 (``make_pf_agent``, 60 particles, 32 beams per ping) started 20 m off. Each transect is
-localized clean and with a fraction (5 %) of its beams turned into gross outliers: the beam's
-sensor-frame z moved by ±``outlier_m`` (20 m, random sign), a false bottom detection. The same
-missions, start offsets and filter seeds are used for every likelihood.
+localized clean and with a fraction (5 %) of its beams turned into gross range outliers by
+``auvgp_env.sim.faults.inject_faults`` (``outlier_beam_rate``; the range changes by ±20 m, the
+end point moves along the beam: a false bottom detection, 10-20 m in depth across the 120°
+swath). The same missions, faults, start offsets and filter seeds are used for every likelihood.
 
 Reported per likelihood: the mean position RMSE over the transects, clean and with outliers,
 and their ratio (the Must-show asks the robust one to stay within 1.5× of its clean value).
@@ -21,7 +22,6 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agents.localize import run_localization  # noqa: E402
 from agents.measurement_model import BEAM_LIKELIHOODS  # noqa: E402
 from agents.pf_agent import PFSettings, make_pf_agent  # noqa: E402
+from auvgp_env.sim.faults import FaultConfig, inject_faults  # noqa: E402
 from auvgp_env.sim.mission import Mission  # noqa: E402
 from auvgp_env.sim.simulate import simulate_transect  # noqa: E402
 from auvgp_env.sim.sonar import SonarConfig  # noqa: E402
@@ -40,13 +41,9 @@ from maps.ground_truth import GroundTruthPredictor  # noqa: E402
 
 
 def with_outliers(mission: Mission, fraction: float, outlier_m: float, seed: int) -> Mission:
-    """A copy of ``mission`` with ``fraction`` of its valid beams moved ±``outlier_m`` (m) in sensor z."""
-    rng = np.random.default_rng(seed)
-    beams = mission.beams.copy()
-    hit = mission.valid & (rng.random(mission.valid.shape) < fraction)
-    sign = rng.choice([-1.0, 1.0], size=hit.shape)
-    beams[..., 2] = np.where(hit, beams[..., 2] + sign * outlier_m, beams[..., 2])
-    return replace(mission, beams=beams)
+    """A copy of ``mission`` with ``fraction`` of its returned beams turned into ±``outlier_m`` (m) range outliers."""
+    faulty, _ = inject_faults(mission, FaultConfig(outlier_beam_rate=fraction, outlier_magnitude_m=outlier_m), seed)
+    return faulty
 
 
 def transects(n: int, length_m: float, seed0: int = 0) -> list[tuple[GroundTruthPredictor, Mission]]:

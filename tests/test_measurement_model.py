@@ -1,5 +1,8 @@
 """Tests of agents.measurement_model: the GP ping likelihood against a loop reference, masks, subsampling."""
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 from _pf_fakes import FakePredictor, bumpy_terrain, transect
@@ -361,3 +364,28 @@ def test_beam_log_density_matches_scipy_everywhere(r, log_s2, nu, eps, depth_ran
     ref = np.logaddexp(np.log1p(-eps) + norm.logpdf(r, scale=np.sqrt(s2)), np.log(eps / depth_range))
     assert np.all(np.isfinite(lm))  # the uniform floor: never -inf, however far the outlier
     np.testing.assert_allclose(lm, ref, rtol=1e-9, atol=1e-9)
+
+
+def _bench_robust():
+    """benchmarks/bench_robust_likelihood.py as a module: the test and the benchmark run one experiment."""
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_robust_likelihood.py"
+    spec = importlib.util.spec_from_file_location("bench_robust_likelihood", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_robust_likelihood_keeps_rmse_under_5_percent_outlier_beams():
+    """Issue 16 Must-show: with 5 % gross range outliers (±20 m) the robust likelihoods keep the
+    position RMSE within 1.5x of their fault-free value, the Gaussian one does not.
+
+    Paired (same transects, faults, offsets and seeds), 3 oracle-map transects of 300 m. Measured
+    here: Gaussian 0.54 -> 9.7 m (x17.9), Student-t 0.56 -> 0.57 m (x1.01), mixture 0.53 -> 0.53 m
+    (x1.00); the benchmark's 8 transects: x3.94, x0.94, x0.95 (docs/particle-filter.md).
+    """
+    r = _bench_robust().experiment(n_transects=3, length_m=300.0)
+    assert r["student_t"]["ratio"] < 1.5 and r["outlier_mixture"]["ratio"] < 1.5
+    assert r["gaussian"]["ratio"] > 1.5
+    # Fault-free, the robust likelihoods localize as well as the paper's (within 25 % RMSE).
+    g = r["gaussian"]["rmse_clean_m"]
+    assert r["student_t"]["rmse_clean_m"] < 1.25 * g and r["outlier_mixture"]["rmse_clean_m"] < 1.25 * g
