@@ -1,7 +1,8 @@
 """Soak test: 100,000 steps of each environment, with faults injected, in 2 subprocess workers.
 
 Each env's steps are split over two worker tasks; every task runs in a fresh ``spawn`` process
-(``multiprocessing.Pool(2, maxtasksperchild=1)``), so its peak RSS belongs to one env alone.
+(``multiprocessing.Pool(2, maxtasksperchild=1)``), so its peak RSS belongs to one env alone
+(``--quick`` reuses the two processes, and its RSS figures are not judged).
 Faults (``auvgp_env.sim.faults``, the rates in ``SOAK_FAULTS``):
 
 * TerrainLocalization-v0 and FilterTuning-v0: every episode's mission is the env's own default
@@ -74,7 +75,8 @@ SOAK_FAULTS = FaultConfig(
     repeated_stamp_rate=0.02, out_of_order_rate=0.02, odometry_gap_rate=0.01, odometry_gap_length=3,
     odometry_spike_rate=0.01, odometry_spike_magnitude=1.0,
 )
-OTHER_AREA = dataclasses.replace(SOAK_FAULTS, map_offset_m=(2000.0, 0.0))
+MOVE_ONLY = FaultConfig(map_offset_m=(2000.0, 0.0))  # 2 km east of the 1 km default map: no overlap
+OTHER_AREA = dataclasses.replace(SOAK_FAULTS, map_offset_m=MOVE_ONLY.map_offset_m)
 OTHER_AREA_EVERY = 4  # episodes
 RSS_FLAT = 0.10  # allowed growth of peak RSS from 10 % to 100 % of a task
 
@@ -119,21 +121,35 @@ class _Faulty:
     def reset(self) -> tuple[Any, dict[str, Any]]:
         self.episode += 1
         base: AUVEnvBase = self.env.unwrapped  # type: ignore[assignment]
-        if self.via_kwarg or self.env_id.endswith("ActiveLocalization-v0"):
-            obs, info = self.env.reset(seed=int(self.rng.integers(2**31)))
-            return obs, info
-        cfg = OTHER_AREA if self.episode % OTHER_AREA_EVERY == 0 else SOAK_FAULTS
+        seed = int(self.rng.integers(2**31))
+        if self.env_id.endswith("ActiveLocalization-v0"):
+            return self.env.reset(seed=seed)
+        other_area = self.episode % OTHER_AREA_EVERY == 0
+        if self.via_kwarg and not other_area:
+            return self.env.reset(seed=seed)
         m = default_transect(base.cfg, base.terrain, self.rng)
+        # With faults= the env injects the soak's faults itself; only the move to another area is ours.
+        cfg = (MOVE_ONLY if self.via_kwarg else OTHER_AREA) if other_area else SOAK_FAULTS
         m, c = inject_faults(m, cfg, self.rng)
         m, _ = repair_stamps(m)
         self.counts += c
-        return self.env.reset(seed=int(self.rng.integers(2**31)), options={"mission": m})
+        return self.env.reset(seed=seed, options={"mission": m})
 
     def kwarg_counts(self, info: dict[str, Any]) -> None:
         """With ``faults=``, the env reports its counts in ``info["faults"]`` (episode totals)."""
         f = info.get("faults")
         if isinstance(f, dict):
             self.counts += FaultCounts(**{k: int(v) for k, v in f.items() if k in FaultCounts.__dataclass_fields__})
+
+
+def _reward_bounds(env: gym.Env) -> tuple[float, float]:
+    """The env's documented reward interval: ``[-reward_bound, 0]`` where the env states its
+    ``reward_bound`` (issue 16), else gymnasium's ``reward_range``."""
+    bound = getattr(env.unwrapped, "reward_bound", None)
+    if bound is not None:
+        return -float(bound), 0.0
+    lo, hi = getattr(env.unwrapped, "reward_range", (-math.inf, math.inf))
+    return float(lo), float(hi)
 
 
 def _finite(obs: Any) -> bool:
@@ -150,7 +166,7 @@ def _run_task(task: tuple[str, int, int, bool]) -> dict[str, Any]:
     env = gym.make(env_id, **kw)
     rng = np.random.default_rng(seed)
     fx = _Faulty(env_id, env, rng, via_kwarg)
-    lo, hi = env.unwrapped.reward_range if hasattr(env.unwrapped, "reward_range") else (-math.inf, math.inf)
+    lo, hi = _reward_bounds(env)
     res: dict[str, Any] = {"env": env_id, "steps": 0, "episodes": 0, "errors": 0, "error_types": {},
                            "nan_steps": 0, "reward_out_of_bound": 0, "reward_min": math.inf, "reward_bound": [lo, hi],
                            "faults_via": "kwarg" if via_kwarg else ("ping wrapper" if "Active" in env_id else "options")}
@@ -178,6 +194,8 @@ def _run_task(task: tuple[str, int, int, bool]) -> dict[str, Any]:
                 fx.kwarg_counts(info)
             res["episodes"] += 1
             obs, info = fx.reset()
+    if via_kwarg:  # the unfinished last episode's faults
+        fx.kwarg_counts(info)
     res["seconds"] = round(time.perf_counter() - t0, 2)
     res["faults"] = fx.counts.as_dict()
     env.close()
@@ -223,7 +241,9 @@ def main() -> int:
     tasks = [(eid, per, args.seed * 1000 + 10 * i + w, not args.no_env_faults)
              for i, eid in enumerate(ENV_IDS) for w in range(args.workers)]
     t0 = time.perf_counter()
-    with mp.get_context("spawn").Pool(args.workers, maxtasksperchild=1) as pool:
+    # A fresh process per task, so each peak RSS is one env's; --quick reuses the two workers
+    # (its RSS is not judged) to save four interpreter and torch start-ups.
+    with mp.get_context("spawn").Pool(args.workers, maxtasksperchild=None if args.quick else 1) as pool:
         parts = pool.map(_run_task, tasks, chunksize=1)
     wall = time.perf_counter() - t0
     envs = {eid.split("/")[1]: _merge([p for p in parts if p["env"] == eid]) for eid in ENV_IDS}
