@@ -56,8 +56,9 @@ def test_every_bad_kwarg_is_a_valueerror_naming_it(kw, word):
         SharedConfig(**kw)
 
 
-def test_huge_particle_count_is_refused_naming_max_memory():
+def test_huge_particle_count_is_refused_naming_max_memory(monkeypatch):
     """issue 16 defect 6: FilterTuning-v0(n_particles=10**7) hung at 6-17.7 GB."""
+    monkeypatch.setenv("AUVGP_MAX_MEMORY", "8G")  # the default (half the RAM) differs between machines
     with pytest.raises(ResourceLimitError, match=r"1e\+07 particles x 32 beams.*max_memory"):
         SharedConfig(n_particles=10**7)
     with pytest.raises(ResourceLimitError, match=r"mission_length_m=1e\+09"):
@@ -72,8 +73,9 @@ def test_from_kwargs_names_unknown_arguments():
     assert SharedConfig.from_kwargs({"n_particles": 7}).n_particles == 7
 
 
-def test_gym_make_with_bad_kwargs_is_a_valueerror():
+def test_gym_make_with_bad_kwargs_is_a_valueerror(monkeypatch):
     """issue 16 defect 6 and 8, through gym.make: one ValueError, no environment built."""
+    monkeypatch.setenv("AUVGP_MAX_MEMORY", "8G")  # the default (half the RAM) differs between machines
     with pytest.raises(ResourceLimitError):
         gym.make("auvgp_env:auvgp_env/FilterTuning-v0", n_particles=10**7)
     with pytest.raises(ValueError, match="unknown environment arguments"):
