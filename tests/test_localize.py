@@ -1,6 +1,7 @@
 """Tests of agents.localize: run_localization scoring, result files, and the ``auvgp localize`` CLI."""
 
 import argparse
+import dataclasses
 import json
 
 import numpy as np
@@ -177,3 +178,21 @@ def test_cli_beam_likelihood_flag_reaches_the_measurement_model(world):
     assert agent.filter.measurement_model.beam_likelihood == "student_t"
     with pytest.raises(SystemExit):
         p.parse_args(["--map", "m", "--mission", "x", "--out", "o.npz", "--beam-likelihood", "cauchy"])
+
+
+def test_cli_warns_when_the_transect_is_off_the_map(tmp_path, capsys):
+    """Issue 16 defect 5 through ``auvgp localize``: a mission 2 km off the map exits 0 as before,
+    but prints the lost and off-map warnings, and the summary records them."""
+    ter = bumpy_terrain(3, size_m=240.0)
+    m = simulate_transect(ter, (60.0, 120.0), 0.0, 60.0, seed=0)
+    shift = np.array([2000.0, 2000.0, 0.0, 0.0, 0.0, 0.0])
+    dataclasses.replace(m, poses_gt=m.poses_gt + shift, poses_dr=m.poses_dr + shift).save(tmp_path / "m.npz")
+    quick_svgp_map(ter, n_points=500, n_inducing=40, steps=10).save(tmp_path / "map.pt")
+    out = tmp_path / "loc.npz"
+    rc = main(["localize", "--map", str(tmp_path / "map.pt"), "--mission", str(tmp_path / "m.npz"),
+               "--particles", "30", "--out", str(out)])
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "warning: the filter was lost" in err and "outside the map extent" in err
+    s = json.loads(out.with_suffix(".json").read_text())
+    assert s["lost"] is True and s["n_offmap"] == s["n_failed"] == s["n_pings"] == s["n_offmap_pings"]
