@@ -183,3 +183,12 @@ def test_measure_depth_attitude_batch():
     m = measure_depth_attitude(P, np.random.default_rng(2), n)
     want = P[:, 2:5] + np.random.default_rng(2).standard_normal((7, 3)) * n.sensor_std
     assert m.shape == (7, 3) and np.array_equal(m, want)
+
+
+def test_non_increasing_stamps_name_the_ping_and_the_remedy():
+    """Issue 16 (fault matrix): a repeated or out-of-order stamp was "times must be strictly
+    increasing" with no ping named; the message now names the first bad ping and the repair."""
+    with pytest.raises(ValueError, match=r"ping 2 has t = 1\.0 after 2\.0 .*repair_stamps"):
+        integrate_odometry(np.zeros(6), np.zeros((4, 6)), np.array([0.0, 2.0, 1.0, 3.0]))
+    with pytest.raises(ValueError, match=r"ping 3 has t = 2\.0 after 2\.0"):
+        integrate_odometry(np.zeros(6), np.zeros((4, 6)), np.array([0.0, 1.0, 2.0, 2.0]))

@@ -431,3 +431,40 @@ def test_matrix_cli_warns_on_a_mission_of_another_area(faulty, tmp_path, capsys)
     assert rc == 0
     text = " ".join(err)
     assert "the filter was lost" in text and "outside the map extent" in text, err
+
+
+# ----------------------------------------------------------------------------------- the envs' faults= option
+ALL_IDS = (*REPLAY_IDS, "auvgp_env/ActiveLocalization-v0")
+KWARG_FAULTS = ("none", "dropped_pings", "nan_beams", "inf_beams", "outliers", "odometry_gaps", "all", "other_area")
+
+
+@pytest.mark.parametrize("env_id", ALL_IDS)
+@pytest.mark.parametrize("name", KWARG_FAULTS)
+def test_matrix_env_faults_option(env_id, name):
+    """``gym.make(..., faults=FaultConfig)``: a whole episode with the faults injected by the env
+    itself has finite observations, every reward in the documented ``[-reward_bound, 0]``, and
+    ``info["faults"]`` counts them (episode totals). ActiveLocalization refuses a map of another area."""
+    cfg = FAULTS[name]
+    if "Active" in env_id and cfg.moves_map:
+        with pytest.raises(ValueError, match="map of another area"):
+            gym.make(env_id, faults=cfg, **ENV_KW)
+        return
+    env = gym.make(env_id, faults=dataclasses.asdict(cfg), **ENV_KW)  # the dict form, as from a config file
+    bound = env.unwrapped.reward_bound
+    assert math.isfinite(bound) and bound > 0
+    obs, info = env.reset(seed=3)
+    zero = np.zeros(env.action_space.shape, np.float32)
+    done, n = False, 0
+    while not done:
+        obs, rew, te, tr, info = env.step(zero)
+        n += 1
+        assert _finite_obs(obs) and -bound <= rew <= 0.0, (n, rew, bound)
+        done = te or tr
+    counts = FaultCounts(**info["faults"])
+    assert (counts.total > 0) == (name != "none"), counts
+    assert set(info["faults"]) == set(FaultCounts().as_dict())
+    if name == "other_area":
+        assert counts.map_moved == 1
+        if "FilterTuning" in env_id:  # the env's own filter: every ping off the map, so it is lost
+            assert info["lost"] and info["offmap_updates"] == info["filter_failures"] > 0
+    env.close()

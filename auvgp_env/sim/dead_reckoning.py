@@ -40,6 +40,7 @@ __all__ = [
     "measure_depth_attitude",
     "corrupt_step",
     "euler_rates",
+    "check_increasing_times",
 ]
 
 # Largest rotation per time step that odometry_from_poses accepts: the log map loses accuracy
@@ -121,6 +122,19 @@ def propagate_poses(poses: ArrayLike, odometry: ArrayLike, dt: ArrayLike) -> NDA
     return np.concatenate([xyz, rpy], axis=-1)
 
 
+def check_increasing_times(t: NDArray[np.float64], name: str = "times") -> None:
+    """ValueError naming the first ping whose stamp ``t`` (s) does not increase (repeated or out of order)."""
+    if t.size > 1:
+        bad = ~(np.diff(t) > 0)
+        if bad.any():
+            k = int(np.argmax(bad)) + 1
+            raise ValueError(
+                f"{name} must be strictly increasing (s), but ping {k} has t = {float(t[k])!r} after {float(t[k - 1])!r} "
+                "(a repeated or out-of-order stamp); sort the pings and drop the repeats first "
+                "(auvgp_env.sim.faults.repair_stamps does both)"
+            )
+
+
 def _check_series(initial_pose: ArrayLike, odometry: ArrayLike, times: ArrayLike):
     pose0 = np.asarray(initial_pose, dtype=np.float64)
     odom = np.asarray(odometry, dtype=np.float64)
@@ -131,8 +145,7 @@ def _check_series(initial_pose: ArrayLike, odometry: ArrayLike, times: ArrayLike
         raise ValueError(f"odometry must have shape (T, 6) [u, v, w, p, q, r], got {odom.shape}")
     if t.shape != (odom.shape[0],):
         raise ValueError(f"times must have shape (T,) = ({odom.shape[0]},) matching odometry, got {t.shape}")
-    if t.size > 1 and not np.all(np.diff(t) > 0):
-        raise ValueError("times must be strictly increasing (s)")
+    check_increasing_times(t, "times")
     if not (np.all(np.isfinite(pose0)) and np.all(np.isfinite(odom)) and np.all(np.isfinite(t))):
         raise ValueError("initial_pose, odometry and times must be finite (no NaN/inf)")
     return pose0, odom, t

@@ -25,6 +25,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from auvgp_env.sim.dead_reckoning import check_increasing_times
 from auvgp_env.sim.geometry import euler_rate_matrix, rotation_matrix, rpy_from_matrix
 from auvgp_env.sim.se3 import skew, so3_exp, so3_left_jacobian
 
@@ -176,8 +177,7 @@ def _check_inputs(
         raise ValueError(f"odometry must have shape (T, 6) = ({T}, 6) like poses_dr, got {odom.shape}")
     if t.shape != (T,):
         raise ValueError(f"t must have shape (T,) = ({T},) like poses_dr, got {t.shape}")
-    if T > 1 and not np.all(np.diff(t) > 0):
-        raise ValueError("t must be strictly increasing (s)")
+    check_increasing_times(t, "t")
     if not (np.all(np.isfinite(poses)) and np.all(np.isfinite(odom)) and np.all(np.isfinite(t))):
         raise ValueError("poses_dr, odometry and t must be finite (no NaN/inf)")
     Q_c = np.asarray(Q_in, dtype=np.float64)
