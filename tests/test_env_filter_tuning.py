@@ -192,6 +192,7 @@ def test_200_step_episode_of_unexplainable_pings_keeps_rewards_bounded():
     assert rewards.size == 200 and np.all(rewards >= -bound) and np.all(rewards <= 0)
     assert info["lost"] is True and info["n_lost"] == 1 and info["filter_failures"] == 200
     assert info["offmap_updates"] == 0  # the swath is on the map; the depths are wrong (gate)
+    assert info["n_obs_clipped"] == 0  # a long failure streak saturates its feature, no clipping
 
 
 def test_faults_option_is_injected_counted_and_stays_finite():

@@ -66,12 +66,12 @@ def filter_features(agent: SVGPPFAgent, odometry: ArrayLike, dt: float, beams_pe
     lsd = np.log10(np.maximum(sd, [1e-3, 1e-3, 1e-6]))
     lmv = math.log10(max(d.mean_map_variance, 1e-6))
     nb = max(d.last_n_beams, 1)
-    ra = max(f.config.respread_after, 1)
+    ra = max(f.config.respread_after, 1)  # the streak saturates at 1: a lost filter no longer re-spreads
     return np.concatenate([
         [d.last_ess / f.n_particles], lsd,
         [d.innovation_mean, d.innovation_std, d.normalized_innovation_rms, lmv,
          d.last_log_likelihood / nb if d.last_update_ok else 0.0,
-         float(d.last_update_ok), d.consecutive_failures / ra, d.last_n_beams / beams_per_ping],
+         float(d.last_update_ok), min(d.consecutive_failures / ra, 1.0), d.last_n_beams / beams_per_ping],
         np.asarray(odometry, dtype=np.float64).reshape(6), [float(dt)],
     ])
 
