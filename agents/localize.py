@@ -21,8 +21,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from agents.base import Agent, observations_from_mission
 from agents.measurement_model import BEAM_LIKELIHOODS
+from agents.particle_filter import check_filter_memory
 from agents.pf_agent import PFSettings, make_pf_agent
 from agents.resampling import resampler_names
+from auvgp_env.limits import parse_size
 from auvgp_env.sim.geometry import georeference, wrap_angle
 from auvgp_env.sim.mission import Mission
 from maps.predictor import make_predictor, predictor_names
@@ -259,6 +261,8 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
                         help="per-beam likelihood: gaussian (the paper's) or a robust one for gross outlier "
                         "beams (student_t, nu = 4; outlier_mixture, 5 %% uniform over 100 m)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the initial offset and the filter")
+    parser.add_argument("--max-memory", type=parse_size, default=None, metavar="SIZE",
+                        help="memory limit such as 8G (default: $AUVGP_MAX_MEMORY or half the RAM)")
     parser.add_argument("--out", required=True, help="output file: .npz (or .csv) trajectory and errors, plus <stem>.json summary")
 
 
@@ -281,6 +285,9 @@ def cli_main(args: argparse.Namespace) -> int:
             raise FileNotFoundError(f"--{name} file not found: {getattr(args, name)}")
     st = settings_from_args(args)
     svgp = SVGPMap.load(args.map)
+    # particles x beams (x S for the exact predictor), before any particle exists
+    check_filter_memory(st.particles, st.beams_per_ping, svgp.num_inducing if st.predictor == "compiled" else 0,
+                        limit=getattr(args, "max_memory", None), flag="--max-memory")
     mission = Mission.load(args.mission)
     pred = make_predictor(st.predictor, svgp, resolution_m=st.raster_resolution)
     agent = make_pf_agent(pred, st, mission.sonar)

@@ -10,10 +10,11 @@ from _pf_fakes import FakePredictor, bumpy_terrain, quick_svgp_map, transect
 
 from agents.dr_agent import DeadReckoningAgent
 from agents.localize import add_cli_arguments, initial_pose_offset, run_localization, settings_from_args
-from agents.particle_filter import FilterConfig
+from agents.particle_filter import FilterConfig, check_filter_memory, filter_nbytes
 from agents.pf_agent import PFAgentConfig, SVGPPFAgent, make_pf_agent
 from agents.resampling import resampler_names
 from auvgp_env.cli import main
+from auvgp_env.limits import ResourceLimitError
 from auvgp_env.sim.simulate import simulate_transect
 from auvgp_env.sim.sonar import SonarConfig
 
@@ -178,6 +179,27 @@ def test_cli_beam_likelihood_flag_reaches_the_measurement_model(world):
     assert agent.filter.measurement_model.beam_likelihood == "student_t"
     with pytest.raises(SystemExit):
         p.parse_args(["--map", "m", "--mission", "x", "--out", "o.npz", "--beam-likelihood", "cauchy"])
+
+
+# ---------------------------------------------------------------------- issue 16
+def test_cli_refuses_a_filter_above_the_memory_limit(tmp_path, capsys, monkeypatch):
+    """issue 16 defect 6: ``localize --particles 1e7`` hung at 6-17.7 GB; now one line, exit 2, nothing written."""
+    monkeypatch.setenv("AUVGP_MAX_MEMORY", "8G")  # the default (half the RAM) differs between machines
+    assert filter_nbytes(100, 32) == pytest.approx(100 * 384 + 100 * 32 * 256)
+    assert filter_nbytes(10, 10, n_inducing=100) == pytest.approx(10 * 384 + 100 * (256 + 2400))
+    with pytest.raises(ResourceLimitError, match="1e\\+07 particles x 32 beams"):
+        check_filter_memory(10**7, 32, limit="1G")
+    check_filter_memory(100, 32, limit="1G")  # a normal filter passes
+    ter = bumpy_terrain(3, size_m=240.0)
+    simulate_transect(ter, (60.0, 120.0), 0.0, 20.0, seed=0).save(tmp_path / "m.npz")
+    quick_svgp_map(ter, n_points=300, n_inducing=20, steps=5).save(tmp_path / "map.pt")
+    out = tmp_path / "loc.npz"
+    base = ["localize", "--map", str(tmp_path / "map.pt"), "--mission", str(tmp_path / "m.npz"), "--out", str(out)]
+    assert main([*base, "--particles", "10000000"]) == 2
+    err = capsys.readouterr().err
+    assert "memory limit" in err and "--max-memory" in err and len(err.strip().splitlines()) == 1
+    assert main([*base, "--particles", "40", "--max-memory", "1K"]) == 2
+    assert "1.0 KiB" in capsys.readouterr().err and not out.exists()
 
 
 def test_cli_warns_when_the_transect_is_off_the_map(tmp_path, capsys):
