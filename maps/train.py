@@ -21,6 +21,7 @@ import dataclasses
 import json
 import logging
 import math
+import numbers
 import sys
 import time
 from collections.abc import Callable
@@ -33,7 +34,7 @@ from linear_operator.utils.errors import NotPSDError
 from numpy.typing import ArrayLike
 
 from auvgp_env.fileio import add_force_argument, check_output
-from auvgp_env.limits import check_memory, parse_size
+from auvgp_env.limits import check_count, check_memory, parse_size
 from maps.inducing import INDUCING_INITS
 from maps.points_io import PointSet, load_points
 from maps.svgp_map import SVGPMap
@@ -150,12 +151,11 @@ class TrainConfig:
             raise ValueError(f"nu must be 0.5, 1.5 or 2.5, got {self.nu}")
         for name in ("num_inducing", "batch_size", "max_steps", "stop_n_window", "trace_every",
                      "hyper_init_iters"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+            check_count(getattr(self, name), name)  # NaN, strings, 2.5: a ValueError naming the field
         for name in ("lr", "ngd_lr"):
-            v = float(getattr(self, name))
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {v}")
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
         if self.ngd_decay_steps is not None:
             v = float(self.ngd_decay_steps)
             if not (math.isfinite(v) and v > 0):

@@ -377,3 +377,11 @@ def test_degenerate_and_absurd_training_data_via_cli(tmp_path, capsys):
         err = capsys.readouterr().err
         assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
         assert not out.exists()
+
+
+@pytest.mark.parametrize(("field", "bad"), [("num_inducing", float("nan")), ("batch_size", "64"), ("max_steps", 2.5),
+                                            ("lr", "0.1"), ("lr", 1j), ("ngd_lr", float("inf"))])
+def test_train_config_errors_name_the_field(field, bad):
+    """issue 16 defect 9/10: a NaN or string setting gave "cannot convert float NaN to integer"."""
+    with pytest.raises(ValueError, match=field):
+        TrainConfig(**{field: bad}).validate()
