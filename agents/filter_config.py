@@ -1,8 +1,9 @@
-"""``FilterConfig``: the static settings of :class:`agents.particle_filter.ParticleFilter`, validated.
+"""``FilterConfig``: the static settings of :class:`agents.particle_filter.ParticleFilter`, validated,
+and the filter's memory estimate (``filter_nbytes``, ``check_filter_memory``).
 
 Kept apart from the filter so that the failure-handling settings (gate, re-spread bounds, off-map
 threshold, lost state; described in :mod:`agents.particle_filter`) and their checks read in one place.
-``agents.particle_filter`` re-exports it.
+``agents.particle_filter`` re-exports all three.
 """
 
 from __future__ import annotations
@@ -13,8 +14,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from agents.resampling import get_resampler
+from auvgp_env.limits import check_memory
 
-__all__ = ["FilterConfig"]
+__all__ = ["FilterConfig", "check_filter_memory", "filter_nbytes"]
 
 
 @dataclass
@@ -97,3 +99,28 @@ def _three_stds(name: str, value: ArrayLike, lo: float) -> tuple[float, float, f
         bound = "> 0" if lo > 0 else ">= 0"
         raise ValueError(f"{name} needs 3 finite stds {bound} (x m, y m, yaw rad), got {value!r}")
     return (float(a[0]), float(a[1]), float(a[2]))
+
+
+# Peak bytes per (particle, beam) pair of one update: 162 measured with tracemalloc for the
+# Gaussian likelihood on a grid map (georeferenced beams, xy, map mean/variance, residuals and
+# their temporaries); 256 leaves room for the robust likelihoods. Per particle: the (J, 6) state,
+# its proposal and resampling copies and the weights, about 8 x 6 float64.
+_PAIR_BYTES = 256
+_PARTICLE_BYTES = 8 * 6 * 8
+
+
+def filter_nbytes(n_particles: float, n_beams: float, n_inducing: float = 0) -> float:
+    """Estimated peak memory (bytes) of a filter step with J particles and B beams per update.
+
+    ``n_inducing`` S > 0 adds the exact SVGP predictor's ``(J B, S)`` kernel block (float64, x 3).
+    A float, so absurd requests are estimated rather than overflowed.
+    """
+    J, B, S = float(n_particles), float(n_beams), float(n_inducing)
+    return J * _PARTICLE_BYTES + J * B * (_PAIR_BYTES + 3 * 8 * S)
+
+
+def check_filter_memory(n_particles: float, n_beams: float, n_inducing: float = 0, limit: int | str | None = None,
+                        flag: str = "--max-memory") -> None:
+    """Refuse (``ResourceLimitError``) a filter whose step would exceed the memory limit (:mod:`auvgp_env.limits`)."""
+    check_memory(filter_nbytes(n_particles, n_beams, n_inducing),
+                 f"a particle filter of {n_particles:g} particles x {n_beams:g} beams per update", limit, flag)

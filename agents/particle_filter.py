@@ -42,11 +42,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents.diagnostics import FilterDiagnostics
-from agents.filter_config import FilterConfig
+from agents.filter_config import FilterConfig, check_filter_memory, filter_nbytes
 from agents.measurement_model import MeasurementModel, PingLikelihood
 from agents.motion_model import MotionModel
 from agents.resampling import Resampler, get_resampler
-from auvgp_env.limits import check_memory
 from auvgp_env.sim.geometry import wrap_angle
 
 __all__ = [
@@ -86,31 +85,6 @@ def weighted_covariance(
     d = p - m
     d[:, 3:6] = wrap_angle(d[:, 3:6])
     return (d * w[:, None]).T @ d
-
-
-# Peak bytes per (particle, beam) pair of one update: 162 measured with tracemalloc for the
-# Gaussian likelihood on a grid map (georeferenced beams, xy, map mean/variance, residuals and
-# their temporaries); 256 leaves room for the robust likelihoods. Per particle: the (J, 6) state,
-# its proposal and resampling copies and the weights, about 8 x 6 float64.
-_PAIR_BYTES = 256
-_PARTICLE_BYTES = 8 * 6 * 8
-
-
-def filter_nbytes(n_particles: float, n_beams: float, n_inducing: float = 0) -> float:
-    """Estimated peak memory (bytes) of a filter step with J particles and B beams per update.
-
-    ``n_inducing`` S > 0 adds the exact SVGP predictor's ``(J B, S)`` kernel block (float64, x 3).
-    A float, so absurd requests are estimated rather than overflowed.
-    """
-    J, B, S = float(n_particles), float(n_beams), float(n_inducing)
-    return J * _PARTICLE_BYTES + J * B * (_PAIR_BYTES + 3 * 8 * S)
-
-
-def check_filter_memory(n_particles: float, n_beams: float, n_inducing: float = 0, limit: int | str | None = None,
-                        flag: str = "--max-memory") -> None:
-    """Refuse (``ResourceLimitError``) a filter whose step would exceed the memory limit (:mod:`auvgp_env.limits`)."""
-    check_memory(filter_nbytes(n_particles, n_beams, n_inducing),
-                 f"a particle filter of {n_particles:g} particles x {n_beams:g} beams per update", limit, flag)
 
 
 def _logsumexp(a: NDArray[np.float64]) -> float:
