@@ -215,14 +215,16 @@ def test_ping_faults_on_one_ping_and_a_stack():
 @pytest.mark.parametrize("bad, match", [
     ({"drop_ping_rate": 1.5}, "drop_ping_rate must be a fraction in"),
     ({"nan_beam_rate": -0.1}, "nan_beam_rate must be a fraction in"),
-    ({"nan_beam_rate": float("nan")}, "nan_beam_rate must be a fraction in"),
+    ({"nan_beam_rate": float("nan")}, "nan_beam_rate must be a finite real number"),
+    ({"drop_ping_rate": "0.1"}, "drop_ping_rate must be a finite real number"),
+    ({"outlier_magnitude_m": None}, "outlier_magnitude_m must be a finite real number"),
     ({"nan_beam_rate": 0.6, "outlier_beam_rate": 0.6}, "one fault per beam"),
     ({"outlier_magnitude_m": 0.0}, "outlier_magnitude_m must be"),
     ({"odometry_gap_length": 0}, "odometry_gap_length must be an integer"),
     ({"odometry_gap_fill": "nan"}, "odometry_gap_fill must be one of"),
     ({"map_offset_m": (1.0, math.inf)}, "map_offset_m must be a finite"),
     ({"map_offset_m": (1.0, 2.0, 3.0)}, "map_offset_m must be a finite"),
-    ({"map_rotation_deg": math.nan}, "map_rotation_deg must be finite"),
+    ({"map_rotation_deg": math.nan}, "map_rotation_deg must be a finite real number"),
 ])
 def test_config_validation_names_the_field(bad, match):
     with pytest.raises(ValueError, match=match):
@@ -468,3 +470,19 @@ def test_matrix_env_faults_option(env_id, name):
         if "FilterTuning" in env_id:  # the env's own filter: every ping off the map, so it is lost
             assert info["lost"] and info["offmap_updates"] == info["filter_failures"] > 0
     env.close()
+
+
+junk = st.one_of(st.none(), st.booleans(), st.text(max_size=3), st.floats(allow_nan=True, allow_infinity=True),
+                 st.integers(-5, 5), st.lists(st.floats(-1e3, 1e3), max_size=3), st.complex_numbers(max_magnitude=2))
+
+
+@given(st.dictionaries(st.sampled_from(sorted(FaultConfig().__dataclass_fields__)), junk, max_size=4))
+def test_property_any_faults_dict_is_valid_or_one_valueerror(d):
+    """The envs' ``faults=`` dict: any junk value is a ValueError naming the field, never another exception."""
+    try:
+        cfg = with_faults(d)
+    except ValueError as exc:
+        assert "FaultConfig." in str(exc) or "one fault per beam" in str(exc), str(exc)
+    else:
+        assert isinstance(cfg, FaultConfig) and all(0.0 <= getattr(cfg, r) <= 1.0 for r in (
+            "drop_ping_rate", "nan_beam_rate", "inf_beam_rate", "outlier_beam_rate"))

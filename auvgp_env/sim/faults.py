@@ -113,28 +113,27 @@ class FaultConfig:
 
     def __post_init__(self) -> None:
         for name in _RATES:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
-                    or not 0.0 <= float(v) <= 1.0:
-                raise ValueError(f"FaultConfig.{name} must be a fraction in [0, 1], got {v!r}")
+            v = _number(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"FaultConfig.{name} must be a fraction in [0, 1], got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
         beam_sum = self.nan_beam_rate + self.inf_beam_rate + self.outlier_beam_rate
         if beam_sum > 1.0:
             raise ValueError(f"nan_beam_rate + inf_beam_rate + outlier_beam_rate must be <= 1 (one fault per beam), got {beam_sum}")
-        if not (math.isfinite(float(self.outlier_magnitude_m)) and float(self.outlier_magnitude_m) > 0):
+        if not _number(self, "outlier_magnitude_m") > 0:
             raise ValueError(f"FaultConfig.outlier_magnitude_m must be a finite range error > 0 (m), got {self.outlier_magnitude_m!r}")
-        if not (math.isfinite(float(self.odometry_spike_magnitude)) and float(self.odometry_spike_magnitude) >= 0):
+        if not _number(self, "odometry_spike_magnitude") >= 0:
             raise ValueError(f"FaultConfig.odometry_spike_magnitude must be a finite speed >= 0 (m/s), got {self.odometry_spike_magnitude!r}")
         gl = self.odometry_gap_length
         if isinstance(gl, bool) or not isinstance(gl, (int, np.integer)) or gl < 1:
             raise ValueError(f"FaultConfig.odometry_gap_length must be an integer >= 1 (rows), got {gl!r}")
-        if self.odometry_gap_fill not in _GAP_FILLS:
+        if not isinstance(self.odometry_gap_fill, str) or self.odometry_gap_fill not in _GAP_FILLS:
             raise ValueError(f"FaultConfig.odometry_gap_fill must be one of {_GAP_FILLS}, got {self.odometry_gap_fill!r}")
-        off = np.asarray(self.map_offset_m, dtype=np.float64) if _is_real(self.map_offset_m) else None
-        if off is None or off.shape != (2,) or not np.all(np.isfinite(off)):
+        off = _real_pair(self.map_offset_m)
+        if off is None:
             raise ValueError(f"FaultConfig.map_offset_m must be a finite (dx, dy) pair (m), got {self.map_offset_m!r}")
-        object.__setattr__(self, "map_offset_m", (float(off[0]), float(off[1])))
-        if not math.isfinite(float(self.map_rotation_deg)):
-            raise ValueError(f"FaultConfig.map_rotation_deg must be finite (deg), got {self.map_rotation_deg!r}")
+        object.__setattr__(self, "map_offset_m", off)
+        _number(self, "map_rotation_deg")
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FaultConfig:
@@ -158,9 +157,24 @@ class FaultConfig:
         return self.map_offset_m != (0.0, 0.0) or float(self.map_rotation_deg) != 0.0
 
 
-def _is_real(x: Any) -> bool:
-    a = np.asarray(x)
-    return a.dtype.kind in "iuf"
+def _number(cfg: FaultConfig, name: str) -> float:
+    """Field ``name`` as a finite float, else a ValueError naming it (bools, strings, None refused)."""
+    v = getattr(cfg, name)
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(float(v)):
+        raise ValueError(f"FaultConfig.{name} must be a finite real number, got {v!r}")
+    object.__setattr__(cfg, name, float(v))
+    return float(v)
+
+
+def _real_pair(x: Any) -> tuple[float, float] | None:
+    """``x`` as a finite ``(dx, dy)`` float pair, or None when it is not one."""
+    try:
+        a = np.asarray(x)
+    except (TypeError, ValueError):  # ragged or otherwise not an array
+        return None
+    if a.dtype.kind not in "iuf" or a.shape != (2,) or not np.all(np.isfinite(a)):
+        return None
+    return float(a[0]), float(a[1])
 
 
 @dataclass
