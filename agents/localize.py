@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,6 +26,7 @@ from agents.measurement_model import BEAM_LIKELIHOODS
 from agents.particle_filter import check_filter_memory
 from agents.pf_agent import PFSettings, make_pf_agent
 from agents.resampling import resampler_names
+from auvgp_env.fileio import add_force_argument, atomic_write, check_output, write_text
 from auvgp_env.limits import parse_size
 from auvgp_env.sim.geometry import georeference, wrap_angle
 from auvgp_env.sim.mission import Mission
@@ -32,6 +35,7 @@ from maps.svgp_map import SVGPMap
 
 __all__ = [
     "LocalizationResult",
+    "check_result_paths",
     "initial_pose_offset",
     "offmap_pings",
     "run_localization",
@@ -123,28 +127,51 @@ class LocalizationResult:
             "n_offmap_pings": int(self.n_offmap_pings),
         }
 
-    def save(self, path: str | Path) -> tuple[Path, Path]:
-        """Write the trajectory and errors to ``path`` (``.npz``, or ``.csv``) plus ``<stem>.json`` summary."""
-        path = Path(path)
-        if path.suffix not in (".npz", ".csv"):
-            raise ValueError(f"output file must end in .npz or .csv, got {path.name!r}")
-        path.parent.mkdir(parents=True, exist_ok=True)
+    def save(self, path: str | Path, *, force: bool = True,
+             inputs: Iterable[str | os.PathLike[str] | None] = ()) -> tuple[Path, Path]:
+        """Write the trajectory and errors to ``path`` (``.npz``, or ``.csv``) plus ``<stem>.json`` summary.
+
+        Both files follow the output rule of ``auvgp_env.fileio.atomic_write`` (never one of
+        ``inputs``, never a special file, an existing file only with ``force``, the folder must
+        exist); both are checked before either is written.
+        """
+        inputs = tuple(inputs)
+        path, js = check_result_paths(path, inputs=inputs, force=force)
         if path.suffix == ".npz":
-            np.savez_compressed(
-                path, t=self.t, estimates=self.estimates, covariances=self.covariances, poses_gt=self.poses_gt,
+            arrays: dict[str, Any] = dict(
+                t=self.t, estimates=self.estimates, covariances=self.covariances, poses_gt=self.poses_gt,
                 position_error=self.position_error, heading_error=self.heading_error,
                 dr_position_error=self.dr_position_error, dr_heading_error=self.dr_heading_error,
                 initial_pose=self.initial_pose,
             )
+            atomic_write(path, lambda f: np.savez_compressed(f, **arrays), force=force, inputs=inputs,
+                         what="localization result")
         else:
             cols = np.column_stack([self.t, self.estimates, self.poses_gt, self.position_error, self.heading_error])
             header = ",".join(["t"] + [f"est_{n}" for n in "x y z roll pitch yaw".split()]
                               + [f"gt_{n}" for n in "x y z roll pitch yaw".split()]
                               + ["position_error", "heading_error"])
-            np.savetxt(path, cols, delimiter=",", header=header, comments="")
-        js = path.with_suffix(".json")
-        js.write_text(json.dumps(self.summary(), indent=2))
+            atomic_write(path, lambda f: np.savetxt(f, cols, delimiter=",", header=header, comments=""), force=force,
+                         inputs=inputs, what="localization result")
+        write_text(js, json.dumps(self.summary(), indent=2), force=force, inputs=inputs, what="localization summary")
         return path, js
+
+
+def check_result_paths(path: str | Path, *, inputs: Iterable[str | os.PathLike[str] | None] = (),
+                       force: bool = False) -> tuple[Path, Path]:
+    """``(path, <stem>.json)`` of a localization result, both checked by ``auvgp_env.fileio.check_output``.
+
+    Raises ``ValueError`` when ``path`` does not end in ``.npz`` or ``.csv`` and what
+    ``check_output`` raises (input, special file, existing without ``force``, missing folder).
+    """
+    inputs = tuple(inputs)
+    check_output(path, inputs=inputs, force=force, what="localization result")  # folders, devices: named first
+    path = Path(path)
+    if path.suffix not in (".npz", ".csv"):
+        raise ValueError(f"--out must end in .npz or .csv, got {path.name!r}")
+    js = path.with_suffix(".json")
+    check_output(js, inputs=inputs, force=force, what="localization summary")
+    return path, js
 
 
 def initial_pose_offset(pose_gt: ArrayLike, offset_m: float, rng: np.random.Generator) -> NDArray[np.float64]:
@@ -263,7 +290,10 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the initial offset and the filter")
     parser.add_argument("--max-memory", type=parse_size, default=None, metavar="SIZE",
                         help="memory limit such as 8G (default: $AUVGP_MAX_MEMORY or half the RAM)")
-    parser.add_argument("--out", required=True, help="output file: .npz (or .csv) trajectory and errors, plus <stem>.json summary")
+    parser.add_argument("--out", required=True,
+                        help="output file: .npz (or .csv) trajectory and errors, plus <stem>.json summary; "
+                        "its folder must exist")
+    add_force_argument(parser)
 
 
 def settings_from_args(args: argparse.Namespace) -> PFSettings:
@@ -283,6 +313,8 @@ def cli_main(args: argparse.Namespace) -> int:
     for name in ("map", "mission"):
         if not Path(getattr(args, name)).exists():
             raise FileNotFoundError(f"--{name} file not found: {getattr(args, name)}")
+    inputs = [args.map, args.mission]
+    check_result_paths(args.out, inputs=inputs, force=args.force)  # before the run, not after
     st = settings_from_args(args)
     svgp = SVGPMap.load(args.map)
     # particles x beams (x S for the exact predictor), before any particle exists
@@ -292,7 +324,7 @@ def cli_main(args: argparse.Namespace) -> int:
     pred = make_predictor(st.predictor, svgp, resolution_m=st.raster_resolution)
     agent = make_pf_agent(pred, st, mission.sonar)
     res = run_localization(mission, agent, init_offset=args.init_offset, seed=args.seed)
-    out, js = res.save(args.out)
+    out, js = res.save(args.out, force=args.force, inputs=inputs)
     print(f"PF  RMSE position {res.rmse_xyz:.3f} m, heading {np.degrees(res.rmse_heading):.3f} deg "
           f"({res.t.size} pings, {res.seconds:.2f} s)")
     print(f"DR  RMSE position {res.dr_rmse_xyz:.3f} m, heading {np.degrees(res.dr_rmse_heading):.3f} deg")

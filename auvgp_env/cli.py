@@ -11,7 +11,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 __all__ = ["COMMANDS", "build_parser", "main"]
@@ -58,9 +60,17 @@ def build_parser(load: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``auvgp``; returns the process exit code."""
-    argv = list(sys.argv[1:] if argv is None else argv)
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that every command stops the way it does on SIGINT."""
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    """SIGTERM handler: stop like SIGINT (train-map keeps its best map, writes clean up)."""
+    raise _Terminated()
+
+
+def _run(argv: list[str]) -> int:
+    """Parse ``argv``, run the subcommand; bad input is one line on stderr and exit code 2."""
     commands = _available()
     name = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(load=name if name in commands else None)
@@ -71,13 +81,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     module = importlib.import_module(commands[args.command][0])
     try:
         return int(module.cli_main(args) or 0)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-    except (ValueError, FileNotFoundError, OSError) as exc:
+    except (ValueError, OSError) as exc:  # FileNotFoundError, FileExistsError and ResourceLimitError too
         # Bad input is reported as one clear line, not a traceback.
-        print(f"auvgp {args.command}: error: {exc}", file=sys.stderr)
+        print(f"auvgp {args.command}: error: {str(exc).strip() or type(exc).__name__}", file=sys.stderr)
         return 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``auvgp``; returns the process exit code.
+
+    SIGINT and SIGTERM, at any moment after this is called (the subcommand's imports
+    included), print one line "interrupted" and give exit code 130 (SIGINT) or 143 (SIGTERM),
+    unless the command handles the interruption itself (``train-map`` keeps its best map).
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    in_main = threading.current_thread() is threading.main_thread()  # signals can only be set there
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if in_main else None
+    try:
+        return _run(argv)
+    except KeyboardInterrupt as exc:
+        print("interrupted", file=sys.stderr)
+        return 143 if isinstance(exc, _Terminated) else 130
+    finally:
+        if in_main and previous is not None:  # None: a handler installed outside Python
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ This module is the bottom layer: it imports no first-party module.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import os
 import stat
@@ -33,6 +34,7 @@ import numpy as np
 
 __all__ = [
     "PathLike", "check_output", "atomic_write", "write_bytes", "write_text", "open_npz", "load_npy", "ensure_output_dir",
+    "add_force_argument",
 ]
 
 PathLike = str | os.PathLike[str]
@@ -60,6 +62,8 @@ def _same_as_input(target: str, inputs: Iterable[PathLike | None]) -> str | None
         if inp is None:
             continue
         p = os.fspath(inp)
+        if not os.path.exists(p):  # a name (a terrain generator, say), not a file that could be destroyed
+            continue
         if os.path.realpath(p) == real:
             return p
         with contextlib.suppress(OSError):
@@ -106,6 +110,12 @@ def check_output(path: PathLike, *, inputs: Iterable[PathLike | None] = (), forc
     if not force:
         raise FileExistsError(f"{what} {raw!r} already exists; pass --force to replace it")
     return Path(target)
+
+
+def add_force_argument(parser: argparse.ArgumentParser) -> None:
+    """The ``--force`` flag of every command that writes one output file (same wording everywhere)."""
+    parser.add_argument("--force", action="store_true",
+                        help="replace the output file if it exists (never an input file, a folder or a device)")
 
 
 def _fsync_dir(folder: str) -> None:

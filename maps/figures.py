@@ -22,6 +22,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.image import AxesImage  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
+from auvgp_env.fileio import atomic_write  # noqa: E402
 from maps.colormaps import DEPTH_CMAP, ERROR_CMAP  # noqa: E402
 
 __all__ = [
@@ -145,9 +146,16 @@ def figure_variances(var_di: NDArray[np.float64], var_ui: NDArray[np.float64], e
 
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = 80) -> Path:
-    """Write ``fig`` as PNG to ``path`` (folders created) and close it."""
+    """Write ``fig`` to ``path`` atomically (PNG unless the suffix names another format) and close it.
+
+    Figures go into an experiment's output folder tree, so missing folders are created and an
+    older figure is replaced; a folder, device or other special file at ``path`` is refused.
+    """
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p, dpi=dpi)
-    plt.close(fig)
+    fmt = p.suffix[1:].lower() or "png"
+    try:
+        atomic_write(p, lambda f: fig.savefig(f, dpi=dpi, format=fmt), force=True, what="figure")
+    finally:
+        plt.close(fig)
     return p

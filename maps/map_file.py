@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from auvgp_env.fileio import add_force_argument, check_output
 from maps.svgp_map import SVGPMap
 
 __all__ = ["add_cli_arguments", "cli_main"]
@@ -24,7 +25,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
         choices=(0.5, 1.5, 2.5),
         help="Matérn smoothness ν of the checkpoint's kernel (dimensionless; the paper code uses 2.5)",
     )
-    parser.add_argument("--out", required=True, metavar="FILE", help="map file to write (one file, auvgp map schema)")
+    parser.add_argument("--out", required=True, metavar="FILE",
+                        help="map file to write (one file, auvgp map schema); its folder must exist")
+    add_force_argument(parser)
     parser.add_argument(
         "--input-mode",
         choices=("di", "ui"),
@@ -48,8 +51,9 @@ def cli_main(args: argparse.Namespace) -> int:
         md["input_mode"] = args.input_mode
     if args.extent is not None:
         md["extent"] = list(args.extent)
+    check_output(args.out, inputs=[args.checkpoint], force=args.force, what="map file")
     m = SVGPMap.from_checkpoint(args.checkpoint, nu=args.nu, metadata=md)
-    m.save(args.out)
+    m.save(args.out, force=args.force, inputs=[args.checkpoint])
     summary = {
         "out": args.out,
         "num_inducing": m.num_inducing,

@@ -350,8 +350,6 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
 
 def cli_main(args: argparse.Namespace) -> int:
     """Run ``auvgp train-map``: load the points, train, write the map, print a summary."""
-    inputs = [args.input, args.mission]
-    check_output(args.out, inputs=inputs, force=args.force, what="map file")  # before the training, not after
     if args.threads is not None:
         if args.threads < 1:
             raise ValueError(f"--threads must be >= 1, got {args.threads}")
@@ -361,6 +359,8 @@ def cli_main(args: argparse.Namespace) -> int:
         args.input, kind=args.kind, prefer=prefer, columns=args.columns, lonlat=args.lonlat,
         z_positive_down=args.depth_positive_down, mission=args.mission,
     )
+    inputs = [args.input, args.mission]
+    check_output(args.out, inputs=inputs, force=args.force, what="map file")  # before the training, not after
     if points.metadata.get("kind") == "ui" and args.mission is None:
         print(f"{args.input}: UI dataset used with all its beams (pass --mission to keep the training section only)",
               file=sys.stderr)

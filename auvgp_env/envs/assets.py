@@ -163,7 +163,8 @@ def _cached_raster(path: str, svgp: SVGPMap, resolution_m: float) -> MapPredicto
         return cached
     r = make_predictor(_RASTER, svgp, resolution_m=resolution_m)
     if isinstance(r, RasterPredictor):
-        members = {**r.to_arrays(), "cache_format": np.array(_CACHE_FORMAT), "map_sha256": np.array(digest)}
+        members: dict[str, Any] = {**r.to_arrays(), "cache_format": np.array(_CACHE_FORMAT),
+                                   "map_sha256": np.array(digest)}
         try:
             os.makedirs(os.path.dirname(cpath), exist_ok=True)
             atomic_write(cpath, lambda f: np.savez(f, **members), force=True, what="raster cache")

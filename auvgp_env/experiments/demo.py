@@ -50,6 +50,7 @@ from auvgp_env.experiments.survey import SurveyData, SurveyOptions, build_terrai
 from auvgp_env.experiments.table1 import evaluate_pair, map_filename, train_pair
 from auvgp_env.experiments.table1_result import Table1Result
 from auvgp_env.experiments.table2 import Table2Result, table2
+from auvgp_env.fileio import ensure_output_dir
 from auvgp_env.sim.terrain import Terrain
 from maps.svgp_map import SVGPMap
 
@@ -98,8 +99,8 @@ def run_demo(config: DemoConfig | None = None, out_dir: str | Path = "demo_out",
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed}")
     say = log if log is not None else (lambda s: print(s, flush=True))
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    # The demo's own folder (its parent must exist); a rerun replaces the demo's files in it, each atomically.
+    out = ensure_output_dir(out_dir)
     t_start = time.perf_counter()
     do_envs = bool(envs) and cfg.env_steps > 0
     stage = _Stages(say, 6 if do_envs else 5)
@@ -136,7 +137,7 @@ def _train_maps(cfg: DemoConfig, data: SurveyData, seed: int, out: Path, files: 
                 say: Callable[[str], None]) -> tuple[SVGPMap, SVGPMap, dict[str, dict[str, dict[str, str]]]]:
     """Stage 3: the DI and UI maps, saved under ``<out>/maps`` with ``auvgp table1``'s names → (di, ui, map_files)."""
     di, ui = train_pair(data, cfg.train_config(seed), progress=progress)
-    (out / "maps").mkdir(parents=True, exist_ok=True)
+    (out / "maps").mkdir(exist_ok=True)
     map_files: dict[str, dict[str, dict[str, str]]] = {}
     for kind, m in (("di", di), ("ui", ui)):
         p = out / "maps" / map_filename(kind, cfg.yaw_noise, seed)

@@ -17,6 +17,7 @@ from auvgp_env.envs.active_localization import ActiveLocalizationEnv
 from auvgp_env.envs.filter_tuning import FilterTuningEnv
 from auvgp_env.envs.terrain_localization import EstimateToAction
 from auvgp_env.experiments.demo_config import DemoConfig
+from auvgp_env.fileio import atomic_write
 from auvgp_env.sim.terrain import Terrain
 
 __all__ = ["ENV_SPECS", "save_terrain_npz", "run_envs"]
@@ -30,9 +31,12 @@ ENV_SPECS: tuple[tuple[str, str, bool], ...] = (
 
 
 def save_terrain_npz(terrain: Terrain, path: Path) -> Path:
-    """Write ``terrain`` as the ``.npz`` grid ``auvgp_env.sim.terrain_io`` reads (z, x, y in m) for the envs."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, z=np.asarray(terrain.z), x=np.asarray(terrain.x), y=np.asarray(terrain.y))
+    """Write ``terrain`` as the ``.npz`` grid ``auvgp_env.sim.terrain_io`` reads (z, x, y in m) for the envs.
+
+    Atomically, into an existing folder, replacing the demo's earlier file.
+    """
+    z, x, y = np.asarray(terrain.z), np.asarray(terrain.x), np.asarray(terrain.y)
+    atomic_write(path, lambda f: np.savez_compressed(f, z=z, x=x, y=y), force=True, what="terrain grid")
     return path
 
 

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from auvgp_env.fileio import write_text
+
 __all__ = ["format_value", "format_mean_ci", "markdown_table", "Report"]
 
 
@@ -97,8 +99,7 @@ class Report:
         return "\n".join(parts).rstrip("\n") + "\n"
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the document (UTF-8; folders created) and return its path."""
+        """Write the document (UTF-8) atomically into an existing folder, replacing an older one; its path."""
         p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(self.to_markdown(), encoding="utf-8")
+        write_text(p, self.to_markdown(), force=True, what="report")
         return p

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from auvgp_env.experiments.report import format_mean_ci
+from auvgp_env.fileio import ensure_output_dir, write_text
 from maps.metrics import mean_ci95
 
 __all__ = ["TABLE1_COLUMNS", "EXTRA_COLUMNS", "NEEDS_REEVAL", "Table1Result"]
@@ -186,16 +187,14 @@ class Table1Result:
 
     def save(self, out_dir: str | Path) -> list[Path]:
         """Write table1.md, table1.csv, table1_runs.csv and table1.json into ``out_dir``."""
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        out = ensure_output_dir(out_dir)
         files = [out / "table1.md", out / "table1.csv", out / "table1_runs.csv", out / "table1.json"]
-        files[0].write_text(self.to_markdown())
-        files[1].write_text(self.to_csv())
-        files[2].write_text(self.rows_csv())
-        files[3].write_text(json.dumps({
+        texts = [self.to_markdown(), self.to_csv(), self.rows_csv(), json.dumps({
             "yaw_noises": self.yaw_noises, "config": self.config, "map_files": self.map_files,
             "rows": self.rows, "seconds": self.seconds,
-        }, indent=1, allow_nan=True))
+        }, indent=1, allow_nan=True)]
+        for p, text in zip(files, texts):  # each atomically: a crash never leaves a half table1.json to resume from
+            write_text(p, text, force=True, what="table file")
         return files
 
     @classmethod

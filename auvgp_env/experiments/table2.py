@@ -57,6 +57,7 @@ from auvgp_env.experiments.survey import (
 )
 from auvgp_env.experiments.table1 import add_train_arguments, map_filename, train_config_from_args, train_pair
 from auvgp_env.experiments.table1_result import Table1Result
+from auvgp_env.fileio import ensure_output_dir, write_text
 from auvgp_env.sim.mission import Mission
 from auvgp_env.sim.simulate import simulate_transect
 from auvgp_env.sim.terrain import Terrain
@@ -211,16 +212,15 @@ class Table2Result:
 
     def save(self, out_dir: str | Path) -> list[Path]:
         """Write table2.md, table2.csv and table2.json (all runs) into ``out_dir``."""
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        out = ensure_output_dir(out_dir)
         files = [out / "table2.md", out / "table2.csv", out / "table2.json"]
-        files[0].write_text(self.to_markdown())
-        files[1].write_text(self.to_csv())
-        files[2].write_text(json.dumps({
+        texts = [self.to_markdown(), self.to_csv(), json.dumps({
             "runs": [{k: v for k, v in r.items() if not k.startswith("_")} for r in self.runs],
             "settings": asdict(self.settings), "tuning": self.tuning, "config": self.config,
             "seconds": self.seconds,
-        }, indent=1, allow_nan=True))
+        }, indent=1, allow_nan=True)]
+        for p, text in zip(files, texts):
+            write_text(p, text, force=True, what="table file")
         return files
 
 
@@ -252,7 +252,7 @@ def _load_or_train_maps(from_dir: str | Path | None, terrain: Terrain, survey: S
             centre = list(data.centre_extent)
             di, ui = train_pair(data, replace(train_config, seed=int(s)), progress=False)
             if out is not None:
-                (out / "maps").mkdir(parents=True, exist_ok=True)
+                (out / "maps").mkdir(exist_ok=True)
                 di.save(out / "maps" / map_filename("di", yaw_noise, s))
                 ui.save(out / "maps" / map_filename("ui", yaw_noise, s))
             maps[int(s)] = (di, ui)
@@ -368,7 +368,8 @@ def table2(
     else:
         opts = survey if survey is not None else SurveyOptions()
     ter = build_terrain(opts)
-    out = Path(out_dir) if out_dir is not None else None
+    # The folder first (its parent must exist): a bad --out fails now, not after the runs.
+    out = ensure_output_dir(out_dir) if out_dir is not None else None
     cfg = train_config if train_config is not None else TrainConfig()
     maps, centre = _load_or_train_maps(from_dir, ter, opts, cfg, ms_list, yaw_noise, out, progress)
     t0 = time.perf_counter()

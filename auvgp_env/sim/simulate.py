@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from auvgp_env.fileio import add_force_argument, check_output
 from auvgp_env.limits import check_memory, parse_size
 from auvgp_env.sim.dead_reckoning import DRNoise, corrupt_odometry, integrate_odometry, measure_depth_attitude
 from auvgp_env.sim.mission import MISSION_SCHEMA_VERSION, Mission, mission_nbytes
@@ -252,7 +253,8 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
                         help="terrain files: cell size (m) of a grid without coordinates (.npy), or to rescale one")
     parser.add_argument("--yaw-noise", type=float, default=1e-3, help="DR iid yaw-rate noise std (rad/s)")
     parser.add_argument("--seed", type=int, default=0, help="seed of all mission noise streams")
-    parser.add_argument("--out", required=True, help="output mission file (.npz)")
+    parser.add_argument("--out", required=True, help="output mission file (.npz); its folder must exist")
+    add_force_argument(parser)
     parser.add_argument("--transect", action="store_true", help="fly a straight transect instead of the survey")
     parser.add_argument("--start", type=float, nargs=2, metavar=("X", "Y"), default=None,
                         help="transect start (m, map frame); default: centred on the terrain")
@@ -302,6 +304,8 @@ def _terrain_file_options(args: argparse.Namespace) -> dict[str, Any]:
 def cli_main(args: argparse.Namespace) -> int:
     """Run ``auvgp simulate``."""
     terrain = get_terrain(args.terrain, seed=args.terrain_seed, **_terrain_file_options(args))
+    inputs = [args.terrain]  # a terrain grid file must not be the output (a generator name is no file)
+    check_output(args.out, inputs=inputs, force=args.force, what="mission")  # before minutes of simulation
     sonar = SonarConfig(n_beams=args.beams, swath_deg=args.swath_deg, range_noise_std=args.range_noise,
                         ping_rate_hz=args.ping_rate)
     common = dict(seed=args.seed, yaw_rate_std=args.yaw_noise, speed=args.speed, altitude=args.altitude,
@@ -320,7 +324,7 @@ def cli_main(args: argparse.Namespace) -> int:
         m = simulate_transect(terrain, start, heading, args.length, **common)
     else:
         m = simulate_survey(terrain, overlap=args.overlap, centre_fraction=args.centre_fraction, **common)
-    m.save(args.out)
+    m.save(args.out, force=args.force, inputs=inputs)
     print(_summary(m))
     print(f"wrote {args.out}")
     sys.stdout.flush()

@@ -198,9 +198,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
 def cli_main(args: argparse.Namespace) -> int:
     """Run ``auvgp propagate``: load the mission, propagate, save, print a summary."""
     t0 = time.perf_counter()
+    mission = Mission.load(args.mission)
     out = args.out or default_ui_path(args.mission)
     check_output(out, inputs=[args.mission], force=args.force, what="UI dataset")  # before the propagation
-    mission = Mission.load(args.mission)
     config = PropagationConfig(
         kappa=args.kappa,
         yaw_rate_std=args.yaw_rate_std,
