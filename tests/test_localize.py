@@ -218,3 +218,26 @@ def test_cli_warns_when_the_transect_is_off_the_map(tmp_path, capsys):
     assert "warning: the filter was lost" in err and "outside the map extent" in err
     s = json.loads(out.with_suffix(".json").read_text())
     assert s["lost"] is True and s["n_offmap"] == s["n_failed"] == s["n_pings"] == s["n_offmap_pings"]
+
+
+def test_result_save_follows_the_output_rule(world, tmp_path):
+    """issue 16 defects 2, 3, 4: both result files are checked before either is written (an existing
+    summary alone refuses without force), the input is never replaced, and a missing folder is refused
+    instead of created."""
+    _, m = world
+    res = run_localization(m, DeadReckoningAgent(), init_offset=5.0)
+    mission = tmp_path / "m.npz"
+    mission.write_bytes(b"the input")
+    (tmp_path / "run.json").write_text("{}")
+    with pytest.raises(FileExistsError, match="run.json.*--force"):
+        res.save(tmp_path / "run.npz", force=False)
+    assert not (tmp_path / "run.npz").exists() and (tmp_path / "run.json").read_text() == "{}"
+    with pytest.raises(ValueError, match="input file"):
+        res.save(mission, inputs=[mission])
+    assert mission.read_bytes() == b"the input"
+    with pytest.raises(FileNotFoundError, match="create it first"):
+        res.save(tmp_path / "nope" / "run.npz")
+    assert not (tmp_path / "nope").exists()
+    out, js = res.save(tmp_path / "run.npz", force=True)
+    assert json.loads(js.read_text())["n_pings"] == m.n_pings
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
