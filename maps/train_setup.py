@@ -22,11 +22,12 @@ from maps.train_data import note
 
 __all__ = ["Optimisers", "build_model", "start_hyperparameters", "make_optimisers", "training_nbytes"]
 
-# Float copies per S x S matrix in one training step: K_ZZ, its Cholesky factor, the variational
-# Cholesky factor with its gradient and two Adam moments, and the predictive temporaries.
-_SS_COPIES = 12
-# Float copies per (minibatch point, inducing point): K_xZ, the whitened solve, their gradients.
-_MS_COPIES = 8
+# Float copies per S x S matrix in one training step (K_ZZ, its Cholesky factor, the variational
+# Cholesky factor with its gradient and two Adam moments, autograd's saved tensors) and per
+# (minibatch point, inducing point) (K_xZ, the whitened solve, their gradients). Sized from peak
+# RSS growth: S=2000, m=4000 float64 1.38 GB (estimate 1.54 GB); S=3000 float32 1.16 GB (1.44 GB).
+_SS_COPIES = 24
+_MS_COPIES = 12
 
 
 def training_nbytes(num_inducing: int, batch_size: int, n_hyper: int = 0, itemsize: int = 8) -> float:

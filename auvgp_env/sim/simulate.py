@@ -37,13 +37,15 @@ DEFAULT_ALTITUDE = 20.0  # m above the seabed when neither altitude nor depth is
 # Pings per metre of plan are 1 / (speed * dt) on straight legs; turns slowed by the turn-rate
 # bound add some. 1.5x covers the outer-loops survey with margin (it is an estimate for a guard).
 _TURN_SLACK = 1.5
+# The ray caster's chunk temporaries (2**17 rays): about 13 MB measured, whatever the mission length.
+_RAYCAST_FIXED_BYTES = 16 * 1024**2
 
 
 def check_plan_memory(plan: Plan, vehicle: VehicleConfig, sonar: SonarConfig, max_memory: int | str | None = None,
                       flag: str = "--max-memory") -> None:
     """Refuse (``ResourceLimitError``) a plan whose mission would not fit the memory limit, before flying it."""
     n_pings = _TURN_SLACK * plan.length / (vehicle.speed * sonar.ping_period) + 1
-    check_memory(mission_nbytes(n_pings, sonar.n_beams),
+    check_memory(mission_nbytes(n_pings, sonar.n_beams) + _RAYCAST_FIXED_BYTES,
                  f"a mission of {plan.length:.3g} m with {sonar.n_beams} beams per ping (~{n_pings:.3g} pings)",
                  max_memory, flag)
 
