@@ -239,5 +239,5 @@ def test_result_save_follows_the_output_rule(world, tmp_path):
         res.save(tmp_path / "nope" / "run.npz")
     assert not (tmp_path / "nope").exists()
     out, js = res.save(tmp_path / "run.npz", force=True)
-    assert json.loads(js.read_text())["n_pings"] == m.n_pings
+    assert json.loads(js.read_text())["n_pings"] == res.t.size
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
