@@ -4,6 +4,13 @@ Each subcommand lives in the module of the concept it drives; that module define
 ``add_cli_arguments(parser)`` and ``cli_main(args) -> int``. Modules are imported only
 when their subcommand is used, so ``auvgp --help`` stays fast and a heavy dependency
 (torch, gymnasium) is loaded only by the commands that need it.
+
+Errors: a ``ValueError`` or ``OSError`` (missing, damaged or refused files, bad options, memory
+limits) is one line on stderr and exit code 2. Signals: SIGTERM is raised as ``KeyboardInterrupt``
+like SIGINT, so every command stops the same way (``train-map`` keeps its best map so far; a
+write in progress removes its temporary file); an interruption the command does not handle is
+the one line "interrupted" and exit code 130 (SIGINT) or 143 (SIGTERM), also while the
+subcommand's modules are still being imported.
 """
 
 from __future__ import annotations
