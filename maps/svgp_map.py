@@ -24,7 +24,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import math
 import os
 import pickle  # only for its exception type: torch.load(weights_only=True) raises it
 import platform
@@ -41,6 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from auvgp_env.fileio import atomic_write
 from maps.compiled import CompiledPredictor
+from maps.map_checks import check_extent, check_finite_tensors, check_map_parameters
 from maps.predictor import as_queries
 from maps.raster import RasterPredictor
 from maps.svgp_model import SVGPModel, make_model
@@ -94,55 +94,6 @@ def _package_versions() -> dict[str, str]:
     return versions
 
 
-def _check_extent(ext: Any) -> list[float]:
-    """An ordered, finite, non-degenerate ``[xmin, xmax, ymin, ymax]`` (m), else ValueError.
-
-    An inverted extent made the raster predictor return one value everywhere; a zero-area one
-    is a map of no data.
-    """
-    try:
-        vals = [float(v) for v in ext]
-    except (TypeError, ValueError):
-        vals = []
-    if len(vals) != 4 or not all(math.isfinite(v) for v in vals):
-        raise ValueError(f"map extent must be 4 finite numbers (xmin, xmax, ymin, ymax) in m, got {ext!r}")
-    xmin, xmax, ymin, ymax = vals
-    if not (xmin < xmax and ymin < ymax):
-        raise ValueError(f"map extent must be ordered with positive area, xmin < xmax and ymin < ymax (m), got "
-                         f"{vals}; pass --extent XMIN XMAX YMIN YMAX in that order")
-    return vals
-
-
-def _check_parameters(m: SVGPMap, source: str) -> None:
-    """Refuse a map whose parameters cannot give a valid posterior (on load and on import).
-
-    Every learnable tensor finite (mean, lengthscales, outputscale, noise, inducing points,
-    variational parameters), a Cholesky factor of the variational covariance with a nonzero
-    diagonal (so ``L L^T`` is positive definite), positive lengthscales/outputscale/noise and an
-    ordered extent.
-    """
-    named = dict(m.model.named_parameters())
-    named.update({f"likelihood.{k}": v for k, v in m.likelihood.named_parameters()})
-    named["variational_strategy.inducing_points"] = m.model.variational_strategy.inducing_points
-    for name, t in named.items():
-        if t.is_floating_point() and not bool(torch.isfinite(t).all()):
-            raise ValueError(f"{source}: map parameter {name!r} is not finite (NaN or inf); the map is unusable, "
-                             "re-train or re-export it")
-    derived = {"lengthscale": m.lengthscale, "outputscale": m.outputscale, "noise": m.noise}
-    for name, v in derived.items():
-        arr = np.asarray(v, dtype=np.float64)
-        if not (np.all(np.isfinite(arr)) and np.all(arr > 0)):
-            raise ValueError(f"{source}: map {name} must be finite and > 0, got {arr.tolist()}")
-    chol = named.get("variational_strategy._variational_distribution.chol_variational_covar")
-    if chol is not None:
-        diag = torch.diagonal(chol.detach().double(), dim1=-2, dim2=-1).abs()
-        if not bool((diag > 0).all()):
-            k = int(torch.argmin(diag).item())
-            raise ValueError(f"{source}: the variational covariance's Cholesky factor has a zero at diagonal entry "
-                             f"{k}: not positive definite; re-train or re-export the map")
-    _check_extent(m.extent)
-
-
 def _check_json(metadata: Mapping[str, Any]) -> dict[str, Any]:
     md = dict(metadata)
     try:
@@ -185,7 +136,7 @@ class SVGPMap:
         # Kept so that load rebuilds the same dtype (GPyTorch's jitter depends on it).
         md["model_dtype"] = str(model.variational_strategy.inducing_points.dtype).replace("torch.", "")
         if "extent" in md and md["extent"] is not None:
-            md["extent"] = _check_extent(md["extent"])
+            md["extent"] = check_extent(md["extent"])
         mode = md.get("input_mode")
         if mode is not None and mode not in ("di", "ui"):
             raise ValueError(f"metadata input_mode must be 'di' or 'ui', got {mode!r}")
@@ -368,7 +319,7 @@ class SVGPMap:
             out = cls(model, likelihood, md)
         except ValueError as exc:
             raise ValueError(f"{source}: {exc}") from None
-        _check_parameters(out, source)
+        check_map_parameters(out.model, out.likelihood, out.extent, source)
         return out
 
     # ------------------------------------------------------------------ checkpoint import
@@ -398,9 +349,7 @@ class SVGPMap:
         learned = {k: model_in[k] for k in ("variational_strategy.inducing_points", "mean.raw_constant",
                                             *CHECKPOINT_KEYS[1:3], *CHECKPOINT_KEYS[4:6])}
         learned["likelihood.noise_covar.raw_noise"] = lik_in["noise_covar.raw_noise"]
-        for k, v in learned.items():
-            if v.is_floating_point() and not bool(torch.isfinite(v).all()):
-                raise ValueError(f"{source}: checkpoint entry {k!r} is not finite (NaN or inf); cannot import it")
+        check_finite_tensors(learned, source, "checkpoint entry")
         Z = model_in["variational_strategy.inducing_points"]
         if Z.ndim != 2 or Z.shape[1] != 2:
             raise ValueError(
@@ -437,7 +386,7 @@ class SVGPMap:
         md.update(dict(metadata or {}))
         out = cls(model, likelihood, md)
         # Checked before anyone can save it: import-map used to write maps localize then refused.
-        _check_parameters(out, source)
+        check_map_parameters(out.model, out.likelihood, out.extent, source)
         return out
 
 
