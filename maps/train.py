@@ -21,7 +21,6 @@ import dataclasses
 import json
 import logging
 import math
-import numbers
 import sys
 import time
 from collections.abc import Callable
@@ -154,7 +153,8 @@ class TrainConfig:
             check_count(getattr(self, name), name)  # NaN, strings, 2.5: a ValueError naming the field
         for name in ("lr", "ngd_lr"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (math.isfinite(v) and v > 0):
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not (
+                    math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {v!r}")
         if self.ngd_decay_steps is not None:
             v = float(self.ngd_decay_steps)
