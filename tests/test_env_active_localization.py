@@ -39,6 +39,19 @@ def test_bad_arguments():
             ActiveLocalizationEnv(**kw, **FAST)
 
 
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"control_cost": "high"}, "control_cost must be a finite number >= 0, got 'high'"),
+    ({"patch_spacing_m": 1j}, "patch_spacing_m must be a finite number > 0"),
+    ({"max_turn_rate_deg": None}, "max_turn_rate_deg must be a finite number > 0, got None"),
+    ({"patch_size": 2.5}, "patch_size must be a whole number"),
+    ({"control_speed": "yes"}, "control_speed must be True or False"),
+])
+def test_env_kwargs_name_themselves(kw, match):
+    """issue 16 defect 8: every bad env kwarg is a ValueError naming it and its range (no TypeError from float())."""
+    with pytest.raises(ValueError, match=match):
+        ActiveLocalizationEnv(**kw, **FAST)
+
+
 def test_straight_policy_flies_straight_at_altitude(env):
     obs, info = env.reset(seed=3)
     p0 = info["pose_gt"]

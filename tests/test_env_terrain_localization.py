@@ -149,6 +149,14 @@ def test_mission_option_object_and_path(tmp_path, env):
         env.reset(seed=0, options={"mission": 3})
 
 
+@pytest.mark.parametrize(("kw", "match"), [({"action_range_m": "far"}, "action_range_m must be a finite number > 0"),
+                                         ({"action_range_rad": 4.0}, r"action_range_rad must be a finite number > 0 and <= 3.14")])
+def test_env_kwargs_name_themselves(kw, match):
+    """issue 16 defect 8: a bad env kwarg is a ValueError naming it and its range."""
+    with pytest.raises(ValueError, match=match):
+        TerrainLocalizationEnv(**kw, **FAST)
+
+
 def test_bad_actions(env):
     env.reset(seed=0)
     for bad in ([np.nan, 0, 0], [0, 0, np.inf]):

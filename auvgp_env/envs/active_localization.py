@@ -11,6 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from agents.localize import initial_pose_offset
 from auvgp_env.envs.base import AUVEnvBase
+from auvgp_env.envs.config import real_number, whole_number
 from auvgp_env.envs.episodes import child_seeds
 from auvgp_env.envs.features import (
     DIAG_HIGH,
@@ -122,14 +123,14 @@ class ActiveLocalizationEnv(AUVEnvBase):
                              "replays (TerrainLocalization, FilterTuning), not to ActiveLocalization's live vehicle")
         self._fault_counts = FaultCounts()
         self._fault_rng: np.random.Generator | None = None
+        # One ValueError naming the kwarg for strings, complex, None, NaN (float() raised TypeError on some)
         for name, v in (("max_turn_rate_deg", max_turn_rate_deg), ("patch_spacing_m", patch_spacing_m)):
-            if not (math.isfinite(float(v)) and float(v) > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+            real_number(name, v, positive=True)
         for name, v in (("control_cost", control_cost), ("off_map_penalty_per_step", off_map_penalty_per_step)):
-            if not (math.isfinite(float(v)) and float(v) >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-        if isinstance(patch_size, bool) or int(patch_size) != patch_size or int(patch_size) < 1:
-            raise ValueError(f"patch_size must be an integer >= 1, got {patch_size!r}")
+            real_number(name, v, positive=False)
+        whole_number("patch_size", patch_size, 1)
+        if not (isinstance(control_speed, (bool, np.bool_)) or control_speed in (0, 1)):
+            raise ValueError(f"control_speed must be True or False, got {control_speed!r}")
         self.control_speed = bool(control_speed)
         self.max_turn_rate = math.radians(float(max_turn_rate_deg))
         self.control_cost = float(control_cost)

@@ -38,6 +38,7 @@ def default_transect(cfg: SharedConfig, terrain: Terrain, rng: np.random.Generat
     return simulate_transect(
         terrain, start, heading, cfg.mission_length_m, seed=seed, yaw_rate_std=cfg.yaw_rate_std,
         speed=cfg.speed, altitude=cfg.altitude, sonar=SonarConfig(n_beams=cfg.beams_per_ping),
+        max_memory=cfg.max_memory,  # the limit the config was checked against (gym.make's max_memory)
     )
 
 

@@ -13,6 +13,7 @@ from agents.base import Agent, Observation, swath_subsample
 from agents.localize import initial_pose_offset
 from agents.pf_agent import SVGPPFAgent
 from auvgp_env.envs.base import AUVEnvBase
+from auvgp_env.envs.config import real_number
 from auvgp_env.envs.episodes import (
     apply_faults,
     child_seeds,
@@ -117,7 +118,8 @@ class TerrainLocalizationEnv(AUVEnvBase):
         super().__init__(render_mode=render_mode, **kwargs)
         self.faults = with_faults(faults)
         self._fault_counts: dict[str, int] = FaultCounts().as_dict()
-        ar, ay = float(action_range_m), float(action_range_rad)
+        ar = real_number("action_range_m", action_range_m, positive=True)
+        ay = real_number("action_range_rad", action_range_rad, positive=True, maximum=float(np.pi))
         if not (np.isfinite(ar) and ar > 0 and np.isfinite(ay) and 0 < ay <= np.pi):
             raise ValueError(f"action_range_m must be > 0 (m) and action_range_rad in (0, π], got {action_range_m}, {action_range_rad}")
         self.action_scale = np.array([ar, ar, ay])
