@@ -5,6 +5,9 @@ import zipfile
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 from auvgp_env.sim.dead_reckoning import integrate_odometry
 from auvgp_env.sim.geometry import georeference
@@ -219,3 +222,19 @@ def test_mission_nbytes_scales_with_pings_and_beams():
 
     assert mission_nbytes(1000, 256) == pytest.approx(1000 * (256 * 66 + 672))
     assert mission_nbytes(1e12, 1e7) > 1e20  # float: no overflow on absurd requests
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(hnp.arrays(st.sampled_from([np.float64, np.complex128, np.int8, np.float32]),
+                  hnp.array_shapes(min_dims=1, max_dims=3, max_side=8)),
+       st.sampled_from(["poses_gt", "poses_dr", "t", "section", "beams", "valid"]))
+def test_mission_validation_raises_only_valueerror(mission, arr, name):
+    """Property: any replacement array (NaN, inf, complex, wrong shape) -> a Mission or a ValueError, never
+    another exception; an accepted one has finite poses and known sections."""
+    kw = _fields(mission.subset(np.arange(4)))
+    kw[name] = arr
+    try:
+        m = Mission(**kw, sonar=mission.sonar)
+    except ValueError:
+        return
+    assert np.all(np.isfinite(m.poses_dr)) and np.all(np.isfinite(m.t)) and set(np.unique(m.section)) <= {0, 1}
