@@ -150,8 +150,10 @@ def _suggest(nbytes: float) -> str:
     """A round ``--max-memory`` value just above ``nbytes``."""
     if not math.isfinite(nbytes):
         return "16G"
-    gib = max(1, math.ceil(nbytes * 1.25 / 1024**3))
-    return f"{gib}G"
+    want = nbytes * 1.25
+    if want >= 1024**4:
+        return f"{math.ceil(want / 1024**4)}T"
+    return f"{max(1, math.ceil(want / 1024**3))}G"
 
 
 # ------------------------------------------------------------------ input arrays

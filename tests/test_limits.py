@@ -63,6 +63,8 @@ def test_check_memory_names_size_limit_and_override() -> None:
     assert "3.0 GiB" in msg and "1.0 GiB" in msg and "--max-memory 4G" in msg and "AUVGP_MAX_MEMORY" in msg
     assert "\n" not in msg
     assert isinstance(info.value, ValueError)  # the CLI prints ValueErrors as one line, exit 2
+    with pytest.raises(ResourceLimitError, match=r"--max-memory 20T"):
+        check_memory(16 * 1024**4, "a huge mission", limit="1G")
     with pytest.raises(ResourceLimitError, match="max_memory"):
         check_memory(float("inf"), "n_particles=1e300", limit="1G", flag="max_memory")
 
