@@ -122,9 +122,11 @@ def check_memory(nbytes: float, what: str, limit: int | str | None = None, flag:
     """
     cap = max_memory_bytes(limit)
     if not math.isfinite(nbytes) or nbytes > cap:
+        # a CLI flag takes "--max-memory 8G", a keyword max_memory="8G"
+        example = f"{flag} {_suggest(nbytes)}" if flag.startswith("-") else f'{flag}="{_suggest(nbytes)}"'
         raise ResourceLimitError(
             f"{what} needs about {format_bytes(nbytes)}, above the memory limit of {format_bytes(cap)}; "
-            f"reduce it, or raise the limit with {flag} (e.g. {flag} {_suggest(nbytes)}) or ${ENV_VAR}"
+            f"reduce it, or raise the limit with {flag} (e.g. {example}) or ${ENV_VAR}"
         )
     return cap
 

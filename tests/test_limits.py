@@ -65,7 +65,7 @@ def test_check_memory_names_size_limit_and_override() -> None:
     assert isinstance(info.value, ValueError)  # the CLI prints ValueErrors as one line, exit 2
     with pytest.raises(ResourceLimitError, match=r"--max-memory 20T"):
         check_memory(16 * 1024**4, "a huge mission", limit="1G")
-    with pytest.raises(ResourceLimitError, match="max_memory"):
+    with pytest.raises(ResourceLimitError, match='max_memory="16G"'):
         check_memory(float("inf"), "n_particles=1e300", limit="1G", flag="max_memory")
 
 
