@@ -486,3 +486,14 @@ def test_property_any_faults_dict_is_valid_or_one_valueerror(d):
     else:
         assert isinstance(cfg, FaultConfig) and all(0.0 <= getattr(cfg, r) <= 1.0 for r in (
             "drop_ping_rate", "nan_beam_rate", "inf_beam_rate", "outlier_beam_rate"))
+
+
+def test_matrix_unrepaired_repeated_stamps_are_used_twice(terrain, mission, faulty):
+    """Documented (docs/reliability.md): without repair_stamps a repeated stamp is a duplicate row,
+    so training sees its points twice and the filter takes it as a dt = 0 step (used twice); only
+    propagation and the replay envs (dead reckoning) refuse it."""
+    f, c = faulty["repeated_stamps"]
+    assert len(f.point_cloud("dr")) == len(mission.point_cloud("dr")) + c.repeated_stamps * mission.n_beams
+    agent = make_pf_agent(GroundTruthPredictor(terrain), PFSettings(particles=50, beams_per_ping=16), f.sonar)
+    d = run_localization(f, agent, seed=0).diagnostics
+    assert d["n_updates"] + d["n_predict_only"] + d["n_failed_updates"] == mission.n_pings + c.repeated_stamps
