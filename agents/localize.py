@@ -28,6 +28,7 @@ from agents.pf_agent import PFSettings, make_pf_agent
 from agents.resampling import resampler_names
 from auvgp_env.fileio import add_force_argument, atomic_write, check_output, write_text
 from auvgp_env.limits import parse_size
+from auvgp_env.sim.dead_reckoning import check_increasing_times
 from auvgp_env.sim.geometry import georeference, wrap_angle
 from auvgp_env.sim.mission import Mission
 from maps.predictor import make_predictor, predictor_names
@@ -210,6 +211,9 @@ def run_localization(
     T = gt.shape[0]
     if T == 0:
         raise ValueError("mission has no pings")
+    # A repeated stamp would count one ping's evidence twice (dt = 0); a backwards one fails deep
+    # inside the motion model. Either is refused here, naming the ping.
+    check_increasing_times(np.asarray(mission.t, dtype=np.float64), "mission t")
     rng = np.random.default_rng(seed)
     if initial_pose is None:
         if not np.isfinite(init_offset) or init_offset < 0:

@@ -332,11 +332,13 @@ def test_matrix_particle_filter(name, terrain, mission, faulty):
         assert res.rmse_xyz < 5.0  # converges from the 20 m start on the true seabed (fault-free: ~1 m)
 
 
-def test_matrix_particle_filter_refuses_out_of_order_stamps(terrain, faulty):
-    """Without repair, a backwards stamp is a clear ValueError (dt < 0), never a silent result."""
-    f, _ = faulty["out_of_order"]
+@pytest.mark.parametrize("name", ["out_of_order", "repeated_stamps"])
+def test_matrix_particle_filter_refuses_stamp_faults(terrain, faulty, name):
+    """Without repair, a backwards or repeated stamp is a clear ValueError naming the ping, never a
+    silent result (a repeat would count one ping's evidence twice)."""
+    f, _ = faulty[name]
     agent = make_pf_agent(GroundTruthPredictor(terrain), PFSettings(particles=50, beams_per_ping=16), f.sonar)
-    with pytest.raises(ValueError, match="dt must be a finite time step >= 0"):
+    with pytest.raises(ValueError, match="mission t must be strictly increasing.*repair_stamps"):
         run_localization(f, agent, seed=0)
 
 
@@ -417,10 +419,9 @@ def test_matrix_cli_refuses_stamp_faults_in_one_line(name, faulty, tmp_path, cap
     rc, err = _cli(["propagate", str(tmp_path / "m.npz"), "--out", str(tmp_path / "m.ui.npz")], capsys)
     assert rc == 2 and len(err) == 1 and "strictly increasing" in err[0], err
     assert not (tmp_path / "m.ui.npz").exists()
-    if name == "out_of_order":  # a repeated stamp is a dt = 0 step for the filter, not an error
-        rc, err = _cli(["localize", "--mission", str(tmp_path / "m.npz"), "--map", DEFAULT_MAP, "--particles", "30", "--predictor", "compiled",
-                        "--out", str(tmp_path / "loc.npz")], capsys)
-        assert rc == 2 and len(err) == 1 and "dt must be" in err[0], err
+    rc, err = _cli(["localize", "--mission", str(tmp_path / "m.npz"), "--map", DEFAULT_MAP, "--particles", "30", "--predictor", "compiled",
+                    "--out", str(tmp_path / "loc.npz")], capsys)
+    assert rc == 2 and len(err) == 1 and "strictly increasing" in err[0] and "repair_stamps" in err[0], err
 
 
 def test_matrix_cli_warns_on_a_mission_of_another_area(faulty, tmp_path, capsys):
@@ -488,12 +489,12 @@ def test_property_any_faults_dict_is_valid_or_one_valueerror(d):
             "drop_ping_rate", "nan_beam_rate", "inf_beam_rate", "outlier_beam_rate"))
 
 
-def test_matrix_unrepaired_repeated_stamps_are_used_twice(terrain, mission, faulty):
+def test_matrix_unrepaired_repeated_stamps_are_used_twice_by_training_only(terrain, mission, faulty):
     """Documented (docs/reliability.md): without repair_stamps a repeated stamp is a duplicate row,
-    so training sees its points twice and the filter takes it as a dt = 0 step (used twice); only
-    propagation and the replay envs (dead reckoning) refuse it."""
+    so training sees its points twice; the filter (run_localization), propagation and the replay
+    envs refuse it, since a dt = 0 step would count the ping's evidence twice."""
     f, c = faulty["repeated_stamps"]
     assert len(f.point_cloud("dr")) == len(mission.point_cloud("dr")) + c.repeated_stamps * mission.n_beams
     agent = make_pf_agent(GroundTruthPredictor(terrain), PFSettings(particles=50, beams_per_ping=16), f.sonar)
-    d = run_localization(f, agent, seed=0).diagnostics
-    assert d["n_updates"] + d["n_predict_only"] + d["n_failed_updates"] == mission.n_pings + c.repeated_stamps
+    with pytest.raises(ValueError, match="strictly increasing"):
+        run_localization(f, agent, seed=0)
