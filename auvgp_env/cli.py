@@ -31,6 +31,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "propagate": ("auvgp_env.uncertainty.propagate", "propagate DR and sonar uncertainty to every beam (uncertain-input dataset)"),
     "train-map": ("maps.train", "train a DI or UI SVGP map on a mission, UI dataset or point cloud"),
     "import-map": ("maps.map_file", "import a GPyTorch SVGP checkpoint (paper code layout) as a map file"),
+    "predict": ("maps.map_products", "predict a map at points (CSV) or on a grid (GeoTIFF/NetCDF): mean, std"),
     "table1": ("auvgp_env.experiments.table1", "regenerate the paper's Table I (map reconstruction and prediction)"),
     "localize": ("agents.localize", "run the SVGP particle filter over one mission"),
     "table2": ("auvgp_env.experiments.table2", "regenerate the paper's Table II (PF localization on DI vs UI maps)"),

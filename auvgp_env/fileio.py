@@ -281,3 +281,36 @@ def load_npy(path: PathLike, *, what: str = "file", hint: str = "") -> np.ndarra
         why = ("it holds pickled Python objects, which are never loaded" if "allow_pickle" in text
                else f"corrupted or truncated ({type(exc).__name__}: {text})")
         raise ValueError(f"{what} {p!r} is not a readable .npy array: {why}{tail}") from None
+
+
+@contextlib.contextmanager
+def atomic_write_path(path: PathLike, *, inputs: Iterable[PathLike | None] = (), force: bool = False,
+                      what: str = "output", flag: str = "--out") -> Iterator[str]:
+    """:func:`atomic_write` for writers that open files by name (rasterio, netCDF4): yields a temp *path*.
+
+    The temporary file is in the target's folder (same name pattern as :func:`atomic_write`); the
+    ``with`` block writes it by name and closes it; on a clean exit it is ``fsync``\\ ed and moved
+    over ``path`` (no-clobber unless ``force``), on ANY failure it is removed and an older file at
+    ``path`` is left untouched. The output rule is checked before the block runs.
+    """
+    inputs = tuple(inputs)
+    target = os.fspath(check_output(path, inputs=inputs, force=force, what=what, flag=flag))
+    folder, name = os.path.split(target)
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{name}.", suffix=".tmp")
+    except OSError as exc:
+        raise OSError(f"cannot write {what} {os.fspath(path)!r}: {exc.strerror or exc}") from None
+    os.close(fd)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)
+        _publish(tmp, target, force)
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        if isinstance(exc, OSError) and not isinstance(exc, FileExistsError):
+            raise OSError(f"writing {what} {os.fspath(path)!r} failed: {exc.strerror or exc}") from None
+        raise
+    _fsync_dir(folder)

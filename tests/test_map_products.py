@@ -1,0 +1,227 @@
+"""``maps.map_products`` and ``auvgp predict``: points to CSV, grids to GeoTIFF and NetCDF (issue 15)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from auvgp_env.cli import main
+from auvgp_env.fileio import atomic_write_path
+from maps.map_products import (
+    grid_axes,
+    local_to_lonlat,
+    map_origin,
+    predict_grid,
+    predict_points,
+    read_prediction_points,
+)
+from maps.points_io import lonlat_to_local
+from maps.svgp_map import SVGPMap
+
+MAP = "auvgp_env/data/default_ui.map"  # S = 400, extent (0, 1000, 0, 1000) m
+ORIGIN = (11.5, 58.25)  # lon, lat (degrees) given to a copy of the map for the lon/lat cases
+
+
+@pytest.fixture(scope="module")
+def smap() -> SVGPMap:
+    return SVGPMap.load(MAP)
+
+
+@pytest.fixture(scope="module")
+def geo_map(tmp_path_factory, smap) -> str:
+    """The default map with a projection origin in its metadata, as train-map stores for lon/lat data."""
+    m = SVGPMap.load(MAP)
+    m.metadata["data_source"] = {"projection": {"type": "local_equirectangular_wgs84", "origin_lon_deg": ORIGIN[0],
+                                                "origin_lat_deg": ORIGIN[1]}}
+    path = tmp_path_factory.mktemp("geo") / "geo.map"
+    m.save(path)
+    return str(path)
+
+
+def _one_line_error(capsys, *words: str) -> str:
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    for w in words:
+        assert w in err, err
+    return err
+
+
+def test_predict_points_equals_svgp_map_predict(smap):
+    """Tolerance: the compiled float64 predictor's documented agreement with GPyTorch (1e-5 m mean,
+    1e-5 relative variance, docs/maps-prediction.md); chunking (here 7 per call) changes nothing."""
+    rng = np.random.default_rng(0)
+    xy = np.column_stack([rng.uniform(-50, 1050, 150), rng.uniform(-50, 1050, 150)])
+    xy[3] = np.nan
+    mean, std, std_n = predict_points(smap, xy, chunk=7)
+    ref_m, ref_v = smap.predict(xy)
+    _, ref_vn = smap.predict(xy, include_noise=True)
+    ok = np.isfinite(xy).all(axis=1)
+    assert np.isnan(mean[3]) and np.isnan(std[3]) and np.isnan(std_n[3])
+    np.testing.assert_allclose(mean[ok], ref_m[ok], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(std[ok] ** 2, ref_v[ok], rtol=1e-5)
+    np.testing.assert_allclose(std_n[ok] ** 2, ref_vn[ok], rtol=1e-5)
+    assert np.all(std_n[ok] > std[ok])
+
+
+def test_progress_bar_and_memory_guard(smap, capsys):
+    xy = np.random.default_rng(2).uniform(0, 1000, (25, 2))
+    mean, _, _ = predict_points(smap, xy, progress=True, chunk=10)
+    assert "predict" in capsys.readouterr().err  # tqdm bar on stderr for more than one chunk
+    np.testing.assert_array_equal(mean, predict_points(smap, xy)[0])
+    with pytest.raises(ValueError, match="memory limit"):
+        predict_grid(smap, None, 0.01, max_memory="1M")
+
+
+def test_predict_grid_axes_and_values(smap):
+    x, y, mean, std = predict_grid(smap, (100, 400, 200, 350), 50.0)
+    np.testing.assert_allclose(x, [125, 175, 225, 275, 325, 375])
+    np.testing.assert_allclose(y, [225, 275, 325])
+    assert mean.shape == std.shape == (3, 6)
+    gm, gv = smap.predict(np.stack(np.meshgrid(x, y), axis=-1))
+    np.testing.assert_allclose(mean, gm, atol=1e-5)
+    np.testing.assert_allclose(std ** 2, gv, rtol=1e-5)
+    # default extent: the map's own; a partial last cell still covers the extent
+    x, y, _, _ = predict_grid(smap, None, 300.0)
+    assert x.size == y.size == 4 and x[-1] + 150 >= 1000
+    assert grid_axes((0, 10, 0, 1), 4)[0].tolist() == [2, 6, 10]
+    for ext, res, words in [((0, 1000, 0, 1000), 0.0, "positive"), ((0, 1000, 0, 1000), float("nan"), "positive"),
+                            ((5000, 6000, 0, 100), 10.0, "outside"), ((10, 0, 0, 10), 1.0, "xmin < xmax")]:
+        with pytest.raises(ValueError, match=words):
+            predict_grid(smap, ext, res)
+
+
+def test_lonlat_round_trip(tmp_path):
+    xy = np.array([[0.0, 0.0], [1234.5, -678.9], [-5000.0, 4000.0]])
+    lon, lat = local_to_lonlat(xy, ORIGIN)
+    back, _ = lonlat_to_local(lon, lat, origin=ORIGIN)
+    np.testing.assert_allclose(back, xy, atol=1e-6)
+    p = tmp_path / "ll.csv"
+    p.write_text("lon,lat\n" + "\n".join(f"{a:.12f},{b:.12f}" for a, b in zip(lon, lat)) + "\n")
+    got, ll = read_prediction_points(str(p), origin=ORIGIN)  # xy-only file, header names lon/lat
+    np.testing.assert_allclose(got, xy, atol=1e-4)
+    np.testing.assert_allclose(ll, np.column_stack([lon, lat]))
+    with pytest.raises(ValueError, match="no projection origin"):
+        read_prediction_points(str(p), origin=None)
+    # with a depth column, through load_points (projected about the data centre, then the map's origin)
+    p3 = tmp_path / "ll3.csv"
+    p3.write_text("lon,lat,depth\n" + "\n".join(f"{a:.12f},{b:.12f},40" for a, b in zip(lon, lat)) + "\n")
+    got3, _ = read_prediction_points(str(p3), origin=ORIGIN)
+    np.testing.assert_allclose(got3, xy, atol=1e-4)
+
+
+def test_cli_points_csv_round_trip(tmp_path, smap, capsys):
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(0, 1000, (40, 2))
+    pts = tmp_path / "pts.xyz"
+    np.savetxt(pts, xy)  # x y only, no header, no depth
+    out = tmp_path / "pred.csv"
+    assert main(["predict", MAP, str(pts), "--out", str(out), "--quiet"]) == 0
+    assert "40 points" in capsys.readouterr().out
+    assert out.read_text().splitlines()[0] == "x,y,mean,std,std_with_noise"
+    table = np.loadtxt(out, delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(table[:, :2], xy)  # written with 17 digits: exact round trip
+    mean, std, std_n = predict_points(smap, xy)
+    np.testing.assert_array_equal(table[:, 2], mean)
+    np.testing.assert_array_equal(table[:, 3], std)
+    np.testing.assert_array_equal(table[:, 4], std_n)
+    # x y z files go through load_points with --columns as in train-map
+    pz = tmp_path / "pz.csv"
+    pz.write_text("a,b,c\n" + "\n".join(f"{u},{v},-40" for u, v in xy) + "\n")
+    assert main(["predict", MAP, str(pz), "--columns", "a,b,c", "--out", str(out), "--force", "--quiet"]) == 0
+    np.testing.assert_array_equal(np.loadtxt(out, delimiter=",", skiprows=1)[:, 2], mean)
+
+
+def test_cli_points_lonlat_out(tmp_path, geo_map):
+    xy = np.array([[100.0, 200.0], [500.0, 500.0]])
+    lon, lat = local_to_lonlat(xy, ORIGIN)
+    p = tmp_path / "ll.txt"
+    np.savetxt(p, np.column_stack([lon, lat]), fmt="%.12f")
+    out = tmp_path / "ll_pred.csv"
+    assert main(["predict", geo_map, str(p), "--lonlat", "--out", str(out), "--quiet"]) == 0
+    assert out.read_text().splitlines()[0] == "x,y,lon,lat,mean,std,std_with_noise"
+    t = np.loadtxt(out, delimiter=",", skiprows=1)
+    np.testing.assert_allclose(t[:, :2], xy, atol=1e-4)
+    np.testing.assert_allclose(t[:, 2:4], np.column_stack([lon, lat]))
+    assert map_origin(SVGPMap.load(geo_map)) == ORIGIN
+
+
+def test_cli_grid_geotiff(tmp_path, smap):
+    rasterio = pytest.importorskip("rasterio")
+    out = tmp_path / "grid.tif"
+    argv = ["predict", MAP, "--grid-resolution", "100", "--extent", "0", "1000", "0", "600", "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    x, y, mean, std = predict_grid(smap, (0, 1000, 0, 600), 100.0)
+    with rasterio.open(out) as ds:
+        assert ds.count == 2 and (ds.width, ds.height) == (10, 6)
+        assert ds.descriptions == ("mean", "std")
+        assert np.isnan(ds.nodata)
+        assert ds.transform.a == 100.0 and ds.transform.e == -100.0
+        assert (ds.transform.c, ds.transform.f) == (0.0, 600.0)
+        assert ds.crs is None
+        band1, band2 = ds.read(1), ds.read(2)
+        assert ds.xy(0, 0) == (x[0], y[-1])  # row 0 is the north edge
+    np.testing.assert_array_equal(band1, mean[::-1])
+    np.testing.assert_array_equal(band2, std[::-1])
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_cli_grid_netcdf(tmp_path, smap):
+    netCDF4 = pytest.importorskip("netCDF4")
+    out = tmp_path / "grid.nc"
+    assert main(["predict", MAP, "--grid-resolution", "250", "--out", str(out), "--quiet"]) == 0
+    x, y, mean, std = predict_grid(smap, None, 250.0)
+    with netCDF4.Dataset(out) as ds:
+        assert ds.Conventions == "CF-1.8"
+        np.testing.assert_array_equal(ds["x"][:], x)
+        np.testing.assert_array_equal(ds["y"][:], y)
+        assert ds["x"].units == ds["y"].units == "m" and ds["x"].axis == "X"
+        for name, ref in (("mean", mean), ("std", std)):
+            v = ds[name]
+            assert v.dimensions == ("y", "x") and v.units == "m" and v.long_name
+            assert np.isnan(v._FillValue)
+            np.testing.assert_array_equal(np.ma.filled(v[:], np.nan), ref)
+
+
+def test_atomic_write_path(tmp_path):
+    target = tmp_path / "f.bin"
+    with atomic_write_path(target) as tmp:
+        assert tmp != str(target) and tmp.startswith(str(tmp_path))
+        with open(tmp, "wb") as f:
+            f.write(b"new")
+    assert target.read_bytes() == b"new"
+    with pytest.raises(FileExistsError, match="--force"):
+        with atomic_write_path(target):
+            pass
+    with pytest.raises(RuntimeError):
+        with atomic_write_path(target, force=True) as tmp:
+            open(tmp, "wb").write(b"half")
+            raise RuntimeError("writer failed")
+    assert target.read_bytes() == b"new"
+    assert [p.name for p in tmp_path.iterdir()] == ["f.bin"]
+
+
+def test_cli_bad_input_is_one_line(tmp_path, capsys):
+    pts = tmp_path / "p.xyz"
+    np.savetxt(pts, [[1.0, 2.0]])
+    exists = tmp_path / "exists.tif"
+    exists.write_bytes(b"old")
+    cases = [
+        (["predict", str(tmp_path / "nope.map"), str(pts), "--out", str(tmp_path / "a.csv")], "nope.map"),
+        (["predict", MAP, "--grid-resolution", "0", "--out", str(tmp_path / "a.tif")], "--grid-resolution"),
+        (["predict", MAP, "--grid-resolution", "-5", "--out", str(tmp_path / "a.nc")], "positive"),
+        (["predict", MAP, "--grid-resolution", "10", "--extent", "5000", "6000", "0", "10",
+          "--out", str(tmp_path / "a.tif")], "outside"),
+        (["predict", MAP, "--grid-resolution", "100", "--out", str(exists)], "--force"),
+        (["predict", MAP, "--grid-resolution", "100", "--out", str(tmp_path / "a.png")], ".tif"),
+        (["predict", MAP, "--out", str(tmp_path / "a.tif")], "--grid-resolution"),
+        (["predict", MAP, "--grid-resolution", "0.01", "--max-memory", "1M", "--out", str(tmp_path / "a.tif")],
+         "--max-memory"),
+        (["predict", MAP, str(pts), "--out", str(pts), "--force"], "input file"),
+        (["predict", MAP, str(pts), "--lonlat", "--out", str(tmp_path / "a.csv")], "projection origin"),
+        (["predict", MAP, str(pts), "--out", str(tmp_path / "missing" / "a.csv")], "create it first"),
+    ]
+    for argv, words in cases:
+        assert main(argv) == 2, argv
+        _one_line_error(capsys, words)
+    assert exists.read_bytes() == b"old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["exists.tif", "p.xyz"]
