@@ -1,4 +1,4 @@
-"""The one output rule of every file this package writes, and the checked ``.npz`` opener.
+"""The one output rule of every file this package writes, the checked ``.npz`` opener and the text opener.
 
 :func:`atomic_write` is used by every writer (missions, UI datasets, maps, point clouds,
 localization results, figures, reports, the raster cache). It
@@ -14,13 +14,21 @@ localization results, figures, reports, the raster cache). It
 
 A symbolic link as target is followed: the file it points to is replaced, the link is kept.
 
+:func:`open_text` / :func:`read_text` open every text input (terrain tables, point clouds), plain
+or compressed (``.gz``, ``.bz2``, ``.xz``, single-member ``.zip``), with one clear error for a
+damaged archive.
+
 This module is the bottom layer: it imports no first-party module.
 """
 
 from __future__ import annotations
 
 import argparse
+import bz2
 import contextlib
+import gzip
+import io
+import lzma
 import os
 import stat
 import tempfile
@@ -34,7 +42,7 @@ import numpy as np
 
 __all__ = [
     "PathLike", "check_output", "atomic_write", "write_bytes", "write_text", "open_npz", "load_npy", "ensure_output_dir",
-    "add_force_argument",
+    "add_force_argument", "COMPRESSIONS", "split_compression", "open_text", "read_text",
 ]
 
 PathLike = str | os.PathLike[str]
@@ -281,6 +289,83 @@ def load_npy(path: PathLike, *, what: str = "file", hint: str = "") -> np.ndarra
         why = ("it holds pickled Python objects, which are never loaded" if "allow_pickle" in text
                else f"corrupted or truncated ({type(exc).__name__}: {text})")
         raise ValueError(f"{what} {p!r} is not a readable .npy array: {why}{tail}") from None
+
+
+# ---------------------------------------------------------------------------- compressed text
+#: The compressions a text reader accepts around its own extension (``soundings.csv.xz``).
+COMPRESSIONS: tuple[str, ...] = (".gz", ".bz2", ".xz", ".zip")
+# What the standard-library decompressors raise for a damaged or truncated stream (gzip's
+# BadGzipFile and bz2's "Invalid data stream" are OSErrors).
+_DAMAGED_STREAM = (OSError, EOFError, lzma.LZMAError, zlib.error, zipfile.BadZipFile)
+
+
+def split_compression(path: PathLike) -> tuple[str, str | None]:
+    """``(inner extension, compression)`` of ``path``, both lower case with the dot.
+
+    ``"a/soundings.CSV.xz"`` -> ``(".csv", ".xz")``; ``"grid.xyz"`` -> ``(".xyz", None)``.
+    """
+    name = os.path.basename(os.fspath(path)).lower()
+    stem, ext = os.path.splitext(name)
+    if ext in COMPRESSIONS:
+        return os.path.splitext(stem)[1], ext
+    return ext, None
+
+
+def _zip_member(p: str, zf: zipfile.ZipFile, what: str) -> IO[bytes]:
+    members = [i for i in zf.infolist() if not i.is_dir()]
+    if len(members) != 1:
+        names = [i.filename for i in members][:5]
+        raise ValueError(f"{what} {p!r} is a .zip with {len(members)} files {names}; it must hold exactly one text file")
+    return zf.open(members[0])
+
+
+@contextlib.contextmanager
+def open_text(path: PathLike, *, what: str = "file") -> Iterator[IO[str]]:
+    """Open a text file for reading (UTF-8, undecodable bytes replaced), decompressing by extension.
+
+    ``.gz``, ``.bz2``, ``.xz`` and ``.zip`` (a single member) are read with the standard library
+    (:data:`COMPRESSIONS`). A missing file raises ``FileNotFoundError``; a damaged or truncated
+    archive, also when found while the ``with`` block reads it, one ``ValueError`` naming the file.
+    """
+    p = os.fspath(path)
+    if not os.path.isfile(p):
+        raise FileNotFoundError(f"{what} {p!r} does not exist")
+    comp = split_compression(p)[1]
+    if comp is None:
+        with open(p, encoding="utf-8", errors="replace") as fh:
+            yield fh
+        return
+    with contextlib.ExitStack() as stack:
+        try:
+            raw: IO[bytes]
+            if comp == ".gz":
+                raw = stack.enter_context(gzip.open(p, "rb"))  # type: ignore[arg-type]
+            elif comp == ".bz2":
+                raw = stack.enter_context(bz2.open(p, "rb"))
+            elif comp == ".xz":
+                raw = stack.enter_context(lzma.open(p, "rb"))
+            else:
+                zf = stack.enter_context(zipfile.ZipFile(p))
+                raw = stack.enter_context(_zip_member(p, zf, what))
+            text = stack.enter_context(io.TextIOWrapper(raw, encoding="utf-8", errors="replace"))
+        except _DAMAGED_STREAM as exc:
+            raise _damaged_stream(what, p, comp, exc) from None
+        try:
+            yield text
+        except _DAMAGED_STREAM as exc:
+            raise _damaged_stream(what, p, comp, exc) from None
+
+
+def _damaged_stream(what: str, p: str, comp: str, exc: BaseException) -> ValueError:
+    msg = str(exc).splitlines()[0] if str(exc) else ""
+    return ValueError(f"{what} {p!r} is not a readable {comp} archive: corrupted or truncated "
+                      f"({type(exc).__name__}: {msg})")
+
+
+def read_text(path: PathLike, *, what: str = "file") -> str:
+    """The whole text of ``path`` through :func:`open_text` (compressed or not)."""
+    with open_text(path, what=what) as fh:
+        return fh.read()
 
 
 @contextlib.contextmanager

@@ -11,14 +11,22 @@ Accepted files:
 * an uncertain-input dataset (``auvgp_env.uncertainty.propagate.UncertainInputs``): the propagated means and
   their xy covariances; with ``prefer="dr"`` the DR points instead (the paper's DI baseline);
 * a point cloud of a user's survey: text (``.xyz``/``.txt``/``.csv``/``.dat``, comma, semicolon,
-  tab or space separated, with or without a header line), ``.npy`` ``(N, 3)`` or ``(N, 6)``, or
-  ``.npz`` with ``xy``+``z`` (+``cov_xy``) or ``points`` arrays. Columns are ``x y z`` optionally
-  followed by ``sxx sxy syy`` (input covariance, m²). A header may name them; recognised names:
-  x/east/easting/lon/longitude, y/north/northing/lat/latitude, z/elevation/height/depth,
-  sxx/var_x, sxy/cov_xy, syy/var_y. A column named ``depth`` (or ``z_positive_down=True``) holds
-  positive-down depths and is negated to the z-up convention. Longitude/latitude in degrees (a
-  header with lon/lat names, or ``lonlat=True``) is projected to local east/north metres with
+  tab or space separated, with or without a header line), plain or compressed (``.gz``, ``.bz2``,
+  ``.xz``, single-member ``.zip`` around the text extension: ``soundings.csv.xz``), ``.npy``
+  ``(N, 3)`` or ``(N, 6)``, or ``.npz`` with ``xy``+``z`` (+``cov_xy``) or ``points`` arrays.
+  Columns are ``x y z`` optionally followed by ``sxx sxy syy`` (input covariance, m²). A header may
+  name them, in any case and with a unit suffix (``_m``, ``(m)``, ``[m]``); recognised names:
+  x/east/easting/lon/longitude, y/north/northing/lat/latitude,
+  z/elevation/height/depth/bathymetry, sxx/var_x, sxy/cov_xy, syy/var_y.
+* depth sign: a z column named ``depth``/``bathymetry`` whose values are mostly positive (or
+  ``z_positive_down=True``) holds positive-down depths and is negated to the z-up convention;
+  ``metadata["z_convention"]`` says which was applied.
+* lon/lat: longitude/latitude in degrees (x/y columns named lon/lat, also when picked with
+  ``columns=``, or ``lonlat=True``) is projected to local east/north metres with
   ``auvgp_env.sim.terrain_io.project_lonlat`` about the centre of the data (origin in ``metadata``).
+  Mismatches are errors: lon/lat names with ``lonlat=False``; degree-range values for lon/lat
+  asked or named; and, with ``lonlat`` unset, unnamed columns whose values look like degrees
+  (at least 20 points inside [-180, 180] x [-90, 90] spanning less than 3 on both axes).
 
 A UI dataset covers every beam of its mission; pass ``mission=`` (the mission file it was
 propagated from) to keep only the training section (outer loops), as the paper trains.
@@ -28,7 +36,6 @@ from __future__ import annotations
 
 import io
 import os
-import re
 import zipfile
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -37,10 +44,11 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from auvgp_env.fileio import atomic_write, load_npy, open_npz
+from auvgp_env.fileio import COMPRESSIONS, atomic_write, load_npy, open_npz, read_text, split_compression
 from auvgp_env.limits import real_array
 from auvgp_env.sim.mission import SECTION_OUTER, Mission
 from auvgp_env.sim.terrain_io import project_lonlat, unwrap_longitudes
+from auvgp_env.sim.terrain_readers import column_key
 from auvgp_env.uncertainty.inputs import UncertainInputs
 
 __all__ = ["PointSet", "load_points", "lonlat_to_local", "save_points_csv"]
@@ -50,12 +58,17 @@ _TEXT_EXT = (".xyz", ".txt", ".csv", ".dat", ".asc", ".pts")
 _NAMES: dict[str, tuple[str, ...]] = {
     "x": ("x", "east", "easting", "e", "lon", "long", "longitude"),
     "y": ("y", "north", "northing", "n", "lat", "latitude"),
-    "z": ("z", "elevation", "height", "depth", "h", "zup"),
+    "z": ("z", "elevation", "height", "depth", "bathymetry", "bathy", "h", "zup"),
     "sxx": ("sxx", "var_x", "varx", "cxx", "sigma_xx"),
     "sxy": ("sxy", "cov_xy", "covxy", "cxy", "sigma_xy"),
     "syy": ("syy", "var_y", "vary", "cyy", "sigma_yy"),
 }
 _LONLAT_NAMES = ("lon", "long", "longitude", "lat", "latitude")
+# z columns holding positive-down depths when their values are mostly positive.
+_DEPTH_NAMES = ("depth", "bathymetry", "bathy")
+# x/y spanning less than this (both) while inside the degree ranges look like lon/lat, not metres.
+_GEO_SPAN_DEG = 3.0
+_GEO_MIN_POINTS = 20  # fewer points (a handful to predict at, a degenerate cloud) are never guessed to be degrees
 
 
 @dataclass
@@ -119,7 +132,7 @@ def lonlat_to_local(
 
 # ---------------------------------------------------------------------------- text / npy point clouds
 def _canonical(name: str) -> str | None:
-    key = re.sub(r"[^a-z0-9_]", "", name.strip().lower())
+    key = column_key(name)
     for canon, aliases in _NAMES.items():
         if key in aliases:
             return canon
@@ -127,8 +140,8 @@ def _canonical(name: str) -> str | None:
 
 
 def _read_text(path: str) -> tuple[NDArray[np.float64], list[str] | None]:
-    with open(path, encoding="utf-8", errors="replace") as f:
-        lines = [ln for ln in f.read().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    text = read_text(path, what="point file")
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise ValueError(f"point file {path!r} holds no data lines")
     sample = lines[0] if len(lines) == 1 else lines[1]
@@ -170,6 +183,7 @@ def _columns_from(
                     idx[canon] = low.index(n.lower())
                 else:
                     raise ValueError(f"point file {path!r}: column {n!r} not in header {header}")
+            lonlat_hint, depth_hint = _name_hints(header, idx)
         else:
             idx = {canon: int(n) for canon, n in zip(("x", "y", "z", "sxx", "sxy", "syy"), names)}
     elif header is not None:
@@ -178,16 +192,13 @@ def _columns_from(
             found = _canonical(h)
             if found is not None and found not in idx:
                 idx[found] = i
-                key = re.sub(r"[^a-z]", "", h.lower())
-                if found in ("x", "y") and key in _LONLAT_NAMES:
-                    lonlat_hint = True
-                if found == "z" and key == "depth":
-                    depth_hint = True
+        lonlat_hint, depth_hint = _name_hints(header, idx)
         missing = [c for c in ("x", "y", "z") if c not in idx]
         if missing:
             raise ValueError(
                 f"point file {path!r}: header {header} names no {'/'.join(missing)} column; "
-                "name them x,y,z (or lon,lat,depth) or pass columns='i,j,k'"
+                "name them x,y,z (or lon,lat,depth; any case, unit suffixes such as _m allowed) or pass "
+                "columns='i,j,k' (--columns)"
             )
     else:
         # Without a header the layout must be exact: a 4th column used to be dropped silently.
@@ -208,6 +219,47 @@ def _columns_from(
     return idx, lonlat_hint, depth_hint
 
 
+def _name_hints(header: list[str], idx: dict[str, int]) -> tuple[bool, bool]:
+    """Whether the header names of the x/y columns say lon/lat, and the z column's a depth name."""
+    def key(canon: str) -> str:
+        return column_key(header[idx[canon]]) if canon in idx and 0 <= idx[canon] < len(header) else ""
+
+    lonlat = key("x") in _LONLAT_NAMES or key("y") in _LONLAT_NAMES
+    return lonlat, key("z") in _DEPTH_NAMES
+
+
+def _looks_lonlat(x: NDArray[np.float64], y: NDArray[np.float64]) -> bool:
+    """At least :data:`_GEO_MIN_POINTS` distinct values inside [-180, 180] x [-90, 90] spanning less than
+    :data:`_GEO_SPAN_DEG` on both axes (a real survey in metres is wider than that)."""
+    ok = np.isfinite(x) & np.isfinite(y)
+    if np.count_nonzero(ok) < _GEO_MIN_POINTS:
+        return False
+    x, y = x[ok], y[ok]
+    inside = bool(np.all(np.abs(x) <= 180.0) and np.all(np.abs(y) <= 90.0))
+    return inside and 0.0 < float(np.ptp(x)) < _GEO_SPAN_DEG and 0.0 < float(np.ptp(y)) < _GEO_SPAN_DEG
+
+
+def _decide_lonlat(x: NDArray[np.float64], y: NDArray[np.float64], lonlat: bool | None, hint: bool,
+                   path: str, names: str) -> bool:
+    """lon/lat or metres, from ``lonlat`` (the caller's choice), the column names and the values; mismatches raise."""
+    ok = np.isfinite(x) & np.isfinite(y)
+    in_range = bool(np.all(np.abs(x[ok]) <= 360.0) and np.all(np.abs(y[ok]) <= 90.0))
+    if lonlat is False and hint:
+        raise ValueError(f"point file {path!r}: columns {names} are named as longitude/latitude but lonlat=False "
+                         "(--no-lonlat) says metres: drop --no-lonlat to project the degrees, or rename the columns "
+                         "x,y if they really are metres")
+    if (lonlat or hint) and not in_range:
+        how = "lonlat=True (--lonlat)" if lonlat else "their names"
+        raise ValueError(f"point file {path!r}: columns {names} are lon/lat by {how} but their values are outside "
+                         "[-180, 360] x [-90, 90] degrees: are they metres? (pass lonlat=False / --no-lonlat)")
+    if lonlat is None and not hint and _looks_lonlat(x, y):
+        raise ValueError(f"point file {path!r}: columns {names} look like longitude/latitude degrees (inside "
+                         f"[-180, 180] x [-90, 90], spanning less than {_GEO_SPAN_DEG:g} on both axes) but nothing says "
+                         "so: pass lonlat=True (--lonlat) to project them, or lonlat=False (--no-lonlat) if they are "
+                         "metres")
+    return bool(hint if lonlat is None else lonlat)
+
+
 def _from_table(
     data: NDArray[np.float64],
     header: list[str] | None,
@@ -222,10 +274,21 @@ def _from_table(
     if data.shape[0] == 0:
         raise ValueError(f"point file {path!r} holds no points (0 rows)")
     idx, lonlat_hint, depth_hint = _columns_from(data.shape[1], header, columns, path)
-    is_lonlat = lonlat_hint if lonlat is None else bool(lonlat)
-    down = depth_hint if z_positive_down is None else bool(z_positive_down)
     x, y, z = data[:, idx["x"]], data[:, idx["y"]], data[:, idx["z"]]
+    names = (f"{header[idx['x']]!r}, {header[idx['y']]!r}" if header is not None
+             else f"{idx['x']}, {idx['y']} (x, y)")
+    is_lonlat = _decide_lonlat(x, y, lonlat, lonlat_hint, path, names)
+    zf = z[np.isfinite(z)]
+    mostly_positive = bool(zf.size) and np.count_nonzero(zf > 0) > 0.5 * zf.size
+    down = (depth_hint and mostly_positive) if z_positive_down is None else bool(z_positive_down)
     md: dict[str, Any] = {"source": os.path.abspath(path), "kind": "points", "format": fmt, "columns": idx}
+    zname = repr(header[idx["z"]]) if header is not None else f"{idx['z']}"
+    if down:
+        why = "--depth-positive-down" if z_positive_down else "a depth name with mostly positive values"
+        md["z_convention"] = f"positive-down depth (column {zname}, {why}), negated to z up"
+    else:
+        md["z_convention"] = f"z up (column {zname}, as read)"
+    md["lonlat"] = is_lonlat
     if is_lonlat:
         xy, origin = lonlat_to_local(x, y)
         md["projection"] = {"type": "local_equirectangular_wgs84", "origin_lon_deg": origin[0], "origin_lat_deg": origin[1]}
@@ -311,8 +374,10 @@ def load_points(
             (the dead-reckoned points, the paper's DI baseline); covariances come along either way.
         columns: comma-separated column names (with a header) or 0-based indices for
             ``x,y,z[,sxx,sxy,syy]``; default: from the header, else ``x y z [sxx sxy syy]``.
-        lonlat: the x/y columns are longitude/latitude (degrees); None: only if the header says so.
-        z_positive_down: z is a positive-down depth (negated on load); None: only for a ``depth`` column.
+        lonlat: the x/y columns are longitude/latitude (degrees); None: only if the header says so
+            (values that look like degrees without such names are an error asking to choose).
+        z_positive_down: z is a positive-down depth (negated on load); None: only for a
+            ``depth``/``bathymetry`` column with mostly positive values.
         mission: for a UI dataset, the mission file it was propagated from: keep only the beams of
             the training section (outer loops). Without it every beam is kept.
 
@@ -323,14 +388,17 @@ def load_points(
     p = os.fspath(path)
     if not os.path.isfile(p):
         raise FileNotFoundError(f"point file {p!r} does not exist")
-    ext = os.path.splitext(p)[1].lower()
+    ext, comp = split_compression(p)
+    if comp is not None and ext not in _TEXT_EXT:
+        raise ValueError(f"point file {p!r}: {comp} compression is read around a text point file only "
+                         f"({', '.join(e + comp for e in _TEXT_EXT)}), not {ext or 'no extension'!r}")
     if kind == "mission":
         return _from_mission(p)
     if kind == "ui":
         return _from_ui(p, prefer, mission)
     if kind not in ("auto", "points"):
         raise ValueError(f"kind must be 'auto', 'mission', 'ui' or 'points', got {kind!r}")
-    if ext in _TEXT_EXT:
+    if ext in _TEXT_EXT:  # plain or compressed (.gz/.bz2/.xz/.zip around it)
         data, header = _read_text(p)
         return _from_table(data, header, p, columns, lonlat, z_positive_down, "text")
     if ext in (".npy", ".npz"):
@@ -363,7 +431,8 @@ def load_points(
                 ) from None
         raise ValueError(f"{p!r}: .npz without 'xy'+'z' or 'points' arrays and not a mission file")
     raise ValueError(
-        f"point file {p!r}: unknown extension {ext!r}; use .xyz/.txt/.csv/.dat (x y z [sxx sxy syy]), .npy or .npz"
+        f"point file {p!r}: unknown extension {ext!r}; use .xyz/.txt/.csv/.dat (x y z [sxx sxy syy]), optionally "
+        f"compressed ({'/'.join(COMPRESSIONS)}, e.g. soundings.csv.xz), .npy or .npz"
     )
 
 

@@ -391,6 +391,9 @@ def cli_main(args: argparse.Namespace) -> int:
     md = smap.metadata
     for msg in md["messages"]:
         print(f"note: {msg}", file=sys.stderr)
+    if "z_convention" in points.metadata:  # point clouds: say how the columns were read (lon/lat, depth sign)
+        print(f"{args.input}: x/y {'lon/lat projected to local metres' if points.metadata['lonlat'] else 'metres'}; "
+              f"{points.metadata['z_convention']}", file=sys.stderr)
     print(
         f"wrote {args.out}: {md['input_mode'].upper()} map, N={md['n_train']} (dropped {md['n_dropped_nonfinite']}), "
         f"S={md['num_inducing']}, {md['steps']} steps ({md['stopped_by']}), ELBO/datum {md['final_elbo']:.4f}, "

@@ -224,3 +224,52 @@ def test_load_npy_errors(tmp_path):
         with pytest.raises(ValueError, match=pat) as ei:
             load_npy(tmp_path / name, hint="make it with numpy.save")
         assert "allow_pickle" not in str(ei.value) and str(ei.value).endswith("make it with numpy.save")
+
+
+# ---------------------------------------------------------------------------- compressed text (issue 15)
+def _compress(path, text: bytes, comp: str):
+    import bz2
+    import gzip
+    import lzma
+    if comp == ".zip":
+        with zipfile.ZipFile(path, "w") as zf:
+            zf.writestr("inner.csv", text)
+    else:
+        path.write_bytes({".gz": gzip.compress, ".bz2": bz2.compress, ".xz": lzma.compress}[comp](text))
+
+
+@pytest.mark.parametrize("comp", [".gz", ".bz2", ".xz", ".zip"])
+def test_open_text_reads_every_compression_and_names_a_damaged_one(tmp_path, comp):
+    from auvgp_env.fileio import COMPRESSIONS, open_text, read_text, split_compression
+    assert comp in COMPRESSIONS
+    text = "lon,lat,depth\n1.5,2.5,30\n" * 100
+    p = tmp_path / f"s.csv{comp}"
+    _compress(p, text.encode(), comp)
+    assert split_compression(p) == (".csv", comp)
+    assert read_text(p) == text
+    with open_text(p) as fh:
+        assert fh.readline() == "lon,lat,depth\n"
+    bad = tmp_path / f"bad.csv{comp}"
+    bad.write_bytes(p.read_bytes()[: len(p.read_bytes()) // 2])  # truncated
+    with pytest.raises(ValueError, match=rf"{bad.name}.*not a readable \{comp} archive: corrupted or truncated"):
+        read_text(bad, what="point file")
+    junk = tmp_path / f"junk.csv{comp}"
+    junk.write_bytes(b"not compressed at all\n")
+    with pytest.raises(ValueError, match="corrupted or truncated"):
+        read_text(junk)
+
+
+def test_open_text_plain_missing_and_multi_member_zip(tmp_path):
+    from auvgp_env.fileio import read_text, split_compression
+    plain = tmp_path / "a.XYZ"
+    plain.write_bytes(b"1 2 3\n\xff\n")
+    assert read_text(plain) == "1 2 3\n\ufffd\n"  # undecodable bytes replaced, as before
+    assert split_compression(plain) == (".xyz", None) and split_compression("x.CSV.GZ") == (".csv", ".gz")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        read_text(tmp_path / "missing.csv.gz")
+    two = tmp_path / "two.zip"
+    with zipfile.ZipFile(two, "w") as zf:
+        zf.writestr("a.csv", "1,2,3\n")
+        zf.writestr("b.csv", "1,2,3\n")
+    with pytest.raises(ValueError, match="exactly one text file"):
+        read_text(two)

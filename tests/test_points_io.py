@@ -247,3 +247,141 @@ def test_transect_mission_has_no_training_section(tmp_path):
     m.save(p)
     with pytest.raises(ValueError, match=r"no training rows in section 0 \(outer loops\): it has no pings there"):
         load_points(p)
+
+
+# ---------------------------------------------------------------------------- issue 15: users' own soundings
+def _compressed(path, text: str, comp: str):
+    import bz2
+    import gzip
+    import lzma
+    import zipfile
+    if comp == ".zip":
+        with zipfile.ZipFile(path, "w") as zf:
+            zf.writestr("soundings.csv", text)
+    elif comp:
+        path.write_bytes({".gz": gzip.compress, ".bz2": bz2.compress, ".xz": lzma.compress}[comp](text.encode()))
+    else:
+        path.write_text(text)
+
+
+def _soundings(n=200, seed=1):
+    """Ship soundings in lon/lat degrees, depths positive down (hundreds of metres), ~1 x 1 degree."""
+    rng = np.random.default_rng(seed)
+    lon = 245.0 + rng.uniform(0, 1.0, n)  # 0..360 longitudes, as in the issue's file
+    lat = 20.0 + rng.uniform(0, 1.0, n)
+    depth = 300.0 + 50 * rng.random(n)
+    return lon, lat, depth
+
+
+@pytest.mark.parametrize("ext", [".csv", ".xyz", ".txt"])
+@pytest.mark.parametrize("comp", [".gz", ".bz2", ".xz", ".zip"])
+def test_every_text_form_reads_compressed(tmp_path, pts, ext, comp):
+    xy, z, _ = pts
+    sep = "," if ext == ".csv" else " "
+    text = f"x{sep}y{sep}z\n" + "".join(f"{a!r}{sep}{b!r}{sep}{c!r}\n" for (a, b), c in zip(xy.tolist(), z.tolist()))
+    p = tmp_path / f"survey{ext}{comp}"
+    _compressed(p, text, comp)
+    ps = load_points(p)
+    np.testing.assert_array_equal(ps.xy, xy)
+    np.testing.assert_array_equal(ps.z, z)
+    bad = tmp_path / f"bad{ext}{comp}"
+    bad.write_bytes(p.read_bytes()[:40])
+    with pytest.raises(ValueError, match=rf"point file .*bad{ext}\{comp}.* corrupted or truncated"):
+        load_points(bad)
+
+
+def test_unknown_extension_lists_the_compressed_forms(tmp_path):
+    f = tmp_path / "s.las.gz"
+    f.write_bytes(b"x")
+    with pytest.raises(ValueError, match=r"compression is read around a text point file only.*\.csv\.gz"):
+        load_points(f)
+    g = tmp_path / "s.las"
+    g.write_bytes(b"x")
+    with pytest.raises(ValueError, match=r"unknown extension.*\.gz/\.bz2/\.xz/\.zip.*soundings\.csv\.xz"):
+        load_points(g)
+
+
+def test_named_lonlat_columns_keep_the_projection(tmp_path):
+    """The issue's case: --columns longitude,latitude,bathymetry_m took the degrees as metres, extent
+    (245, 254.7, 20, 30) "m". Named columns now keep the lon/lat detection: a ~1 degree cloud is ~100 km."""
+    lon, lat, depth = _soundings()
+    p = tmp_path / "soundings.csv.xz"
+    text = "Longitude,Latitude,Bathymetry_m,quality\n" + "".join(
+        f"{a:.6f},{b:.6f},{c:.2f},1\n" for a, b, c in zip(lon, lat, depth))
+    _compressed(p, text, ".xz")
+    for kw in ({"columns": "longitude,latitude,bathymetry_m"}, {"columns": "LONGITUDE,LATITUDE,BATHYMETRY_M"}, {}):
+        ps = load_points(p, **kw)
+        assert ps.metadata["lonlat"] is True and "projection" in ps.metadata, kw
+        assert 90e3 < np.ptp(ps.xy[:, 0]) < 110e3 and 100e3 < np.ptp(ps.xy[:, 1]) < 115e3, kw  # km, not 1 "m"
+        np.testing.assert_allclose(ps.z, -np.round(depth, 2), rtol=1e-12)  # depth down -> z up
+        assert "positive-down depth" in ps.metadata["z_convention"], kw
+
+
+@pytest.mark.parametrize("name", ["depth", "Depth_m", "DEPTH (m)", "bathymetry [m]", "bathymetry_m", "z", "Elevation",
+                                  "height_m", "Z(m)"])
+def test_depth_names_recognised_without_columns(tmp_path, pts, name):
+    xy, z, _ = pts
+    down = any(w in name.lower() for w in ("depth", "bathy"))
+    vals = -z if down else z  # depths are written positive down, heights up
+    p = tmp_path / "h.csv"
+    p.write_text(f"Easting,NORTHING,{name}\n" + "".join(
+        f"{a!r},{b!r},{c!r}\n" for (a, b), c in zip(xy.tolist(), vals.tolist())))
+    ps = load_points(p)
+    np.testing.assert_array_equal(ps.z, z)
+    assert ps.metadata["z_convention"].startswith("positive-down" if down else "z up"), ps.metadata
+    assert ps.metadata.get("z_negated", False) is down
+
+
+def test_depth_sign_detected_from_values_and_forced(tmp_path, pts):
+    xy, z, _ = pts
+    p = tmp_path / "b.csv"  # a "bathymetry" column already z up (GEBCO style: negative below sea level)
+    p.write_text("x,y,bathymetry\n" + "".join(f"{a!r},{b!r},{c!r}\n" for (a, b), c in zip(xy.tolist(), z.tolist())))
+    ps = load_points(p)
+    np.testing.assert_array_equal(ps.z, z)
+    assert ps.metadata["z_convention"].startswith("z up")
+    q = tmp_path / "d.xyz"  # no header: z up unless told
+    np.savetxt(q, np.column_stack([xy, -z]))
+    np.testing.assert_array_equal(load_points(q).z, -z)
+    forced = load_points(q, z_positive_down=True)
+    np.testing.assert_array_equal(forced.z, z)
+    assert "--depth-positive-down" in forced.metadata["z_convention"]
+
+
+def test_geographic_mismatch_errors(tmp_path):
+    lon, lat, depth = _soundings()
+    named = tmp_path / "ll.csv"
+    named.write_text("lon,lat,depth\n" + "".join(f"{a},{b},{c}\n" for a, b, c in zip(lon, lat, depth)))
+    with pytest.raises(ValueError, match="named as longitude/latitude but lonlat=False"):
+        load_points(named, lonlat=False)
+    # unnamed columns whose values look like degrees: no silent metres
+    bare = tmp_path / "ll.xyz"
+    np.savetxt(bare, np.column_stack([lon - 250.0, lat, -depth]))
+    with pytest.raises(ValueError, match=r"look like longitude/latitude degrees.*--lonlat.*--no-lonlat"):
+        load_points(bare)
+    assert load_points(bare, lonlat=True).metadata["lonlat"] is True
+    assert np.ptp(load_points(bare, lonlat=False).xy[:, 0]) < 1.0  # told metres: taken as such
+    # the reverse: lon/lat asked for (or named) but the values are metres
+    metres = tmp_path / "m.csv"
+    metres.write_text("lon,lat,z\n" + "".join(f"{1e4 * a},{1e4 * b},-30\n" for a, b in zip(lon, lat)))
+    with pytest.raises(ValueError, match="lon/lat by their names but their values are outside"):
+        load_points(metres)
+    with pytest.raises(ValueError, match=r"lon/lat by lonlat=True \(--lonlat\) but their values are outside"):
+        load_points(metres, lonlat=True, columns="lon,lat,z")
+
+
+def test_train_map_states_the_lonlat_and_depth_sign_it_applied(tmp_path, capsys):
+    """The issue's command: a compressed lon/lat CSV with named columns trains a km-scale map, and the
+    CLI says how it read the columns."""
+    from auvgp_env.cli import main as cli
+    from maps.svgp_map import SVGPMap
+    lon, lat, depth = _soundings(n=120)
+    p = tmp_path / "soundings.csv.gz"
+    _compressed(p, "longitude,latitude,bathymetry_m\n" + "".join(
+        f"{a:.6f},{b:.6f},{c:.2f}\n" for a, b, c in zip(lon, lat, depth)), ".gz")
+    out = tmp_path / "m.map"
+    assert cli(["train-map", str(p), "--columns", "longitude,latitude,bathymetry_m", "--out", str(out),
+                "--mode", "di", "--inducing", "8", "--steps", "2", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "x/y lon/lat projected to local metres; positive-down depth (column 'bathymetry_m'" in err, err
+    src = SVGPMap.load(out).metadata["data_source"]
+    assert src["lonlat"] is True and src["z_convention"].startswith("positive-down depth")

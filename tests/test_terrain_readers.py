@@ -8,7 +8,9 @@ from auvgp_env.sim import terrain_readers as R
 
 def test_supported_extensions_come_from_the_registry():
     assert R.SUPPORTED_EXTENSIONS == tuple(R._READERS)
-    assert set(R.SUPPORTED_EXTENSIONS) == {".npy", ".npz", ".xyz", ".txt", ".csv", ".tif", ".tiff", ".nc"}
+    text = {".xyz", ".txt", ".csv"}
+    compressed = {t + c for t in text for c in (".gz", ".bz2", ".xz", ".zip")}
+    assert set(R.SUPPORTED_EXTENSIONS) == {".npy", ".npz", *text, ".tif", ".tiff", ".nc", *compressed}
     assert all(e.startswith(".") and e == e.lower() for e in R.SUPPORTED_EXTENSIONS)
 
 
@@ -53,3 +55,74 @@ def test_complex_terrain_grids_are_refused(tmp_path):
     np.savez(g, z=np.zeros((4, 4)), x=np.arange(4) + 0j, y=np.arange(4.0))
     with pytest.raises(ValueError, match="coordinates 'x' must be real numbers"):
         R.terrain_reader(g)(g)
+
+
+# ---------------------------------------------------------------------------- issue 15: compressed tables, names
+def _table_text(header, sep=","):
+    x, y = np.meshgrid(100.0 + 5 * np.arange(12), -50.0 + 5 * np.arange(10))
+    z = -40.0 + 0.1 * x + 0.05 * y
+    rows = "".join(f"{a:.10g}{sep}{b:.10g}{sep}{c:.10g}\n" for a, b, c in zip(x.ravel(), y.ravel(), z.ravel()))
+    return (sep.join(header) + "\n" if header else "") + rows, z
+
+
+def _write(path, text, comp):
+    import bz2
+    import gzip
+    import lzma
+    import zipfile
+    if comp == ".zip":
+        with zipfile.ZipFile(path, "w") as zf:
+            zf.writestr("grid.txt", text)
+    else:
+        path.write_bytes({".gz": gzip.compress, ".bz2": bz2.compress, ".xz": lzma.compress}[comp](text.encode()))
+
+
+@pytest.mark.parametrize("ext", [".csv", ".xyz", ".txt"])
+@pytest.mark.parametrize("comp", [".gz", ".bz2", ".xz", ".zip"])
+def test_table_reader_reads_every_compressed_form(tmp_path, ext, comp):
+    from auvgp_env.sim.terrain_io import load_terrain
+    text, z = _table_text(["x", "y", "z"] if ext == ".csv" else None, "," if ext == ".csv" else " ")
+    p = tmp_path / f"grid{ext.upper()}{comp}"  # case-insensitive, as the plain forms
+    _write(p, text, comp)
+    raw = R.terrain_reader(p)(p)
+    assert raw.info["layout"] == "gridded"
+    np.testing.assert_allclose(raw.z, z, atol=1e-9)
+    t = load_terrain(p)
+    np.testing.assert_allclose(t.z, z, atol=1e-9)
+    assert t.name == "grid" and t.metadata["z_convention"] == "z up (as read)"
+    bad = tmp_path / f"bad{ext}{comp}"
+    bad.write_bytes(p.read_bytes()[:30])
+    with pytest.raises(ValueError, match=rf"terrain file .*bad{ext}\{comp}.*corrupted or truncated"):
+        R.terrain_reader(bad)(bad)
+
+
+def test_unknown_compressed_extension_lists_the_compressed_forms(tmp_path):
+    with pytest.raises(ValueError, match=r"unsupported terrain file extension '\.npy\.gz'.*\.csv\.xz"):
+        R.terrain_reader(tmp_path / "g.npy.gz")
+
+
+@pytest.mark.parametrize("names", [
+    ["Easting", "NORTHING", "Depth_m"],  # negative values under a depth name: already z up, kept
+    ["X", "Y", "Elevation (m)"],
+    ["x", "y", "bathymetry [m]"],
+])
+def test_column_names_any_case_and_unit_suffixes(tmp_path, names):
+    text, z = _table_text(names)
+    p = tmp_path / "g.csv"
+    p.write_text(text)
+    raw = R.terrain_reader(p)(p)
+    np.testing.assert_allclose(raw.z, z, atol=1e-9)
+    assert raw.info["z_convention"] == "z up (as read)"
+
+
+def test_positive_down_depth_column_is_negated(tmp_path):
+    text, z = _table_text(["Depth_m", "Lon", "LAT"])
+    x, y = np.meshgrid(11.0 + np.arange(12) / 3600.0, 58.0 + np.arange(10) / 3600.0)
+    rows = "".join(f"{-c:.10g},{a:.10g},{b:.10g}\n" for a, b, c in zip(x.ravel(), y.ravel(), z.ravel()))
+    p = tmp_path / "g.csv.gz"
+    _write(p, "Depth_m,Lon,LAT\n" + rows, ".gz")
+    raw = R.terrain_reader(p)(p)
+    assert raw.geo_hint is True  # LAT/Lon in any case still mark degrees
+    np.testing.assert_allclose(raw.z, z, atol=1e-9)
+    assert raw.info["z_convention"].startswith("positive-down depth (column 'depth')")
+    assert R.column_key(' "Depth (m)" ') == "depth" and R.column_key("bathymetry_m") == "bathymetry"

@@ -8,8 +8,10 @@ one registry keyed by extension):
 - ``.npz``: key ``z`` (or ``elevation``/``height``/``depth``) plus either 1-D ``x``/``y``
   (m) or ``lon``/``lat`` (degrees) cell-centre coordinates, or a scalar ``cell_size`` /
   ``metres_per_cell`` (m).
-- ``.xyz``/``.txt``/``.csv``: columns ``x y z`` (or ``lon lat z``), whitespace- or comma-
-  separated, optional header line. Points on a regular lattice (at least half its nodes
+- ``.xyz``/``.txt``/``.csv``, plain or compressed (``.gz``/``.bz2``/``.xz``/single-member ``.zip``:
+  ``soundings.csv.xz``): columns ``x y z`` (or ``lon lat z``), whitespace- or comma-
+  separated, optional header line (names in any case, unit suffixes ignored; a mostly positive
+  ``depth``/``bathymetry`` column is negated to z up). Points on a regular lattice (at least half its nodes
   present) are reshaped as a grid, missing nodes being holes; anything else is scattered
   and gridded with ``scipy.interpolate.griddata`` (linear) at ``resolution_m``, cells outside
   the convex hull of the points being holes.
@@ -43,6 +45,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 from scipy.interpolate import RegularGridInterpolator, griddata
 
+from auvgp_env.fileio import split_compression
 from auvgp_env.sim.terrain import Terrain
 from auvgp_env.sim.terrain_gen import make_terrain, terrain_names
 from auvgp_env.sim.terrain_readers import MAX_CELLS, SUPPORTED_EXTENSIONS, RawTerrain, terrain_reader
@@ -419,7 +422,8 @@ def load_terrain(
     md["depth_offset"] = float(depth_offset)
     md["depth_scale"] = float(depth_scale)
     z = depth_scale * np.asarray(z, dtype=np.float64) + depth_offset
-    return Terrain(z, x, y, name=name or p.stem, metadata=md)
+    stem = Path(p.stem).stem if split_compression(p)[1] else p.stem  # grid.csv.xz -> grid
+    return Terrain(z, x, y, name=name or stem, metadata=md)
 
 
 def get_terrain(name_or_path: str | os.PathLike[str], seed: int = 0, **kwargs: Any) -> Terrain:

@@ -9,6 +9,8 @@ The formats are described in :mod:`auvgp_env.sim.terrain_io` and ``docs/terrain.
 
 from __future__ import annotations
 
+import io
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -16,14 +18,24 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from auvgp_env.fileio import load_npy, open_npz
+from auvgp_env.fileio import COMPRESSIONS, load_npy, open_npz, read_text, split_compression
 from auvgp_env.limits import real_array
 
-__all__ = ["RawTerrain", "TerrainReader", "SUPPORTED_EXTENSIONS", "MAX_CELLS", "GEO_HINT_NAMES", "terrain_reader"]
+__all__ = ["RawTerrain", "TerrainReader", "SUPPORTED_EXTENSIONS", "MAX_CELLS", "GEO_HINT_NAMES", "terrain_reader", "column_key"]
 
 # Coordinate names that mark lon/lat degrees.
 GEO_HINT_NAMES = frozenset({"lon", "lat", "longitude", "latitude", "long"})
-_Z_NAMES = ("z", "elevation", "height", "depth", "band1", "altitude")
+_Z_NAMES = ("z", "elevation", "height", "depth", "band1", "altitude", "bathymetry")
+# Height names of text tables whose values are positive-down depths when mostly positive.
+_DEPTH_NAMES = ("depth", "bathymetry")
+_UNIT_SUFFIX = re.compile(r"(\s*[(\[][^)\]]*[)\]]|_(m|metres|meters|deg|degrees))$")
+
+
+def column_key(name: str) -> str:
+    """A column name as the readers compare it: lower case, unit suffix (``_m``, ``(m)``, ``[m]``) and quotes removed."""
+    key = name.strip().strip('"').strip("'").strip().lower()
+    key = _UNIT_SUFFIX.sub("", key).strip()
+    return re.sub(r"[^a-z0-9_]", "", key)
 # Lattice-shaped XYZ files with at least this share of nodes present are read as grids.
 _LATTICE_MIN_FILL = 0.5
 # Largest off-lattice offset (fraction of a step) still snapped onto an XYZ lattice node.
@@ -102,16 +114,16 @@ def _read_table(path: Path) -> RawTerrain:
     first: str | None = None
     first_idx = 0
     sample: list[str] = []
-    with open(path, encoding="utf-8", errors="replace") as fh:
-        for idx, raw in enumerate(fh):
-            ln = raw.strip()
-            if not ln or ln.startswith("#"):
-                continue
-            if first is None:
-                first, first_idx = ln, idx
-            sample.append(ln)
-            if len(sample) >= 3:
-                break
+    text = read_text(path, what="terrain file")
+    for idx, raw in enumerate(text.splitlines()):
+        ln = raw.strip()
+        if not ln or ln.startswith("#"):
+            continue
+        if first is None:
+            first, first_idx = ln, idx
+        sample.append(ln)
+        if len(sample) >= 3:
+            break
     if first is None:
         raise ValueError(f"{path}: the file has no data rows (expected columns x y z)")
     delim = "," if any("," in ln for ln in sample) else None
@@ -124,11 +136,11 @@ def _read_table(path: Path) -> RawTerrain:
     try:
         [float(c) for c in split(first)]
     except ValueError:
-        header = [c.strip().strip('"').lower() for c in split(first)]
+        header = [column_key(c) for c in split(first)]
         skip = first_idx + 1
     try:
         # numpy's C parser: fast enough for million-row sounding files.
-        data = np.loadtxt(path, delimiter=delim, skiprows=skip, comments="#", ndmin=2, dtype=np.float64)
+        data = np.loadtxt(io.StringIO(text), delimiter=delim, skiprows=skip, comments="#", ndmin=2, dtype=np.float64)
     except ValueError as exc:
         raise ValueError(f"{path}: could not parse numeric x y z columns ({exc})") from None
     if data.shape[0] == 0:
@@ -148,7 +160,13 @@ def _read_table(path: Path) -> RawTerrain:
             cols = [cu, cv, cz]
         geo_hint = bool({header[cols[0]], header[cols[1]]} & GEO_HINT_NAMES)
     pts = data[:, cols]
-    info = {"format": "xyz", "rows": int(pts.shape[0])}
+    info: dict[str, Any] = {"format": "xyz", "rows": int(pts.shape[0]), "z_convention": "z up (as read)"}
+    if header is not None and len(header) == data.shape[1] and header[cols[2]] in _DEPTH_NAMES:
+        zf = pts[:, 2][np.isfinite(pts[:, 2])]
+        if zf.size and np.count_nonzero(zf > 0) > 0.5 * zf.size:  # mostly positive: depths, positive down
+            pts = pts.copy()
+            pts[:, 2] = -pts[:, 2]
+            info["z_convention"] = f"positive-down depth (column {header[cols[2]]!r}), negated to z up"
     grid = _lattice(pts)
     if grid is not None:
         z, u, v = grid
@@ -283,6 +301,8 @@ _READERS: dict[str, TerrainReader] = {
     ".tiff": _read_geotiff,
     ".nc": _read_netcdf,
 }
+# Compressed text tables (soundings.csv.xz): the same reader, decompressed by auvgp_env.fileio.open_text.
+_READERS.update({ext + comp: _read_table for ext in (".xyz", ".txt", ".csv") for comp in COMPRESSIONS})
 SUPPORTED_EXTENSIONS: tuple[str, ...] = tuple(_READERS)
 
 
@@ -293,7 +313,8 @@ def terrain_reader(path: Path) -> TerrainReader:
         ValueError: an unsupported extension (the message lists :data:`SUPPORTED_EXTENSIONS`).
         FileNotFoundError: no such file.
     """
-    ext = path.suffix.lower()
+    inner, comp = split_compression(path)
+    ext = inner + comp if comp is not None else inner
     if ext not in _READERS:
         raise ValueError(
             f"{path}: unsupported terrain file extension {ext!r}; supported: {', '.join(SUPPORTED_EXTENSIONS)}"
