@@ -126,3 +126,30 @@ def test_positive_down_depth_column_is_negated(tmp_path):
     np.testing.assert_allclose(raw.z, z, atol=1e-9)
     assert raw.info["z_convention"].startswith("positive-down depth (column 'depth')")
     assert R.column_key(' "Depth (m)" ') == "depth" and R.column_key("bathymetry_m") == "bathymetry"
+
+
+def test_lonlat_tables_project_or_raise_on_a_mismatch(tmp_path):
+    """Named lon/lat with 0..360 longitudes (the issue's 245..254) are degrees, projected to km, not metres;
+    degree-looking x/y without names, and lon/lat names on metre values, are clear errors."""
+    from auvgp_env.sim.terrain_io import load_terrain
+    rng = np.random.default_rng(0)
+    lon, lat = 245.0 + rng.uniform(0, 0.2, 400), 20.0 + rng.uniform(0, 0.2, 400)
+    z = -300.0 - 10 * np.sin(lon * 30)
+    rows = "".join(f"{a:.6f},{b:.6f},{c:.3f}\n" for a, b, c in zip(lon, lat, -z))
+    named = tmp_path / "ll.csv.bz2"
+    _write(named, "Longitude,Latitude,Depth_m\n" + rows, ".bz2")
+    t = load_terrain(named, resolution_m=500.0, fill_holes="nearest")
+    ext = t.extent
+    assert 19e3 < ext[1] - ext[0] < 21.5e3 and 21e3 < ext[3] - ext[2] < 22.5e3, ext  # ~0.2 deg: km scale
+    assert t.metadata["projection"]["method"] == "local_equirectangular_wgs84"
+    assert t.metadata["z_convention"].startswith("positive-down depth")
+    assert np.nanmax(t.z) < -250  # depths down -> z up
+    unnamed = tmp_path / "ll.csv"
+    unnamed.write_text("x,y,z\n" + "".join(f"{a - 250:.6f},{b:.6f},{c:.3f}\n" for a, b, c in zip(lon, lat, z)))
+    with pytest.raises(ValueError, match="look like longitude/latitude degrees.*geographic=True"):
+        load_terrain(unnamed, resolution_m=500.0)
+    assert load_terrain(unnamed, geographic=True, resolution_m=500.0, fill_holes="nearest").extent[1] > 9e3
+    metres = tmp_path / "m.csv"
+    metres.write_text("lon,lat,z\n" + "".join(f"{a * 1e4:.3f},{b * 1e4:.3f},{c:.3f}\n" for a, b, c in zip(lon, lat, z)))
+    with pytest.raises(ValueError, match="names its coordinates as longitude/latitude but their values are outside"):
+        load_terrain(metres, resolution_m=500.0)

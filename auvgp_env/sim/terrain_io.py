@@ -128,13 +128,39 @@ def _looks_geographic(u: NDArray[np.float64], v: NDArray[np.float64]) -> bool:
     return bool(np.nanmax(np.abs(u)) <= 180.0 and np.nanmax(np.abs(v)) <= 90.0)
 
 
+# A text table of at least this many points, unnamed as lon/lat, inside the degree ranges and spanning
+# less than _GEO_SPAN_DEG on both axes looks like degrees: an error asks to choose (never silent metres).
+_GEO_SPAN_DEG = 3.0
+_GEO_MIN_POINTS = 20
+
+
 def _decide_geographic(
-    geographic: bool | None, hinted: bool, u: NDArray[np.float64], v: NDArray[np.float64]
+    geographic: bool | None, hinted: bool, u: NDArray[np.float64], v: NDArray[np.float64], table: bool = False
 ) -> bool:
-    """``geographic`` forces the choice; ``None`` trusts the file's lon/lat hint if the values fit."""
+    """``geographic`` forces the choice; ``None`` trusts the file's lon/lat hint, and mismatches raise.
+
+    With ``None``: lon/lat names (or a geographic CRS, degree units) whose values are outside
+    [-180, 360] x [-90, 90] raise; so does a text ``table`` without such names whose values look
+    like degrees (at least 20 points inside [-180, 180] x [-90, 90] spanning less than 3 on both axes).
+    """
     if geographic is not None:
         return bool(geographic)
-    return hinted and _looks_geographic(u, v)
+    fu, fv = u[np.isfinite(u)], v[np.isfinite(v)]
+    if hinted:
+        if fu.size and fv.size and (fu.min() < -180.0 or fu.max() > 360.0 or np.abs(fv).max() > 90.0):
+            raise ValueError(
+                "the file names its coordinates as longitude/latitude but their values are outside [-180, 360] x "
+                "[-90, 90] degrees: are they metres? pass geographic=False (a load_terrain/get_terrain keyword)"
+            )
+        return True
+    if (table and min(fu.size, fv.size) >= _GEO_MIN_POINTS and _looks_geographic(fu, fv)
+            and 0.0 < float(np.ptp(fu)) < _GEO_SPAN_DEG and 0.0 < float(np.ptp(fv)) < _GEO_SPAN_DEG):
+        raise ValueError(
+            f"the x/y columns look like longitude/latitude degrees (inside [-180, 180] x [-90, 90], spanning less than "
+            f"{_GEO_SPAN_DEG:g} on both axes) but are not named so: pass geographic=True to project them, or "
+            "geographic=False if they are metres (or name the columns lon,lat / x,y)"
+        )
+    return False
 
 
 # ----------------------------------------------------------------------------- holes
@@ -289,7 +315,7 @@ def _from_points(
     pts = raw.points
     if pts.shape[0] == 0:
         raise ValueError(f"{src}: no finite x y z rows")
-    if _decide_geographic(geographic, raw.geo_hint, pts[:, 0], pts[:, 1]):
+    if _decide_geographic(geographic, raw.geo_hint, pts[:, 0], pts[:, 1], raw.info.get("format") == "xyz"):
         _check_geo_range(pts[:, 0], pts[:, 1])
         pts = np.column_stack([unwrap_longitudes(pts[:, 0]), pts[:, 1:]])
         lon0 = 0.5 * (pts[:, 0].min() + pts[:, 0].max())
@@ -322,7 +348,7 @@ def _grid_axes(
         )
     if not (np.all(np.isfinite(u)) and np.all(np.isfinite(v))):
         raise ValueError(f"{src}: coordinates contain NaN/inf")
-    return u, v, _decide_geographic(geographic, raw.geo_hint, u, v)
+    return u, v, _decide_geographic(geographic, raw.geo_hint, u, v, raw.info.get("format") == "xyz")
 
 
 def _from_grid(
