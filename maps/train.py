@@ -341,7 +341,7 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default: only when the header names lon/lat)")
     parser.add_argument("--depth-positive-down", action=argparse.BooleanOptionalAction, default=None,
                         help="point clouds: z column is a positive-down depth (m), negated to z up "
-                        "(default: only for a column named depth)")
+                        "(default: detected from a depth/bathymetry column name with mostly positive values)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--max-memory", type=parse_size, default=None, metavar="SIZE",
                         help="memory limit such as 8G (default: $AUVGP_MAX_MEMORY or half the RAM)")
