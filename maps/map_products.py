@@ -10,11 +10,14 @@ Library:
 * :func:`write_points_csv`, :func:`write_geotiff` (rasterio, the optional ``geo`` extra) and
   :func:`write_netcdf` (netCDF4, CF-1.8), each atomic under the output rule of ``auvgp_env.fileio``.
 
-Coordinates: the map frame (local metres). Lon/lat input (``--lonlat``, or a header naming lon/lat)
-is put in the map frame about the map's own projection origin (``metadata["data_source"]["projection"]``,
-stored by ``train-map`` for lon/lat training data) with the same local projection as training; a map
-without an origin refuses lon/lat input. No CRS is written yet (pyproj support comes later): the
-GeoTIFF carries a local metric transform, the NetCDF x/y coordinates in metres.
+Coordinates: the map frame (metres) of the map's CRS (:func:`map_crs`, the CRS dict of
+:mod:`auvgp_env.sim.crs` that ``train-map`` stores in ``metadata["data_source"]["projection"]``: a
+local transverse Mercator for lon/lat data, the user's projected CRS for ``--crs`` data). Lon/lat
+input (``--lonlat``, or a header naming lon/lat) and projected input (``--crs EPSG:xxxx``) are
+transformed to that frame; a map trained on plain metres has no CRS and refuses both. The point
+CSV gets lon/lat columns through the map's CRS whenever it has one; the GeoTIFF carries the CRS
+(rasterio ``crs=``) and the NetCDF a CF ``grid_mapping`` with ``crs_wkt``, their coordinates in
+the CRS's metres (map frame + its origin). Without a CRS: a local metric transform / x/y metres.
 """
 
 from __future__ import annotations
@@ -32,11 +35,12 @@ from tqdm.auto import tqdm
 
 from auvgp_env.fileio import add_force_argument, atomic_write, atomic_write_path, check_output
 from auvgp_env.limits import check_memory, parse_size, real_array
-from maps.points_io import PointSet, load_points, lonlat_to_local
+from auvgp_env.sim.crs import EQUIRECT, lonlat_to_map, map_to_lonlat, raster_crs, to_map
+from maps.points_io import PointSet, load_points
 from maps.svgp_map import SVGPMap
 
 __all__ = [
-    "predict_points", "predict_grid", "grid_axes", "map_origin", "local_to_lonlat", "read_prediction_points",
+    "predict_points", "predict_grid", "grid_axes", "map_crs", "map_origin", "local_to_lonlat", "read_prediction_points",
     "write_points_csv", "write_geotiff", "write_netcdf", "add_cli_arguments", "cli_main",
 ]
 
@@ -121,27 +125,37 @@ def predict_grid(svgp_map: SVGPMap, extent: Iterable[float] | None, resolution_m
 
 
 # ---------------------------------------------------------------------------- lon/lat
-def map_origin(svgp_map: SVGPMap) -> tuple[float, float] | None:
-    """The map's local projection origin ``(lon, lat)`` (degrees), or None (trained on metric data)."""
+def map_crs(svgp_map: SVGPMap) -> dict[str, Any] | None:
+    """The map's CRS dict (:mod:`auvgp_env.sim.crs`, stored by ``train-map`` in ``data_source["projection"]``), or None.
+
+    Maps trained on plain metres have none; maps from before the CRS support (an equirectangular
+    origin only) get the fallback's dict.
+    """
     src = svgp_map.metadata.get("data_source")
     proj = src.get("projection") if isinstance(src, dict) else None
     if not isinstance(proj, dict) or "origin_lon_deg" not in proj:
         return None
-    return float(proj["origin_lon_deg"]), float(proj["origin_lat_deg"])
+    out = dict(proj)
+    out.setdefault("type", EQUIRECT)
+    out.setdefault("wkt", None)
+    out.setdefault("origin", [0.0, 0.0])
+    return out
 
 
-def local_to_lonlat(xy: ArrayLike, origin: tuple[float, float]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Inverse of :func:`maps.points_io.lonlat_to_local` about ``origin``: ``(lon, lat)`` (degrees).
+def map_origin(svgp_map: SVGPMap) -> tuple[float, float] | None:
+    """The map's projection origin ``(lon, lat)`` (degrees, the centre of its data), or None (plain metres)."""
+    crs = map_crs(svgp_map)
+    return None if crs is None else (float(crs["origin_lon_deg"]), float(crs["origin_lat_deg"]))
 
-    The local projection is linear in lon and lat, so its inverse is read off the projection of
-    one degree each way (exact to round-off).
-    """
-    q = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+
+def local_to_lonlat(xy: ArrayLike, origin: tuple[float, float] | dict[str, Any]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Map frame to ``(lon, lat)`` (degrees): through the CRS dict ``origin`` (:func:`map_crs`), or the
+    equirectangular fallback about an ``(lon, lat)`` origin (maps without a CRS dict)."""
+    if isinstance(origin, dict):
+        return map_to_lonlat(xy, origin)
     lon0, lat0 = float(origin[0]), float(origin[1])
-    unit, _ = lonlat_to_local([lon0 + 1.0, lon0], [lat0, lat0 + 1.0], origin=(lon0, lat0))
-    lon = lon0 + q[:, 0] / unit[0, 0]
-    lat = lat0 + q[:, 1] / unit[1, 1]
-    return (lon + 180.0) % 360.0 - 180.0, lat
+    return map_to_lonlat(xy, {"type": EQUIRECT, "wkt": None, "origin": [0.0, 0.0],
+                              "origin_lon_deg": lon0, "origin_lat_deg": lat0})
 
 
 # ---------------------------------------------------------------------------- reading points
@@ -185,20 +199,28 @@ def _xy_only_text(path: str, columns: str | None) -> tuple[NDArray[np.float64], 
 
 
 def read_prediction_points(path: str, *, columns: str | None = None, lonlat: bool | None = None,
-                           origin: tuple[float, float] | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+                           origin: tuple[float, float] | dict[str, Any] | None = None,
+                           crs: str | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
     """Prediction points in the map frame: ``(xy (N, 2) m, lonlat (N, 2) degrees or None)``.
 
     Read with :func:`maps.points_io.load_points` (the options of ``train-map``); a text file
-    without a depth column (``x y`` or ``lon lat``) is read here. Lon/lat is projected about
-    ``origin`` (the map's); without an origin lon/lat is refused.
+    without a depth column (``x y`` or ``lon lat``) is read here. ``origin`` is the map's CRS dict
+    (:func:`map_crs`; an ``(lon, lat)`` tuple for the fallback): lon/lat is put in its frame, and
+    ``crs`` (``"EPSG:32633"``) says the points are projected metres in that CRS, transformed to the
+    map's. The lon/lat returned is that of every point whenever the map has a CRS.
     """
+    mcrs = origin if isinstance(origin, dict) or origin is None else {
+        "type": EQUIRECT, "wkt": None, "origin": [0.0, 0.0], "origin_lon_deg": float(origin[0]),
+        "origin_lat_deg": float(origin[1])}
+    if crs is not None and lonlat:
+        raise ValueError("--crs is for projected points in metres; with --lonlat give no --crs")
     ll: NDArray[np.float64] | None = None
     try:
-        ps: PointSet = load_points(path, kind="points", columns=columns, lonlat=lonlat)
+        ps: PointSet = load_points(path, kind="points", columns=columns, lonlat=False if crs else lonlat)
         xy = ps.xy
         proj = ps.metadata.get("projection")
         if isinstance(proj, dict):  # projected about the data's own centre: back to degrees
-            lon, lat = local_to_lonlat(xy, (proj["origin_lon_deg"], proj["origin_lat_deg"]))
+            lon, lat = map_to_lonlat(xy, proj)
             ll = np.column_stack([lon, lat])
     except (ValueError, KeyError, IndexError) as exc:
         if os.path.splitext(path)[1].lower() not in (".csv", ".txt", ".xyz", ".dat", ".asc", ".pts"):
@@ -207,13 +229,21 @@ def read_prediction_points(path: str, *, columns: str | None = None, lonlat: boo
             xy, hint = _xy_only_text(path, columns)
         except ValueError:
             raise ValueError(str(exc).strip("'\"")) from None
-        if (hint if lonlat is None else lonlat):
+        if crs is None and (hint if lonlat is None else lonlat):
             ll = xy
-    if ll is not None:
-        if origin is None:
+    if crs is not None:
+        if mcrs is None:
+            raise ValueError(f"--crs {crs!r}: the map has no CRS (it was trained on plain metres): "
+                             "give the points in map metres without --crs")
+        xy = to_map(xy[:, 0], xy[:, 1], mcrs, crs)
+    elif ll is not None:
+        if mcrs is None:
             raise ValueError(f"{path!r} holds lon/lat but the map has no projection origin (it was trained on "
                              "metric coordinates): give the points in map metres (--no-lonlat)")
-        xy, _ = lonlat_to_local(ll[:, 0], ll[:, 1], origin=origin)
+        xy = lonlat_to_map(ll[:, 0], ll[:, 1], mcrs)
+    if mcrs is not None and (ll is None or crs is not None):
+        lon, lat = map_to_lonlat(xy, mcrs)
+        ll = np.column_stack([lon, lat])
     return xy, ll
 
 
@@ -231,30 +261,46 @@ def write_points_csv(path: str | os.PathLike[str], xy: NDArray[np.float64], mean
 
 
 def write_geotiff(path: str | os.PathLike[str], x: NDArray[np.float64], y: NDArray[np.float64],
-                  mean: NDArray[np.float64], std: NDArray[np.float64], **kwargs: Any) -> None:
-    """GeoTIFF with bands 1 = mean, 2 = std (m, float64, nodata NaN), north up, local metric transform."""
+                  mean: NDArray[np.float64], std: NDArray[np.float64], crs: dict[str, Any] | None = None,
+                  **kwargs: Any) -> None:
+    """GeoTIFF with bands 1 = mean, 2 = std (m, float64, nodata NaN), north up.
+
+    With the map's CRS dict ``crs`` (:func:`map_crs`) the file carries that CRS (its WKT) and the
+    transform is in its metres (map frame + the CRS's origin); without, a local metric transform.
+    """
     # Optional dependency (the ``geo`` extra), imported only when a GeoTIFF is written.
     import rasterio
     from rasterio.transform import Affine
 
+    wkt, (ox, oy) = raster_crs(crs)
     r = float(x[1] - x[0]) if x.size > 1 else float(y[1] - y[0]) if y.size > 1 else 1.0
-    transform = Affine(r, 0.0, float(x[0]) - r / 2, 0.0, -r, float(y[-1]) + r / 2)  # north-up, m
+    transform = Affine(r, 0.0, float(x[0]) + ox - r / 2, 0.0, -r, float(y[-1]) + oy + r / 2)  # north-up, m
     kwargs.setdefault("what", "GeoTIFF")
+    extra: dict[str, Any] = {} if wkt is None else {"crs": rasterio.crs.CRS.from_wkt(wkt)}
     with atomic_write_path(path, **kwargs) as tmp:
         with rasterio.open(tmp, "w", driver="GTiff", width=x.size, height=y.size, count=2, dtype="float64",
-                           transform=transform, nodata=np.nan) as dst:
+                           transform=transform, nodata=np.nan, **extra) as dst:
             dst.write(mean[::-1], 1)  # rows from north to south
             dst.write(std[::-1], 2)
             dst.set_band_description(1, "mean")
             dst.set_band_description(2, "std")
-            dst.update_tags(units="m", z="up (depths negative)", frame="local map frame (m), no CRS")
+            frame = "local map frame (m), no CRS" if wkt is None else f"map CRS ({crs and crs['type']}), m"
+            dst.update_tags(units="m", z="up (depths negative)", frame=frame)
 
 
 def write_netcdf(path: str | os.PathLike[str], x: NDArray[np.float64], y: NDArray[np.float64],
-                 mean: NDArray[np.float64], std: NDArray[np.float64], **kwargs: Any) -> None:
-    """NetCDF-4, CF-1.8: coordinates ``x``, ``y`` (m), variables ``mean``, ``std`` ``(y, x)`` (m, fill NaN)."""
+                 mean: NDArray[np.float64], std: NDArray[np.float64], crs: dict[str, Any] | None = None,
+                 **kwargs: Any) -> None:
+    """NetCDF-4, CF-1.8: coordinates ``x``, ``y`` (m), variables ``mean``, ``std`` ``(y, x)`` (m, fill NaN).
+
+    With the map's CRS dict ``crs`` the coordinates are in its metres (map frame + origin) and a CF
+    ``grid_mapping`` variable ``crs`` (pyproj's CF attributes, with ``crs_wkt``) is referenced by both.
+    """
     # Optional dependency (the ``geo`` extra), imported only when a NetCDF file is written.
     import netCDF4
+
+    wkt, (ox, oy) = raster_crs(crs)
+    x, y = x + ox, y + oy
 
     kwargs.setdefault("what", "NetCDF file")
     with atomic_write_path(path, **kwargs) as tmp, netCDF4.Dataset(tmp, "w", format="NETCDF4") as ds:
@@ -267,14 +313,23 @@ def write_netcdf(path: str | os.PathLike[str], x: NDArray[np.float64], y: NDArra
                                            ("y", y, "Y", "projection_y_coordinate")):
             v = ds.createVariable(name, "f8", (name,))
             v.units, v.axis, v.standard_name = "m", axis, std_name
-            v.long_name = f"{'east' if name == 'x' else 'north'}ing in the local map frame"
+            v.long_name = f"{'east' if name == 'x' else 'north'}ing in the {'local map frame' if wkt is None else 'map CRS'}"
             v[:] = vals
+        if wkt is not None:
+            import pyproj  # optional (geo extra), as netCDF4: the CRS's CF attributes
+
+            gm = ds.createVariable("crs", "i4")
+            for k, val in pyproj.CRS.from_wkt(wkt).to_cf().items():
+                gm.setncattr(k, val)
+            gm.crs_wkt = wkt
         for name, vals, long_name in (("mean", mean, "posterior mean of the seabed elevation (z up)"),
                                       ("std", std, "posterior standard deviation of the seabed elevation")):
             v = ds.createVariable(name, "f8", ("y", "x"), fill_value=np.nan)
             v.units, v.long_name = "m", long_name
             if name == "mean":
                 v.positive = "up"
+            if wkt is not None:
+                v.grid_mapping = "crs"
             v[:] = vals
 
 
@@ -292,6 +347,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lonlat", action=argparse.BooleanOptionalAction, default=None,
                         help="points: x/y columns are longitude/latitude (degrees), projected about the map's own "
                         "origin (when omitted: only if the header names lon/lat)")
+    parser.add_argument("--crs", default=None, metavar="CRS",
+                        help="points: x/y are projected metres in this CRS (e.g. EPSG:32633, pyproj), transformed "
+                        "to the map's CRS")
     parser.add_argument("--grid-resolution", type=float, default=None, metavar="R", help="grid cell size (m)")
     parser.add_argument("--extent", type=float, nargs=4, default=None, metavar=("XMIN", "XMAX", "YMIN", "YMAX"),
                         help="grid extent in the map frame (m); the map's extent when omitted")
@@ -308,6 +366,8 @@ def cli_main(args: argparse.Namespace) -> int:
     if args.points is None:
         if args.grid_resolution is None:
             raise ValueError("give POINTS to predict at, or --grid-resolution R for a grid")
+        if getattr(args, "crs", None) is not None:
+            raise ValueError(f"--crs {args.crs!r} applies to POINTS; a grid is written in the map's own CRS")
         if ext not in GRID_EXT:
             raise ValueError(f"--out {out!r}: a grid is written as .tif/.tiff (GeoTIFF) or .nc (NetCDF), not {ext!r}")
         if not (math.isfinite(args.grid_resolution) and args.grid_resolution > 0):
@@ -321,7 +381,8 @@ def cli_main(args: argparse.Namespace) -> int:
     smap = SVGPMap.load(args.map)
     write_kw: dict[str, Any] = {"inputs": inputs, "force": args.force}
     if args.points is not None:
-        xy, ll = read_prediction_points(args.points, columns=args.columns, lonlat=args.lonlat, origin=map_origin(smap))
+        xy, ll = read_prediction_points(args.points, columns=args.columns, lonlat=args.lonlat, origin=map_crs(smap),
+                                        crs=getattr(args, "crs", None))
         mean, std, std_n = predict_points(smap, xy, progress=not args.quiet)
         write_points_csv(out, xy, mean, std, std_n, ll, **write_kw)
         print(f"wrote {out}: {xy.shape[0]} points (x, y{', lon, lat' if ll is not None else ''}, mean, std, "
@@ -329,6 +390,6 @@ def cli_main(args: argparse.Namespace) -> int:
         return 0
     x, y, mean, std = predict_grid(smap, args.extent, resolution, progress=not args.quiet,
                                    max_memory=args.max_memory)
-    (write_netcdf if ext == ".nc" else write_geotiff)(out, x, y, mean, std, **write_kw)
+    (write_netcdf if ext == ".nc" else write_geotiff)(out, x, y, mean, std, crs=map_crs(smap), **write_kw)
     print(f"wrote {out}: {x.size} x {y.size} grid at {resolution:g} m, mean and std (m)")
     return 0

@@ -23,7 +23,9 @@ Accepted files:
   ``metadata["z_convention"]`` says which was applied.
 * lon/lat: longitude/latitude in degrees (x/y columns named lon/lat, also when picked with
   ``columns=``, or ``lonlat=True``) is projected to local east/north metres with
-  ``auvgp_env.sim.terrain_io.project_lonlat`` about the centre of the data (origin in ``metadata``).
+  a local transverse Mercator about the centre of the data (:mod:`auvgp_env.sim.crs`; without pyproj
+  the equirectangular fallback, with a warning above ~13 km at 45°); the CRS dict is
+  ``metadata["projection"]``. Projected x/y in metres with ``crs="EPSG:xxxx"`` keep that CRS.
   Mismatches are errors: lon/lat names with ``lonlat=False``; degree-range values for lon/lat
   asked or named; and, with ``lonlat`` unset, unnamed columns whose values look like degrees
   (at least 20 points inside [-180, 180] x [-90, 90] spanning less than 3 on both axes).
@@ -46,12 +48,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from auvgp_env.fileio import COMPRESSIONS, atomic_write, load_npy, open_npz, read_text, split_compression
 from auvgp_env.limits import real_array
+from auvgp_env.sim.crs import crs_for_lonlat, crs_for_projected, lonlat_to_map
 from auvgp_env.sim.mission import SECTION_OUTER, Mission
-from auvgp_env.sim.terrain_io import project_lonlat, unwrap_longitudes
+from auvgp_env.sim.terrain_io import unwrap_longitudes
 from auvgp_env.sim.terrain_readers import column_key
 from auvgp_env.uncertainty.inputs import UncertainInputs
 
-__all__ = ["PointSet", "load_points", "lonlat_to_local", "save_points_csv"]
+__all__ = ["PointSet", "load_points", "lonlat_to_local", "lonlat_to_map_crs", "save_points_csv"]
 
 _TEXT_EXT = (".xyz", ".txt", ".csv", ".dat", ".asc", ".pts")
 
@@ -103,12 +106,23 @@ class PointSet:
 def lonlat_to_local(
     lon_deg: ArrayLike, lat_deg: ArrayLike, origin: tuple[float, float] | None = None
 ) -> tuple[NDArray[np.float64], tuple[float, float]]:
-    """Project longitude/latitude (degrees, WGS-84) to local east/north metres.
+    """Project longitude/latitude (degrees, WGS-84) to local east/north metres: ``(xy (N, 2) m, origin)``.
 
-    Uses ``auvgp_env.sim.terrain_io.project_lonlat`` (local equirectangular projection with the radii
-    of curvature at the origin), so point clouds and gridded terrains of the same survey share a
-    map frame when they share an origin. ``origin`` ``(lon, lat)`` (degrees) defaults to the centre
-    of the bounding box of the finite points. Returns ``(xy (N, 2) m, origin)``.
+    :func:`lonlat_to_map_crs` without the CRS dict (``origin`` ``(lon, lat)`` degrees defaults to
+    the centre of the bounding box of the finite points).
+    """
+    xy, crs = lonlat_to_map_crs(lon_deg, lat_deg, origin)
+    return xy, (float(crs["origin_lon_deg"]), float(crs["origin_lat_deg"]))
+
+
+def lonlat_to_map_crs(
+    lon_deg: ArrayLike, lat_deg: ArrayLike, origin: tuple[float, float] | None = None, *, where: str = "lon/lat data"
+) -> tuple[NDArray[np.float64], dict[str, Any]]:
+    """Project longitude/latitude (degrees, WGS-84) to the map frame: ``(xy (N, 2) m, CRS dict)``.
+
+    The CRS is :func:`auvgp_env.sim.crs.crs_for_lonlat`'s: a local transverse Mercator about
+    ``origin`` (default: the centre of the data) with pyproj, else the equirectangular fallback
+    (a warning above the extent where it errs by more than 0.1 %). The dict goes in metadata.
     """
     lon = np.asarray(lon_deg, dtype=np.float64).reshape(-1)
     lat = np.asarray(lat_deg, dtype=np.float64).reshape(-1)
@@ -126,8 +140,8 @@ def lonlat_to_local(
         ulon = unwrap_longitudes(lon[ok])  # across the date line the centre is near 180, not 0
         lon0 = 0.5 * (ulon.min() + ulon.max())
         origin = ((lon0 + 180.0) % 360.0 - 180.0, 0.5 * (lat[ok].min() + lat[ok].max()))
-    x, y = project_lonlat(lon, lat, float(origin[0]), float(origin[1]))
-    return np.stack([x, y], axis=-1), (float(origin[0]), float(origin[1]))
+    crs = crs_for_lonlat(lon[ok], lat[ok], (float(origin[0]), float(origin[1])), where=where)
+    return lonlat_to_map(lon, lat, crs), crs
 
 
 # ---------------------------------------------------------------------------- text / npy point clouds
@@ -268,6 +282,7 @@ def _from_table(
     lonlat: bool | None,
     z_positive_down: bool | None,
     fmt: str,
+    crs: str | None = None,
 ) -> PointSet:
     if data.ndim != 2:
         raise ValueError(f"point file {path!r}: expected a 2-D table (N, 3) or (N, 6), got shape {data.shape}")
@@ -289,9 +304,14 @@ def _from_table(
     else:
         md["z_convention"] = f"z up (column {zname}, as read)"
     md["lonlat"] = is_lonlat
+    if is_lonlat and crs is not None:
+        raise ValueError(f"point file {path!r}: crs={crs!r} (--crs) is for projected x/y in metres but the columns "
+                         f"{names} are lon/lat degrees: drop --crs (lon/lat goes to a local transverse Mercator)")
     if is_lonlat:
-        xy, origin = lonlat_to_local(x, y)
-        md["projection"] = {"type": "local_equirectangular_wgs84", "origin_lon_deg": origin[0], "origin_lat_deg": origin[1]}
+        xy, md["projection"] = lonlat_to_map_crs(x, y, where=f"point file {path!r}")
+    elif crs is not None:
+        md["projection"] = crs_for_projected(crs, x, y)
+        xy = np.stack([x - md["projection"]["origin"][0], y - md["projection"]["origin"][1]], axis=-1)
     else:
         xy = np.stack([x, y], axis=-1)
     if down:
@@ -304,7 +324,8 @@ def _from_table(
     return PointSet(xy=xy, z=np.ascontiguousarray(z, dtype=np.float64), cov_xy=cov, metadata=md)
 
 
-def _from_npz_points(z: np.lib.npyio.NpzFile, path: str, lonlat: bool | None, z_positive_down: bool | None) -> PointSet | None:
+def _from_npz_points(z: np.lib.npyio.NpzFile, path: str, lonlat: bool | None, z_positive_down: bool | None,
+                     crs: str | None = None) -> PointSet | None:
     keys = set(z.files)
     if {"xy", "z"} <= keys:
         xy = real_array(z["xy"], f"{path!r}: array 'xy'", finite=False)
@@ -313,13 +334,13 @@ def _from_npz_points(z: np.lib.npyio.NpzFile, path: str, lonlat: bool | None, z_
         if xy.ndim != 2 or xy.shape[1] != 2 or zz.shape[0] != xy.shape[0]:
             raise ValueError(f"{path!r}: arrays 'xy' (N, 2) and 'z' (N,) expected, got {xy.shape} and {zz.shape}")
         table = np.column_stack([xy, zz])
-        ps = _from_table(table, None, path, None, lonlat, z_positive_down, "npz")
+        ps = _from_table(table, None, path, None, lonlat, z_positive_down, "npz", crs)
         if cov is not None:
             ps = PointSet(ps.xy, ps.z, cov, ps.metadata)
         return ps
     if "points" in keys:
         pts = real_array(z["points"], f"{path!r}: array 'points'", finite=False)
-        return _from_table(pts, None, path, None, lonlat, z_positive_down, "npz")
+        return _from_table(pts, None, path, None, lonlat, z_positive_down, "npz", crs)
     return None
 
 
@@ -362,6 +383,7 @@ def load_points(
     prefer: Literal["mean", "dr"] = "mean",
     columns: str | None = None,
     lonlat: bool | None = None,
+    crs: str | None = None,
     z_positive_down: bool | None = None,
     mission: str | os.PathLike | None = None,
 ) -> PointSet:
@@ -376,6 +398,8 @@ def load_points(
             ``x,y,z[,sxx,sxy,syy]``; default: from the header, else ``x y z [sxx sxy syy]``.
         lonlat: the x/y columns are longitude/latitude (degrees); None: only if the header says so
             (values that look like degrees without such names are an error asking to choose).
+        crs: the CRS of projected x/y in metres (``"EPSG:32633"``, pyproj): the map frame is that CRS
+            less a stored origin (``metadata["projection"]``, :mod:`auvgp_env.sim.crs`).
         z_positive_down: z is a positive-down depth (negated on load); None: only for a
             ``depth``/``bathymetry`` column with mostly positive values.
         mission: for a UI dataset, the mission file it was propagated from: keep only the beams of
@@ -400,23 +424,23 @@ def load_points(
         raise ValueError(f"kind must be 'auto', 'mission', 'ui' or 'points', got {kind!r}")
     if ext in _TEXT_EXT:  # plain or compressed (.gz/.bz2/.xz/.zip around it)
         data, header = _read_text(p)
-        return _from_table(data, header, p, columns, lonlat, z_positive_down, "text")
+        return _from_table(data, header, p, columns, lonlat, z_positive_down, "text", crs)
     if ext in (".npy", ".npz"):
         if not zipfile.is_zipfile(p):  # by content: a plain .npy named .npz is read as one
             loaded = load_npy(p, what="point file", hint="a text point cloud needs the extension .xyz, .csv or .txt")
             if loaded.dtype.names:  # structured array: use field names as the header
                 header = list(loaded.dtype.names)
                 data = np.column_stack([real_array(loaded[n], f"{p!r}: field {n!r}", finite=False) for n in header])
-                return _from_table(data, header, p, columns, lonlat, z_positive_down, "npy")
+                return _from_table(data, header, p, columns, lonlat, z_positive_down, "npy", crs)
             data = real_array(loaded, f"point file {p!r}", finite=False)
-            return _from_table(data, None, p, columns, lonlat, z_positive_down, "npy")
+            return _from_table(data, None, p, columns, lonlat, z_positive_down, "npy", crs)
         with open_npz(p, what="point file", hint="save the points with numpy.savez (arrays 'xy' and 'z')") as z:
             keys = set(z.files)
             if kind == "auto" and "mission_json" in keys:
                 is_mission = True
             else:
                 is_mission = False
-                ps = _from_npz_points(z, p, lonlat, z_positive_down)
+                ps = _from_npz_points(z, p, lonlat, z_positive_down, crs)
                 if ps is not None:
                     return ps
         if is_mission:

@@ -336,6 +336,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--kind", choices=("auto", "mission", "ui", "points"), default="auto", help="input file kind")
     parser.add_argument("--columns", default=None,
                         help="point clouds: comma-separated column names or 0-based indices for x,y,z[,sxx,sxy,syy]")
+    parser.add_argument("--crs", default=None, metavar="CRS",
+                        help="point clouds: x/y are projected metres in this CRS (e.g. EPSG:32633; pyproj, the geo "
+                        "extra), stored in the map file")
     parser.add_argument("--lonlat", action=argparse.BooleanOptionalAction, default=None,
                         help="point clouds: x/y columns are longitude/latitude (degrees), projected to local metres "
                         "(default: only when the header names lon/lat)")
@@ -357,7 +360,7 @@ def cli_main(args: argparse.Namespace) -> int:
     prefer: Literal["mean", "dr"] = "mean" if args.mode == "ui" else "dr"
     points = load_points(
         args.input, kind=args.kind, prefer=prefer, columns=args.columns, lonlat=args.lonlat,
-        z_positive_down=args.depth_positive_down, mission=args.mission,
+        crs=getattr(args, "crs", None), z_positive_down=args.depth_positive_down, mission=args.mission,
     )
     inputs = [args.input, args.mission]
     check_output(args.out, inputs=inputs, force=args.force, what="map file")  # before the training, not after

@@ -7,15 +7,16 @@ import pytest
 
 from auvgp_env.cli import main
 from auvgp_env.fileio import atomic_write_path
+from auvgp_env.sim.crs import crs_for_lonlat, crs_for_projected, lonlat_to_map
 from maps.map_products import (
     grid_axes,
     local_to_lonlat,
+    map_crs,
     map_origin,
     predict_grid,
     predict_points,
     read_prediction_points,
 )
-from maps.points_io import lonlat_to_local
 from maps.svgp_map import SVGPMap
 
 MAP = "auvgp_env/data/default_ui.map"  # S = 400, extent (0, 1000, 0, 1000) m
@@ -92,8 +93,9 @@ def test_predict_grid_axes_and_values(smap):
 
 def test_lonlat_round_trip(tmp_path):
     xy = np.array([[0.0, 0.0], [1234.5, -678.9], [-5000.0, 4000.0]])
-    lon, lat = local_to_lonlat(xy, ORIGIN)
-    back, _ = lonlat_to_local(lon, lat, origin=ORIGIN)
+    lon, lat = local_to_lonlat(xy, ORIGIN)  # an (lon, lat) origin: the fallback of maps without a CRS dict
+    back = lonlat_to_map(lon, lat, {"type": "local_equirectangular_wgs84", "wkt": None, "origin": [0.0, 0.0],
+                                    "origin_lon_deg": ORIGIN[0], "origin_lat_deg": ORIGIN[1]})
     np.testing.assert_allclose(back, xy, atol=1e-6)
     p = tmp_path / "ll.csv"
     p.write_text("lon,lat\n" + "\n".join(f"{a:.12f},{b:.12f}" for a, b in zip(lon, lat)) + "\n")
@@ -225,3 +227,119 @@ def test_cli_bad_input_is_one_line(tmp_path, capsys):
         _one_line_error(capsys, words)
     assert exists.read_bytes() == b"old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["exists.tif", "p.xyz"]
+
+
+def test_cli_device(tmp_path, smap, capsys, monkeypatch):
+    """predict --device: cuda without CUDA is one line naming the flag and the fix (exit 2, nothing
+    written); auto falls back to the CPU and writes the same numbers as the default."""
+    monkeypatch.setattr("torch.cuda.is_available", lambda: False)
+    xy = np.random.default_rng(2).uniform(0, 1000, (30, 2))
+    pts = tmp_path / "pts.xyz"
+    np.savetxt(pts, xy)
+    out = tmp_path / "pred.csv"
+    assert main(["predict", MAP, str(pts), "--out", str(out), "--quiet", "--device", "cuda"]) == 2
+    _one_line_error(capsys, "--device 'cuda'", "CUDA is not available", "--device cpu")
+    assert not out.exists()
+    assert main(["predict", MAP, str(pts), "--out", str(out), "--quiet", "--device", "auto"]) == 0
+    table = np.loadtxt(out, delimiter=",", skiprows=1)
+    mean, std, std_n = predict_points(smap, xy)
+    np.testing.assert_array_equal(table[:, 2], mean)
+    np.testing.assert_array_equal(table[:, 4], std_n)
+    with pytest.raises(ValueError, match="CUDA is not available"):
+        predict_grid(smap, None, 100.0, device="cuda")
+
+
+# ---------------------------------------------------------------------------- CRS (pyproj)
+def _map_with_crs(tmp_path, crs: dict) -> str:
+    m = SVGPMap.load(MAP)
+    m.metadata["data_source"] = {"projection": crs}
+    path = tmp_path / "crs.map"
+    m.save(path)
+    return str(path)
+
+
+def test_crs_round_trip_lonlat_train_predict_10km(tmp_path, capsys):
+    """lon/lat CSV -> train-map (local TM stored in the map) -> predict at lon/lat: back within 1 mm."""
+    pyproj = pytest.importorskip("pyproj")
+    rng = np.random.default_rng(0)
+    t = pyproj.Transformer.from_crs("+proj=tmerc +lat_0=58.25 +lon_0=11.5 +ellps=WGS84", "EPSG:4326", always_xy=True)
+    e, n = rng.uniform(-5000, 5000, (2, 400))  # a 10 km square
+    lon, lat = t.transform(e, n)
+    z = -40.0 - 0.002 * e + 0.001 * n
+    train = tmp_path / "soundings.csv"
+    train.write_text("lon,lat,depth\n" + "".join(f"{a:.12f},{b:.12f},{-c:.3f}\n" for a, b, c in zip(lon, lat, z)))
+    mp = tmp_path / "ll.map"
+    assert main(["train-map", str(train), "--out", str(mp), "--inducing", "16", "--steps", "20", "--batch", "100",
+                 "--quiet"]) == 0
+    crs = map_crs(SVGPMap.load(mp))
+    assert crs is not None and crs["type"] == "local_tm" and pyproj.CRS.from_wkt(crs["wkt"]).is_projected
+    pts = tmp_path / "at.csv"
+    pts.write_text("lon,lat\n" + "".join(f"{a:.12f},{b:.12f}\n" for a, b in zip(lon[:50], lat[:50])))
+    out = tmp_path / "pred.csv"
+    capsys.readouterr()
+    assert main(["predict", str(mp), str(pts), "--out", str(out), "--quiet"]) == 0
+    tab = np.genfromtxt(out, delimiter=",", names=True)
+    err_m = np.hypot((tab["lon"] - lon[:50]) * 111_320 * np.cos(np.radians(58.25)), (tab["lat"] - lat[:50]) * 111_000)
+    assert err_m.max() < 1e-3
+    xy = lonlat_to_map(lon[:50], lat[:50], crs)
+    np.testing.assert_allclose(np.column_stack([tab["x"], tab["y"]]), xy, atol=1e-3)
+    # metric points in the map frame also get their lon/lat, through the map's CRS
+    xyf = tmp_path / "xy.csv"
+    np.savetxt(xyf, xy, delimiter=",", header="x,y", comments="")
+    assert main(["predict", str(mp), str(xyf), "--out", str(out), "--force", "--quiet"]) == 0
+    tab2 = np.genfromtxt(out, delimiter=",", names=True)
+    np.testing.assert_allclose(tab2["lon"], lon[:50], atol=1e-9)
+    np.testing.assert_allclose(tab2["mean"], tab["mean"], atol=1e-6)
+
+
+def test_predict_points_given_in_an_epsg_crs(tmp_path, smap, capsys):
+    pyproj = pytest.importorskip("pyproj")
+    tm = crs_for_lonlat([], [], ORIGIN)
+    mp = _map_with_crs(tmp_path, tm)
+    lon, lat = local_to_lonlat(np.array([[100.0, 200.0], [900.0, 800.0]]), tm)
+    ux, uy = pyproj.Transformer.from_crs("EPSG:4326", "EPSG:32632", always_xy=True).transform(lon, lat)
+    f = tmp_path / "utm.csv"
+    f.write_text("x,y\n" + "".join(f"{a:.4f},{b:.4f}\n" for a, b in zip(ux, uy)))
+    out = tmp_path / "p.csv"
+    assert main(["predict", mp, str(f), "--crs", "EPSG:32632", "--out", str(out), "--quiet"]) == 0
+    tab = np.genfromtxt(out, delimiter=",", names=True)
+    np.testing.assert_allclose(np.column_stack([tab["x"], tab["y"]]), [[100.0, 200.0], [900.0, 800.0]], atol=1e-3)
+    np.testing.assert_allclose(tab["lon"], lon, atol=1e-8)
+    mean, _, _ = predict_points(smap, np.column_stack([tab["x"], tab["y"]]))
+    np.testing.assert_allclose(tab["mean"], mean, atol=1e-9)
+    capsys.readouterr()
+    assert main(["predict", MAP, str(f), "--crs", "EPSG:32632", "--out", str(out), "--force", "--quiet"]) == 2
+    _one_line_error(capsys, "no CRS")
+
+
+def test_geotiff_and_netcdf_carry_the_map_crs(tmp_path, smap):
+    rasterio = pytest.importorskip("rasterio")
+    xr = pytest.importorskip("xarray")
+    pyproj = pytest.importorskip("pyproj")
+    x0, y0 = 640_000.0, 6_460_000.0
+    proj = crs_for_projected("EPSG:32632", [x0], [y0])
+    assert proj["origin"] == [x0, y0]
+    for crs in (crs_for_lonlat([], [], ORIGIN), proj):
+        mp = _map_with_crs(tmp_path, crs)
+        ox, oy = crs["origin"]
+        x, y, mean, std = predict_grid(smap, (0, 1000, 0, 600), 100.0)
+        tif, nc = tmp_path / f"g_{crs['type']}.tif", tmp_path / f"g_{crs['type']}.nc"
+        for out in (tif, nc):
+            assert main(["predict", mp, "--grid-resolution", "100", "--extent", "0", "1000", "0", "600",
+                         "--out", str(out), "--quiet"]) == 0
+        with rasterio.open(tif) as ds:
+            assert ds.crs is not None and pyproj.CRS.from_wkt(ds.crs.to_wkt()) == pyproj.CRS.from_wkt(crs["wkt"])
+            assert (ds.transform.c, ds.transform.f) == (ox + 0.0, oy + 600.0)
+            np.testing.assert_array_equal(ds.read(1), mean[::-1])
+            np.testing.assert_array_equal(ds.read(2), std[::-1])
+            lon, lat = pyproj.Transformer.from_crs(ds.crs.to_wkt(), "EPSG:4326", always_xy=True).transform(
+                *ds.xy(5, 5))
+        np.testing.assert_allclose([lon, lat], np.ravel(local_to_lonlat([[x[5], y[-6]]], crs)), atol=1e-9)
+        with xr.open_dataset(nc) as ds:
+            assert ds["mean"].attrs["grid_mapping"] == "crs" and ds["std"].attrs["grid_mapping"] == "crs"
+            assert pyproj.CRS.from_wkt(ds["crs"].attrs["crs_wkt"]) == pyproj.CRS.from_wkt(crs["wkt"])
+            assert pyproj.CRS.from_cf(ds["crs"].attrs).is_projected
+            np.testing.assert_allclose(ds["x"].values, x + ox)
+            np.testing.assert_allclose(ds["y"].values, y + oy)
+            np.testing.assert_array_equal(ds["mean"].values, mean)
+            np.testing.assert_array_equal(ds["std"].values, std)

@@ -76,7 +76,7 @@ def test_lonlat_projection_is_metric(tmp_path):
     p = tmp_path / "ll.csv"
     np.savetxt(p, np.column_stack([lon, lat, [-30, -31, -32]]), delimiter=",", header="lon,lat,z", comments="")
     ps = load_points(p)
-    assert ps.metadata["projection"]["type"] == "local_equirectangular_wgs84"
+    assert ps.metadata["projection"]["type"] == "local_tm"  # pyproj installed (geo extra)
     assert np.ptp(ps.xy[:, 0]) == pytest.approx(xy[1, 0], rel=1e-3)
     with pytest.raises(ValueError, match="out of range"):
         lonlat_to_local([0.0], [95.0])
@@ -385,3 +385,24 @@ def test_train_map_states_the_lonlat_and_depth_sign_it_applied(tmp_path, capsys)
     assert "x/y lon/lat projected to local metres; positive-down depth (column 'bathymetry_m'" in err, err
     src = SVGPMap.load(out).metadata["data_source"]
     assert src["lonlat"] is True and src["z_convention"].startswith("positive-down depth")
+
+
+def test_projected_input_with_an_epsg_crs(tmp_path):
+    """crs="EPSG:xxxx" (train-map --crs): that CRS's metres less a stored origin; the CRS in metadata."""
+    pyproj = pytest.importorskip("pyproj")
+    f = tmp_path / "utm.csv"
+    x = 500_000.0 + np.array([-3000.0, 0.0, 4200.0, 100.0])
+    y = 6_455_000.0 + np.array([-2000.0, 0.0, 1000.0, 50.0])
+    f.write_text("easting,northing,depth\n" + "".join(f"{a},{b},{30 + i}\n" for i, (a, b) in enumerate(zip(x, y))))
+    ps = load_points(f, crs="EPSG:32633")
+    proj = ps.metadata["projection"]
+    assert proj["type"] == "projected" and proj["origin"] == [501_000.0, 6_454_000.0]
+    assert pyproj.CRS.from_wkt(proj["wkt"]).to_epsg() == 32633
+    np.testing.assert_allclose(ps.xy, np.column_stack([x - 501_000.0, y - 6_454_000.0]))
+    np.testing.assert_allclose(ps.z, -(30.0 + np.arange(4)))  # depth column: z up
+    with pytest.raises(ValueError, match="not a CRS pyproj knows"):
+        load_points(f, crs="EPSG:nope")
+    ll = tmp_path / "ll.csv"
+    ll.write_text("lon,lat,depth\n11.0,58.0,30\n11.01,58.01,31\n")
+    with pytest.raises(ValueError, match="lon/lat degrees: drop --crs"):
+        load_points(ll, crs="EPSG:32633")

@@ -256,7 +256,7 @@ def test_lonlat_csv_is_projected(tmp_path):
     _write_xyz(f, LON, LAT, z, header="lon,lat,elevation", delim=",")
     # (written with 10 significant digits: ~1e-9 deg = 0.1 mm)
     t = load_terrain(f)
-    assert t.metadata["projection"]["method"] == "local_equirectangular_wgs84"
+    assert t.metadata["projection"]["method"] == "local_tm"  # pyproj installed (geo extra)
     dx, dy = t.resolution
     # 1" of longitude at the equator = a * pi / 648000 = 30.922 m; of latitude 30.715 m (WGS84).
     assert dx == pytest.approx(30.922, abs=2e-3)
@@ -300,7 +300,7 @@ def test_geotiff_geographic_and_nodata(tmp_path):
     assert t.metadata["filled_cells"] == 1 and t.metadata["format"] == "geotiff"
     assert "projection" in t.metadata
     # North-up raster: first row is the northernmost; after loading row 0 is the southernmost.
-    assert t.z[0, 0] == pytest.approx(float(z[-1, 0]), abs=1e-5)
+    assert t.z[0, 0] == pytest.approx(float(z[-1, 0]), abs=1e-3)  # resampled through the transverse Mercator (a fraction of a mm of a cell)
     # Cell sizes equal the true (ECEF chord) distances between neighbouring cell centres at
     # the grid centre; the local projection is exact there to ~1e-6 relative.
     lat0, lon0 = 59.01 - ny * res / 2, 18.0 + nx * res / 2
@@ -355,7 +355,7 @@ def test_netcdf_gebco_style(tmp_path):
     assert t.metadata["format"] == "netcdf" and t.metadata["filled_cells"] == 1
     assert t.resolution == (2.0, 2.0) and t.shape == (14, 20)
     # Planar data: the linear fill is exact up to float32 storage (~1e-5 m at 100 m).
-    np.testing.assert_allclose(t.z, 0.1 * elev - 30.0, atol=1e-4)
+    np.testing.assert_allclose(t.z, 0.1 * elev - 30.0, atol=1e-3)  # bilinear resampling on the transverse Mercator grid
 
 
 def test_missing_extra_gives_install_hint(tmp_path, monkeypatch):
@@ -450,3 +450,28 @@ def test_grid_messages_name_what_the_user_can_pass(tmp_path):
     np.save(g, np.zeros((4, 4)))
     with pytest.raises(ValueError, match=r"metres_per_cell=<cell m> \(Python\) or --metres-per-cell"):
         load_terrain(g)
+
+
+def test_lonlat_terrain_has_a_crs_and_missions_carry_it(tmp_path):
+    """A lon/lat grid goes through the local TM (pyproj); its CRS dict travels into missions."""
+    pyproj = pytest.importorskip("pyproj")
+    from auvgp_env.sim.crs import map_to_lonlat
+    from auvgp_env.sim.simulate import simulate_transect
+
+    lon = 11.5 + np.arange(60) * 0.0001  # ~5.8 m x 11.1 m cells at 58 deg
+    lat = 58.2 + np.arange(40) * 0.0001
+    LON, LAT = np.meshgrid(lon, lat)
+    z = -40.0 + 300.0 * (LON - 11.5) - 100.0 * (LAT - 58.2)  # a plane: bilinear resampling is exact
+    np.savez(tmp_path / "ll.npz", z=z, lon=lon, lat=lat)
+    t = load_terrain(tmp_path / "ll.npz")
+    crs = t.metadata["projection"]
+    assert crs["type"] == "local_tm" and pyproj.CRS.from_wkt(crs["wkt"]).is_projected
+    assert t.shape == (40, 60)
+    # every cell centre back in lon/lat has the plane's height there (to the float round-off)
+    X, Y = np.meshgrid(t.x, t.y)
+    glon, glat = map_to_lonlat(np.column_stack([X.ravel(), Y.ravel()]), crs)
+    inside = (glon > lon[0]) & (glon < lon[-1]) & (glat > lat[0]) & (glat < lat[-1])
+    np.testing.assert_allclose(t.z.ravel()[inside], (-40.0 + 300.0 * (glon - 11.5) - 100.0 * (glat - 58.2))[inside],
+                               atol=1e-6)
+    m = simulate_transect(t, (0.0, 0.0), 0.0, 20.0, seed=0)
+    assert m.metadata["terrain"]["params"]["projection"]["wkt"] == crs["wkt"]

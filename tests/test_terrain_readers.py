@@ -141,7 +141,7 @@ def test_lonlat_tables_project_or_raise_on_a_mismatch(tmp_path):
     t = load_terrain(named, resolution_m=500.0, fill_holes="nearest")
     ext = t.extent
     assert 19e3 < ext[1] - ext[0] < 21.5e3 and 21e3 < ext[3] - ext[2] < 22.5e3, ext  # ~0.2 deg: km scale
-    assert t.metadata["projection"]["method"] == "local_equirectangular_wgs84"
+    assert t.metadata["projection"]["method"] == "local_tm"  # pyproj installed (geo extra)
     assert t.metadata["z_convention"].startswith("positive-down depth")
     assert np.nanmax(t.z) < -250  # depths down -> z up
     unnamed = tmp_path / "ll.csv"

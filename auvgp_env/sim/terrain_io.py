@@ -18,7 +18,10 @@ one registry keyed by extension):
 - ``.tif``/``.tiff``: GeoTIFF band 1 (``rasterio``, extra ``geo``); nodata → holes.
 - ``.nc``: NetCDF, GEBCO-style ``lat``/``lon``/``elevation`` (``netCDF4``, extra ``geo``).
 
-Geographic grids (lon/lat degrees) are projected to a local metric ENU frame with a local
+Geographic grids (lon/lat degrees) are projected to a local metric ENU frame about the grid
+centre: with pyproj (the ``geo`` extra) a local transverse Mercator (:mod:`auvgp_env.sim.crs`;
+scattered points point by point, a grid resampled bilinearly onto a uniform metric grid of the
+same shape), its CRS dict in ``metadata["projection"]``. Without pyproj, the fallback is a local
 equirectangular projection about the grid centre on the WGS84 ellipsoid:
 ``x = N(lat0) cos(lat0) (lon - lon0)``, ``y = M(lat0) (lat - lat0)`` (radians), with ``M`` and
 ``N`` the meridional and prime-vertical radii of curvature at ``lat0``. A regular lon/lat grid
@@ -26,7 +29,8 @@ stays regular in metres. The neglected terms grow with latitude and with the dis
 the centre (meridian convergence): over a 1 km x 1 km grid, distances between any two cells
 are off by at most 0.07 m at |lat0| = 45°, 0.12 m at 60° and 0.18 m at 70° (measured against
 WGS84 ECEF chords; relative 1.3e-4 at 60°) and are exact near the equator, all far below a
-2 m cell. Grids many tens of km wide should be projected with a proper tool first.
+2 m cell. Its error reaches 0.1 % above an extent of about 13 km at 45° latitude (7 km at 60°,
+22 km at 30°; measured against WGS84 geodesics, pyproj's TM < 0.001 %): a warning says so.
 
 Post-processing, in order: holes (NaN) are filled or rejected (``fill_holes``); geographic
 grids are projected (centre → x = y = 0); irregular axes are resampled to a uniform
@@ -46,9 +50,11 @@ from scipy import ndimage
 from scipy.interpolate import RegularGridInterpolator, griddata
 
 from auvgp_env.fileio import split_compression
+from auvgp_env.sim.crs import EQUIRECT, crs_for_lonlat, lonlat_to_map, map_to_lonlat
 from auvgp_env.sim.terrain import Terrain
 from auvgp_env.sim.terrain_gen import make_terrain, terrain_names
 from auvgp_env.sim.terrain_readers import MAX_CELLS, SUPPORTED_EXTENSIONS, RawTerrain, terrain_reader
+from auvgp_env.sim.terrain_readers import _lattice as lattice
 
 __all__ = ["load_terrain", "get_terrain", "project_lonlat", "unwrap_longitudes", "option_hint"]
 
@@ -103,6 +109,10 @@ def project_lonlat(
 
     ``x`` east, ``y`` north, using the radii of curvature at ``lat0``; over a 1 km square
     distances are within 0.12 m of the true ones for ``|lat0|`` <= 60° (module docstring).
+    Only the fallback without pyproj (:mod:`auvgp_env.sim.crs`): distances err by more than
+    0.1 % above an extent of about 13 km at 45° latitude (7 km at 60°, 22 km at 30°, ~550 km at
+    the equator; measured against pyproj's transverse Mercator and WGS84 geodesics), where
+    :func:`auvgp_env.sim.crs.crs_for_lonlat` warns.
     """
     phi0 = np.radians(lat0)
     s2 = np.sin(phi0) ** 2
@@ -318,11 +328,17 @@ def _from_points(
     if _decide_geographic(geographic, raw.geo_hint, pts[:, 0], pts[:, 1], raw.info.get("format") == "xyz"):
         _check_geo_range(pts[:, 0], pts[:, 1])
         pts = np.column_stack([unwrap_longitudes(pts[:, 0]), pts[:, 1:]])
+        grid = lattice(pts)  # a lattice split by the date line is one once unwrapped: a grid, not scattered
+        if grid is not None:
+            gz, gu, gv = grid
+            raw2 = RawTerrain(z=gz, u=gu, v=gv, geo_hint=True, info=dict(raw.info, layout="gridded"))
+            return _from_grid(raw2, src, resolution_m, None, fill_holes, True, md)
         lon0 = 0.5 * (pts[:, 0].min() + pts[:, 0].max())
         lat0 = 0.5 * (pts[:, 1].min() + pts[:, 1].max())
-        px, py = project_lonlat(pts[:, 0], pts[:, 1], lon0, lat0)
-        pts = np.column_stack([px, py, pts[:, 2]])
-        md["projection"] = {"method": "local_equirectangular_wgs84", "lon0": float(lon0), "lat0": float(lat0)}
+        crs = crs_for_lonlat(pts[:, 0], pts[:, 1], (float(lon0), float(lat0)), where=src)
+        pxy = lonlat_to_map(pts[:, 0], pts[:, 1], crs)
+        pts = np.column_stack([pxy, pts[:, 2]])
+        md["projection"] = _projection_md(crs)
     z, x, y, res = _grid_scattered(pts, resolution_m, src)
     md["gridded_at_m"] = res
     z, n_filled = _fill_holes(z, fill_holes, src)
@@ -369,9 +385,13 @@ def _from_grid(
     z, n_filled = _fill_holes(z, fill_holes, src)
     if geo:
         lon0, lat0 = 0.5 * (u[0] + u[-1]), 0.5 * (v[0] + v[-1])
-        u, _ = project_lonlat(u, np.full_like(u, lat0), lon0, lat0)
-        _, v = project_lonlat(np.full_like(v, lon0), v, lon0, lat0)
-        md["projection"] = {"method": "local_equirectangular_wgs84", "lon0": float(lon0), "lat0": float(lat0)}
+        crs = crs_for_lonlat(u, v, (float(lon0), float(lat0)), where=src)
+        md["projection"] = _projection_md(crs)
+        if crs["type"] == EQUIRECT:  # separable: a regular lon/lat grid stays regular
+            u, _ = project_lonlat(u, np.full_like(u, lat0), lon0, lat0)
+            _, v = project_lonlat(np.full_like(v, lon0), v, lon0, lat0)
+        else:
+            z, u, v = _regrid_to_map(z, u, v, crs)
     if metres_per_cell is not None and raw.u is not None:
         md["original_cell_m"] = [float(np.mean(np.diff(u))), float(np.mean(np.diff(v)))]
         u = u[0] + metres_per_cell * np.arange(u.size)
@@ -385,6 +405,36 @@ def _from_grid(
     if resolution_m is not None:
         z, x, y = _resample_uniform(z, x, y, resolution_m, md)
     return z, x, y, n_filled
+
+
+def _projection_md(crs: dict[str, Any]) -> dict[str, Any]:
+    """The terrain's ``metadata["projection"]``: the CRS dict of :mod:`auvgp_env.sim.crs` (missions copy it)."""
+    return {"method": crs["type"], "lon0": crs["origin_lon_deg"], "lat0": crs["origin_lat_deg"], **crs}
+
+
+def _regrid_to_map(z: NDArray[np.float64], lon: NDArray[np.float64], lat: NDArray[np.float64],
+                   crs: dict[str, Any]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """A lon/lat grid (ascending axes) resampled (bilinear) on a uniform grid of the map CRS.
+
+    The cell size is the metric spacing along the central row/column and the shape is the file's,
+    centred on the data (the edge cells, where a transverse Mercator bends the grid's edges by a
+    fraction of a cell, are extrapolated linearly).
+    """
+    mid_lat = np.full_like(lon, lat[lat.size // 2])
+    mid_lon = np.full_like(lat, lon[lon.size // 2])
+    ex = lonlat_to_map(lon, mid_lat, crs)[:, 0]
+    ny_ = lonlat_to_map(mid_lon, lat, crs)[:, 1]
+    dx, dy = float((ex[-1] - ex[0]) / (ex.size - 1)), float((ny_[-1] - ny_[0]) / (ny_.size - 1))
+    c = lonlat_to_map(np.array([lon[lon.size // 2], 0.5 * (lon[0] + lon[-1])]),
+                      np.array([lat[lat.size // 2], 0.5 * (lat[0] + lat[-1])]), crs)[1]
+    x = c[0] + dx * (np.arange(lon.size) - 0.5 * (lon.size - 1))
+    y = c[1] + dy * (np.arange(lat.size) - 0.5 * (lat.size - 1))
+    gx, gy = np.meshgrid(x, y)
+    glon, glat = map_to_lonlat(np.column_stack([gx.ravel(), gy.ravel()]), crs)
+    glon = lon[0] + (glon - lon[0] + 180.0) % 360.0 - 180.0  # back on the (unwrapped) axis of the file
+    interp = RegularGridInterpolator((lat, lon), z, bounds_error=False, fill_value=None)
+    zz = np.asarray(interp(np.column_stack([glat, glon])), dtype=np.float64).reshape(gy.shape)
+    return zz, np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
 
 
 def _resample_uniform(
