@@ -343,3 +343,27 @@ def test_geotiff_and_netcdf_carry_the_map_crs(tmp_path, smap):
             np.testing.assert_allclose(ds["y"].values, y + oy)
             np.testing.assert_array_equal(ds["mean"].values, mean)
             np.testing.assert_array_equal(ds["std"].values, std)
+
+
+def test_train_map_crs_flag_stores_the_projected_crs(tmp_path, capsys):
+    """train-map --crs EPSG:32633: the map keeps that CRS; predict takes lon/lat and gives UTM-consistent x/y."""
+    pyproj = pytest.importorskip("pyproj")
+    rng = np.random.default_rng(2)
+    e, n = 500_000.0 + rng.uniform(-2000, 2000, 300), 6_455_000.0 + rng.uniform(-2000, 2000, 300)
+    f = tmp_path / "utm.csv"
+    f.write_text("easting,northing,z\n" + "".join(f"{a:.3f},{b:.3f},{-40 - 0.001 * (a - 5e5):.3f}\n"
+                                                   for a, b in zip(e, n)))
+    mp = tmp_path / "utm.map"
+    assert main(["train-map", str(f), "--crs", "EPSG:32633", "--mode", "di", "--inducing", "16", "--steps", "20",
+                 "--batch", "100", "--out", str(mp), "--quiet"]) == 0
+    crs = map_crs(SVGPMap.load(mp))
+    assert crs is not None and crs["type"] == "projected" and crs["origin"] == [500_000.0, 6_455_000.0]
+    assert pyproj.CRS.from_wkt(crs["wkt"]).to_epsg() == 32633
+    lon, lat = pyproj.Transformer.from_crs("EPSG:32633", "EPSG:4326", always_xy=True).transform(e[:5], n[:5])
+    pts = tmp_path / "ll.csv"
+    pts.write_text("lon,lat\n" + "".join(f"{a:.10f},{b:.10f}\n" for a, b in zip(lon, lat)))
+    out = tmp_path / "p.csv"
+    assert main(["predict", str(mp), str(pts), "--out", str(out), "--quiet"]) == 0
+    tab = np.genfromtxt(out, delimiter=",", names=True)
+    np.testing.assert_allclose(tab["x"], e[:5] - 500_000.0, atol=1e-3)
+    np.testing.assert_allclose(tab["y"], n[:5] - 6_455_000.0, atol=1e-3)
