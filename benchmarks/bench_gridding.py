@@ -21,9 +21,10 @@ Datasets:
    hills; noise σ = 0.5 % of depth, as single-beam echo sounders): a few dozen straight tracks,
    every 4th track held out whole.
 
-Scores: test RMSE against the noise-free seabed at the held-out soundings (m), 1σ/2σ coverage
-of the seabed by the SVGP's latent band (and of the noisy held-out soundings by its predictive
-band), wall time of each fit + prediction. Points where ``Linear`` gives NaN (outside the
+Scores: test RMSE against the noise-free seabed at the held-out soundings (m), also split into
+test points with a training sounding within one block spacing ("near") and the rest ("gap");
+1σ/2σ coverage of the seabed by the SVGP's latent band (and of the noisy held-out soundings by
+its predictive band); wall time of each fit + prediction. Points where ``Linear`` gives NaN (outside the
 training hull) are left out of every method's score alike (the fraction is printed).
 
 The last line is one JSON object with the figures and ``svgp_over_best_verde`` (SVGP RMSE /
@@ -183,29 +184,48 @@ def run_dataset(label: str, d: Dataset, spacing: float, S: int, steps: int, nu: 
     res: dict = {"n_train": int(d["z"].size), "n_test": int(d["zt"].size), "block_spacing_m": spacing,
                  "scored_fraction": float(ok.mean())}
     zt, zo = d["zt"][ok], d["zt_obs"][ok]
+    # test points with a training sounding within one block spacing ("near") vs in a gap
+    from scipy.spatial import cKDTree  # scipy comes with verde (dev extra)
+
+    near = cKDTree(d["xy"]).query(d["xt"][ok], k=1)[0] <= spacing
+    res["near_fraction"] = float(near.mean())
+
+    def split_rmse(p: np.ndarray) -> dict:
+        return {"rmse_near_m": rmse(p[near], zt[near]) if near.any() else None,
+                "rmse_gap_m": rmse(p[~near], zt[~near]) if (~near).any() else None}
+
     c1, c2 = coverage(mu[ok], var[ok], zt)
     o1, o2 = coverage(mu[ok], var_y[ok], zo)
     res["svgp"] = {"rmse_m": rmse(mu[ok], zt), "cov1": c1, "cov2": c2, "cov1_obs": o1, "cov2_obs": o2,
-                   "wall_s": svgp_wall, "S": S, **md}
+                   "wall_s": svgp_wall, "S": S, **md, **split_rmse(mu[ok])}
     print(f"    {'svgp':10s} RMSE {res['svgp']['rmse_m']:8.3f} m  1σ/2σ seabed {c1:.3f}/{c2:.3f}  "
           f"soundings {o1:.3f}/{o2:.3f}  wall {svgp_wall:6.1f} s  ({md['steps']} steps, {md['stopped_by']})")
     for name, (p, w) in vd_pred.items():
-        res[name] = {"rmse_m": rmse(p[ok], zt), "wall_s": w}
+        res[name] = {"rmse_m": rmse(p[ok], zt), "wall_s": w, **split_rmse(p[ok])}
         print(f"    {name:10s} RMSE {res[name]['rmse_m']:8.3f} m  {'(no variance)':>38s}  wall {w:6.1f} s")
     best = min(vd_pred, key=lambda k: res[k]["rmse_m"])
     res["best_verde"] = best
     res["svgp_over_best_verde"] = res["svgp"]["rmse_m"] / res[best]["rmse_m"]
-    print(f"    SVGP RMSE / best verde ({best}) = {res['svgp_over_best_verde']:.3f}; scored {ok.mean():.1%} of test points")
+    print(f"    SVGP RMSE / best verde ({best}) = {res['svgp_over_best_verde']:.3f}; scored {ok.mean():.1%} of test points; "
+          f"{near.mean():.1%} of them within {spacing:g} m of a training sounding")
+    print("    RMSE near / in gaps (m): " + ", ".join(
+        f"{k} {res[k]['rmse_near_m'] or math.nan:.3f} / {res[k]['rmse_gap_m'] or math.nan:.3f}"
+        for k in ("svgp", *vd_pred)))
     return res
 
 
 NOTES = {
-    "auv": ("AUV multibeam: dense swaths, metre-scale relief. Where the SVGP loses, S inducing points are too few "
-            "for the relief over the area (one lengthscale per axis, stationary): more inducing points, or local "
-            "maps / tiles, fix it; verde's block medians keep every cell of the block grid."),
+    "auv": ("AUV multibeam: most held-out soundings lie in gaps between swaths (near fraction above). Across a "
+            "gap the SVGP (constant mean, stationary Matérn; ν = 0.5 reverts to the mean within one lengthscale) "
+            "flattens the sand waves / ridges that the biharmonic spline continues, and its band is too narrow "
+            "there (lengthscale and noise fitted to the dense swaths; S inducing points smooth the metre-scale "
+            "relief). Fixes: a smoother kernel or a sum of kernels (ν = 2.5 long + ν = 0.5 short; ν = 2.5 alone "
+            "helps sand waves, hurts the trench: --nu), a trend/mean surface with the GP on the residuals, more "
+            "inducing points or local maps (tiles)."),
     "ship": ("Ship tracks: a stationary Matérn kernel over 200 km must fit both the 200 m shelf and the 4000 m "
              "plain with one lengthscale and one signal variance, and a constant noise while the sounding noise "
-             "grows with depth (0.5 %); its variance is then too wide on the shelf and too narrow in deep water. "
+             "grows with depth (0.5 %); its variance is then too wide on the shelf and too narrow in deep water, and S inducing points "
+             "over the area smooth the seamounts next to the tracks (the near-track RMSE, above). "
              "Fixes: a trend / mean function (e.g. a smooth regional surface or a prior grid such as GEBCO), a sum "
              "of kernels (long + short lengthscale), depth-dependent (heteroscedastic) noise, or local maps."),
 }
