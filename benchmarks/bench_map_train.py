@@ -21,7 +21,13 @@ Figures (all in one run, same data, same seed, one torch thread each):
 
 The last line is one JSON object with the figures and ratios.
 
-Usage: ``python benchmarks/bench_map_train.py [--quick]``.
+``--survey-scale`` runs only the survey-scale case instead: the paper's 2.65 M beams (an
+MC-UI survey: every beam with its 2 × 2 input covariance), S = 1000, m = 4000, for a few steps
+(``--survey-steps``, default 5) on ``--device``: seconds per step, setup time and peak memory
+(the process's peak RSS; on CUDA also torch's peak GPU allocation). Not run to convergence: the
+figures are per-step costs only (the output says so).
+
+Usage: ``python benchmarks/bench_map_train.py [--quick] [--survey-scale [--device cpu|cuda|auto]]``.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import resource
 import sys
 import time
 from pathlib import Path
@@ -41,6 +48,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import gpytorch  # noqa: E402
 
 from auvgp_env.sim.terrain_gen import make_terrain  # noqa: E402
+from maps.compiled import resolve_device  # noqa: E402
 from maps.inducing import init_inducing  # noqa: E402
 from maps.svgp_model import init_hyperparameters, make_model  # noqa: E402
 from maps.train import TrainConfig, train_map  # noqa: E402
@@ -126,6 +134,44 @@ def ngd_to_target(xy, z, xt, zt, cfg: TrainConfig, target: float, ref_md: dict, 
             "goal_quarter_steps_met": bool(reached and ns <= ref_md["steps"] / 4)}
 
 
+def survey_scale(n: int, S: int, m: int, steps: int, device: str, dtype: str) -> dict:
+    """The survey-scale case: ``n`` MC-UI beams, S inducing points, a few fixed steps (not to convergence)."""
+    dev = resolve_device(device)
+    t0 = time.perf_counter()
+    terrain = make_terrain("default", seed=0)  # its whole 1 km square: ~2.65 beams per m² at 2.65 M
+    x0, x1, y0, y1 = terrain.extent
+    rng = np.random.default_rng(7)
+    xy = rng.uniform([x0, y0], [x1, y1], (n, 2))
+    z = terrain.height(xy[:, 0], xy[:, 1]) + 0.1 * rng.standard_normal(n)
+    # DR-like input uncertainty: 0.5-3 m standard deviation, random orientation (the MC-UI inputs).
+    sd = rng.uniform(0.5, 3.0, (n, 2))
+    th = rng.uniform(0, np.pi, n)
+    c, s_ = np.cos(th), np.sin(th)
+    R = np.stack([np.stack([c, -s_], -1), np.stack([s_, c], -1)], -2)
+    cov = R @ (sd[:, :, None] ** 2 * np.eye(2)) @ R.transpose(0, 2, 1)
+    data_s = time.perf_counter() - t0
+    if dev.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(dev)
+    cfg = TrainConfig(mode="ui", num_inducing=S, batch_size=m, max_steps=steps, use_stopping=False, trace_every=1,
+                      seed=0, dtype=dtype, device=str(dev))
+    t1 = time.perf_counter()
+    smap = train_map(xy, z, cov, config=cfg, progress=False)
+    total = time.perf_counter() - t1
+    w = smap.metadata["elbo_trace"]["wall_s"]
+    per = (w[-1] - w[0]) / max(len(w) - 1, 1)
+    out = {"N": n, "S": S, "m": m, "mode": "ui (MC-UI)", "device": str(dev), "dtype": dtype, "steps": steps,
+           "converged": False, "note": f"{steps} fixed steps, not run to convergence: per-step cost only",
+           "data_s": data_s, "train_call_s": total, "setup_s": total - w[-1], "s_per_step": per,
+           "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}
+    if dev.type == "cuda":
+        out["peak_gpu_bytes"] = int(torch.cuda.max_memory_allocated(dev))
+        out["gpu"] = torch.cuda.get_device_name(dev)
+    print(f"[survey scale] N={n} MC-UI beams, S={S}, m={m}, {dtype} on {dev}: {per:.2f} s/step over {steps} steps "
+          f"(NOT to convergence), setup {total - w[-1]:.1f} s, peak RSS {out['peak_rss_bytes'] / 2**30:.2f} GiB" +
+          (f", peak GPU {out['peak_gpu_bytes'] / 2**30:.2f} GiB ({out['gpu']})" if dev.type == "cuda" else ""))
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="small run (S=64, N=6000)")
@@ -144,7 +190,18 @@ def main() -> int:
     ap.add_argument("--paper", action=argparse.BooleanOptionalAction, default=None,
                     help="section 5: Adam vs NGD to convergence at the paper's S=1000, m=4000 (~8 min; "
                          "default on, off with --quick)")
+    ap.add_argument("--survey-scale", action="store_true",
+                    help="only the survey-scale case: 2.65 M MC-UI beams, S=1000, m=4000, a few steps (not to convergence)")
+    ap.add_argument("--survey-steps", type=int, default=5, help="steps of the survey-scale case")
+    ap.add_argument("--survey-n", type=int, default=2_650_000, help="beams of the survey-scale case")
+    ap.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu", help="device of the survey-scale case")
     args = ap.parse_args()
+    if args.survey_scale:
+        torch.set_num_threads(args.threads)
+        res = survey_scale(args.survey_n, args.inducing or 1000, args.batch or 4000, args.survey_steps, args.device,
+                           args.dtype or "float64")
+        print(json.dumps({"bench": "map_train", "quick": bool(args.quick), "survey_scale": res}))
+        return 0
     if args.paper is None:
         args.paper = not args.quick
     torch.set_num_threads(args.threads)

@@ -50,7 +50,7 @@ from numpy.typing import ArrayLike, NDArray
 from maps.predictor import QueryCounters, as_queries, register_predictor
 from maps.svgp_model import SVGPModel, SVGPParameters
 
-__all__ = ["CompiledPredictor"]
+__all__ = ["CompiledPredictor", "resolve_device", "DEVICE_CHOICES"]
 
 
 # Queries per block in the compiled predictor: a (chunk × S) float64 block is 4 MB at S = 1000.
@@ -65,6 +65,40 @@ _TRI_BLOCK = 128
 # dense form itself is equally far from GPyTorch (both are round-off of an M with ‖M‖ ~ 1/j);
 # the bound keeps a 100× margin under the 1e-5 agreement requirement.
 _LDL_CHECK_RTOL = 1e-7
+# The devices the CLIs offer (``--device``): ``auto`` is CUDA when torch sees a GPU, else the CPU.
+DEVICE_CHOICES = ("cpu", "cuda", "auto")
+# Queries per block on a CUDA device: large blocks keep the GPU busy (on the CPU, 512 is as fast as
+# 2048-8192: measured 43k vs 40k and 33k q/s float64 at S = 1000 on 2 threads).
+CUDA_CHUNK = 65536
+
+
+def resolve_device(device: str | torch.device, flag: str = "--device") -> torch.device:
+    """The torch device for ``device`` (``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"``).
+
+    ``auto`` is ``cuda`` when torch sees a GPU, else ``cpu``. A CUDA device asked for on a
+    machine without one (or an unknown name) is one ``ValueError`` naming ``flag`` and the fix.
+    """
+    name = str(device).strip().lower()
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(name)
+    except (RuntimeError, ValueError):
+        raise ValueError(f"{flag} {device!r} is not a device: use one of {', '.join(DEVICE_CHOICES)}") from None
+    if dev.type == "cpu":
+        return dev
+    if dev.type != "cuda":
+        raise ValueError(f"{flag} {device!r} is not supported: use one of {', '.join(DEVICE_CHOICES)}")
+    if not torch.cuda.is_available():
+        why = "this torch build has no CUDA support" if torch.version.cuda is None else "torch finds no CUDA GPU"
+        raise ValueError(f"{flag} {device!r}: CUDA is not available on this machine ({why}); "
+                         f"use {flag} cpu (or {flag} auto, which falls back to the CPU)")
+    if dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise ValueError(f"{flag} {device!r}: only {torch.cuda.device_count()} CUDA device(s) here; "
+                         f"use {flag} cuda or cuda:0")
+    return dev
+
+
 # A float32 compiled predictor warns when its measured error on the map exceeds these.
 FLOAT32_MEAN_WARN_M = 1e-3
 FLOAT32_VAR_REL_WARN = 1e-3
@@ -181,6 +215,10 @@ class CompiledPredictor(QueryCounters):
         backend: ``"numpy"`` or ``"torch"`` (torch tensors, no autograd) for the kernel rows and
             the products; both give the same numbers to round-off. ``"auto"``: torch (the
             faster of the two on the benchmark CPU, single-threaded, in both dtypes).
+        device: where the torch backend's caches and per-query blocks live (``"cpu"``,
+            ``"cuda"``, ``"auto"``: :func:`resolve_device`); results come back as numpy arrays.
+            The CPU path is the same code as without a device (same numbers, bit for bit); on a
+            GPU pass a large ``chunk_size`` (``CUDA_CHUNK``).
 
     ``n_outside`` counts finite queries outside the map extent (answered anyway: the GP reverts
     to its prior there).
@@ -197,8 +235,12 @@ class CompiledPredictor(QueryCounters):
         dtype: type | np.dtype = np.float64,
         chunk_size: int = _DEFAULT_CHUNK,
         backend: str = "auto",
+        device: str | torch.device = "cpu",
     ) -> None:
         dt = np.dtype(dtype)
+        self.device = resolve_device(device, flag="device")
+        if self.device.type != "cpu" and backend == "numpy":
+            raise ValueError(f"backend 'numpy' runs on the CPU only, got device {str(device)!r}: use backend 'torch'")
         if dt not in (np.dtype(np.float64), np.dtype(np.float32)):
             raise ValueError(f"CompiledPredictor dtype must be float64 or float32, got {dt}")
         if backend == "auto":
@@ -275,7 +317,7 @@ class CompiledPredictor(QueryCounters):
         else:
             self._parts = self._make_dense(dt)
         if self.backend == "torch":
-            self._parts_t = self._torch_parts(self._parts)
+            self._parts_t = self._torch_parts(self._parts, self.device)
         self.float32_error: dict[str, float] | None = None
         if dt == np.float32:
             self.float32_error = self._measure_float32_error(probe, v_dense)
@@ -308,8 +350,8 @@ class CompiledPredictor(QueryCounters):
                 "alpha": a.astype(dt), "blocks": blocks, "width": min(_TRI_BLOCK, S) + 1}
 
     @staticmethod
-    def _torch_parts(parts: dict[str, Any]) -> dict[str, Any]:
-        """The same caches as torch tensors (sharing memory with the numpy arrays)."""
+    def _torch_parts(parts: dict[str, Any], device: torch.device | None = None) -> dict[str, Any]:
+        """The same caches as torch tensors (sharing memory with the numpy arrays; copies on a GPU)."""
         def conv(v: Any) -> Any:
             if isinstance(v, np.ndarray):
                 return torch.from_numpy(v)
@@ -317,14 +359,18 @@ class CompiledPredictor(QueryCounters):
                 return [tuple(conv(a) for a in blk) for blk in v]
             return v
 
-        return {k: conv(v) for k, v in parts.items()}
+        out = {k: conv(v) for k, v in parts.items()}
+        if device is None or device.type == "cpu":
+            return out
+        return {k: ([tuple(t.to(device) for t in blk) for blk in v] if isinstance(v, list)
+                    else v.to(device) if isinstance(v, torch.Tensor) else v) for k, v in out.items()}
 
     def _use_dense_form(self) -> None:
         """Switch to the dense variance form (2·S² flops per query; for benchmarks and tests)."""
         self.variance_form = "dense"
         self._parts = self._make_dense(self.dtype)
         if self.backend == "torch":
-            self._parts_t = self._torch_parts(self._parts)
+            self._parts_t = self._torch_parts(self._parts, self.device)
 
     def _make_dense(self, dt: np.dtype) -> dict[str, Any]:
         """Dense middle term ``σ⁴ M`` in pivot order (fallback form: 2·S² flops per query)."""
@@ -404,13 +450,13 @@ class CompiledPredictor(QueryCounters):
         n, S = qs.shape[0], self.num_inducing
         k = bufs[0][: n * S].view(n, S)
         w = bufs[1][: n * S].view(n, S)
-        _kernel_rows_torch(torch.from_numpy(qs), parts["z0"], parts["z1"], self.nu, k, w)
+        _kernel_rows_torch(torch.from_numpy(qs).to(k.device), parts["z0"], parts["z1"], self.nu, k, w)
         if not want_var:
-            return (k @ parts["alpha"]).numpy(), None
+            return (k @ parts["alpha"]).cpu().numpy(), None
         if parts["form"] == "dense":
             torch.mm(k, parts["M"], out=w)
-            return (k @ parts["alpha"]).numpy(), w.mul_(k).sum(dim=1).numpy()
-        var = torch.zeros(n, dtype=k.dtype)
+            return (k @ parts["alpha"]).cpu().numpy(), w.mul_(k).sum(dim=1).cpu().numpy()
+        var = torch.zeros(n, dtype=k.dtype, device=k.device)
         mean = None
         for j0, tb, lb in parts["blocks"]:
             u = bufs[2][: n * tb.shape[1]].view(n, tb.shape[1])
@@ -420,7 +466,7 @@ class CompiledPredictor(QueryCounters):
                 u = u[:, :-1]
             var.addmv_(u.square_(), lb)
         assert mean is not None  # the first block always carries the mean column
-        return mean.numpy(), var.numpy()
+        return mean.cpu().numpy(), var.cpu().numpy()
 
     @staticmethod
     def _buffers_numpy(n: int, dt: np.dtype, parts: dict[str, Any]) -> tuple[NDArray[Any], ...]:
@@ -450,8 +496,9 @@ class CompiledPredictor(QueryCounters):
             parts = self._parts_t
             tdt = torch.float64 if self.dtype == np.float64 else torch.float32
             S = self.num_inducing
-            bufs = (torch.empty(nb * S, dtype=tdt), torch.empty(nb * S, dtype=tdt),
-                    torch.empty(nb * self._parts.get("width", 0), dtype=tdt))
+            dev = self.device
+            bufs = (torch.empty(nb * S, dtype=tdt, device=dev), torch.empty(nb * S, dtype=tdt, device=dev),
+                    torch.empty(nb * self._parts.get("width", 0), dtype=tdt, device=dev))
             block = self._eval_torch
         else:
             parts = self._parts

@@ -36,6 +36,7 @@ from tqdm.auto import tqdm
 from auvgp_env.fileio import add_force_argument, atomic_write, atomic_write_path, check_output
 from auvgp_env.limits import check_memory, parse_size, real_array
 from auvgp_env.sim.crs import EQUIRECT, lonlat_to_map, map_to_lonlat, raster_crs, to_map
+from maps.compiled import CUDA_CHUNK, DEVICE_CHOICES, resolve_device
 from maps.points_io import PointSet, load_points
 from maps.svgp_map import SVGPMap
 
@@ -51,16 +52,18 @@ _BYTES_PER_CELL = 8 * 8  # query xy, mean, var, std, and the writer's copies (fl
 
 # ---------------------------------------------------------------------------- prediction
 def predict_points(svgp_map: SVGPMap, xy: ArrayLike, *, progress: bool = False, chunk: int = CHUNK,
-                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+                   device: str = "cpu") -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Posterior mean z (m), std (m) and std including the likelihood noise (m) at ``xy`` ``(N, 2)``.
 
     Through the float64 compiled predictor in chunks of ``chunk`` queries (a tqdm bar with
-    ``progress`` when there is more than one chunk). Non-finite rows give NaN.
+    ``progress`` when there is more than one chunk). Non-finite rows give NaN. ``device``
+    (``cpu``, ``cuda``, ``auto``) is where the predictor's torch backend runs.
     """
     q = real_array(xy, "xy", (None, 2), finite=False)
     if int(chunk) < 1:
         raise ValueError(f"chunk must be >= 1, got {chunk}")
-    pred = svgp_map.compiled(dtype=np.float64)
+    dev = resolve_device(device)
+    pred = svgp_map.compiled(dtype=np.float64, device=dev, **({} if dev.type == "cpu" else {"chunk_size": CUDA_CHUNK}))
     n = q.shape[0]
     mean = np.full(n, np.nan)
     var = np.full(n, np.nan)
@@ -102,7 +105,7 @@ def grid_axes(extent: Iterable[float], resolution_m: float) -> tuple[NDArray[np.
 
 
 def predict_grid(svgp_map: SVGPMap, extent: Iterable[float] | None, resolution_m: float, *, progress: bool = False,
-                 max_memory: int | str | None = None,
+                 max_memory: int | str | None = None, device: str = "cpu",
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Mean and std (m) on a regular grid: ``(x (nx,), y (ny,), mean (ny, nx), std (ny, nx))``.
 
@@ -120,7 +123,8 @@ def predict_grid(svgp_map: SVGPMap, extent: Iterable[float] | None, resolution_m
     check_memory(float(x.size) * float(y.size) * _BYTES_PER_CELL,
                  f"a {x.size} x {y.size} prediction grid at {float(resolution_m):g} m (--grid-resolution)", max_memory)
     gx, gy = np.meshgrid(x, y)
-    mean, std, _ = predict_points(svgp_map, np.column_stack([gx.ravel(), gy.ravel()]), progress=progress)
+    mean, std, _ = predict_points(svgp_map, np.column_stack([gx.ravel(), gy.ravel()]), progress=progress,
+                                  device=device)
     return x, y, mean.reshape(gy.shape), std.reshape(gy.shape)
 
 
@@ -355,6 +359,8 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
                         help="grid extent in the map frame (m); the map's extent when omitted")
     parser.add_argument("--max-memory", type=parse_size, default=None, metavar="SIZE",
                         help="memory limit such as 8G (default: $AUVGP_MAX_MEMORY or half the RAM)")
+    parser.add_argument("--device", choices=DEVICE_CHOICES, default="cpu",
+                        help="where the predictor runs: cpu (default), cuda, or auto (cuda when available)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -377,19 +383,20 @@ def cli_main(args: argparse.Namespace) -> int:
     elif ext in GRID_EXT:
         raise ValueError(f"--out {out!r}: points are written as CSV (.csv), not {ext!r}")
     resolution = math.nan if args.grid_resolution is None else float(args.grid_resolution)
+    device = str(resolve_device(getattr(args, "device", "cpu")))  # a clear error before the work
     check_output(out, inputs=inputs, force=args.force, what="prediction file")  # before the work
     smap = SVGPMap.load(args.map)
     write_kw: dict[str, Any] = {"inputs": inputs, "force": args.force}
     if args.points is not None:
         xy, ll = read_prediction_points(args.points, columns=args.columns, lonlat=args.lonlat, origin=map_crs(smap),
                                         crs=getattr(args, "crs", None))
-        mean, std, std_n = predict_points(smap, xy, progress=not args.quiet)
+        mean, std, std_n = predict_points(smap, xy, progress=not args.quiet, device=device)
         write_points_csv(out, xy, mean, std, std_n, ll, **write_kw)
         print(f"wrote {out}: {xy.shape[0]} points (x, y{', lon, lat' if ll is not None else ''}, mean, std, "
               "std_with_noise; m)")
         return 0
     x, y, mean, std = predict_grid(smap, args.extent, resolution, progress=not args.quiet,
-                                   max_memory=args.max_memory)
+                                   max_memory=args.max_memory, device=device)
     (write_netcdf if ext == ".nc" else write_geotiff)(out, x, y, mean, std, crs=map_crs(smap), **write_kw)
     print(f"wrote {out}: {x.size} x {y.size} grid at {resolution:g} m, mean and std (m)")
     return 0

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from maps.compiled import CompiledPredictor
+from maps.compiled import CUDA_CHUNK, CompiledPredictor, resolve_device
 from maps.predictor import QueryCounters, as_queries, register_predictor
 from maps.svgp_model import SVGPParameters
 
@@ -37,10 +37,15 @@ class RasterPredictor(QueryCounters):
         source: an ``SVGPMap`` (compiled internally in float64) or any ``CompiledPredictor``.
         resolution_m: grid spacing (m).
         margin_m: extension of the grid beyond the map extent on every side (m).
+        device: where an ``SVGPMap`` source is evaluated (``"cpu"``, ``"cuda"``, ``"auto"``:
+            ``maps.compiled.resolve_device``; a ``CompiledPredictor`` source keeps its own). The
+            build is one batched float64 ``predict_latent`` over all nodes (mean and variance),
+            in blocks of 512 queries on the CPU and ``CUDA_CHUNK`` on a GPU.
     """
 
     def __init__(
-        self, source: SVGPParameters | CompiledPredictor, resolution_m: float = 1.0, margin_m: float = 0.0
+        self, source: SVGPParameters | CompiledPredictor, resolution_m: float = 1.0, margin_m: float = 0.0,
+        device: str = "cpu",
     ) -> None:
         res = float(resolution_m)
         margin = float(margin_m)
@@ -51,7 +56,9 @@ class RasterPredictor(QueryCounters):
         if isinstance(source, CompiledPredictor):
             comp = source
         elif isinstance(source, SVGPParameters):  # an SVGPMap, checked structurally (no import of maps.svgp_map)
-            comp = CompiledPredictor(source, dtype=np.float64)
+            dev = resolve_device(device, flag="device")
+            big: dict[str, Any] = {} if dev.type == "cpu" else {"chunk_size": CUDA_CHUNK}
+            comp = CompiledPredictor(source, dtype=np.float64, device=dev, **big)
         else:
             raise ValueError("RasterPredictor source must be an SVGPMap or a CompiledPredictor")
         self.extent = comp.extent

@@ -34,6 +34,7 @@ from numpy.typing import ArrayLike
 
 from auvgp_env.fileio import add_force_argument, check_output
 from auvgp_env.limits import check_count, check_memory, parse_size
+from maps.compiled import DEVICE_CHOICES, resolve_device
 from maps.inducing import INDUCING_INITS
 from maps.points_io import PointSet, load_points
 from maps.svgp_map import SVGPMap
@@ -102,7 +103,9 @@ class TrainConfig:
             docs/maps-training.md); the returned map is always float64.
         float64_fallback: retrain in float64 when float32 breaks down numerically (a Cholesky
             of K_ZZ can fail once inducing points crowd together), recorded in the metadata.
-        device: torch device string.
+        device: torch device of the model, the data and the minibatches: ``"cpu"``, ``"cuda"``
+            (``"cuda:N"``) or ``"auto"`` (CUDA when available, else the CPU); CUDA asked for on
+            a machine without it is a ``ValueError`` (``maps.compiled.resolve_device``).
     """
 
     mode: Literal["di", "ui"] = "ui"
@@ -241,7 +244,7 @@ def _train_map(
                  f"training with {td.num_inducing} inducing points and {td.batch_size}-point minibatches "
                  "(--inducing, --batch)", max_memory)
     dtype = torch.float64 if cfg.dtype == "float64" else torch.float32
-    device = torch.device(cfg.device)
+    device = resolve_device(cfg.device, flag="TrainConfig.device")
     natural = cfg.optimizer == "ngd"
     with torch.random.fork_rng(devices=[]):
         # Global seeding only for GPyTorch's own random variational init; forked so that the
@@ -267,6 +270,8 @@ def _train_map(
         final_full = full_elbo(model, lik, xy_t, z_t) if cfg.full_elbo_every else None
         model, lik = finish_model(model, lik, td, standardized=cfg.standardize_inputs, natural=natural,
                                   device=device)
+        if device.type != "cpu":  # the map (and its file) lives on the CPU whatever trained it
+            model, lik = model.cpu(), lik.cpu()
     md = map_metadata(dataclasses.asdict(cfg), td, loop, hyper_info=hyper_info, wall_s=wall,
                       final_full_elbo=final_full, messages=messages)
     return SVGPMap(model, lik, md)
@@ -346,6 +351,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
                         help="point clouds: z column is a positive-down depth (m), negated to z up "
                         "(default: detected from a depth/bathymetry column name with mostly positive values)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    parser.add_argument("--device", choices=DEVICE_CHOICES, default="cpu",
+                        help="where the model, data and minibatches live: cpu (default), cuda, or auto "
+                             "(cuda when a GPU is available, else cpu)")
     parser.add_argument("--max-memory", type=parse_size, default=None, metavar="SIZE",
                         help="memory limit such as 8G (default: $AUVGP_MAX_MEMORY or half the RAM)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -357,6 +365,7 @@ def cli_main(args: argparse.Namespace) -> int:
         if args.threads < 1:
             raise ValueError(f"--threads must be >= 1, got {args.threads}")
         torch.set_num_threads(int(args.threads))
+    device = str(resolve_device(getattr(args, "device", "cpu")))  # before reading or training: a clear error
     prefer: Literal["mean", "dr"] = "mean" if args.mode == "ui" else "dr"
     points = load_points(
         args.input, kind=args.kind, prefer=prefer, columns=args.columns, lonlat=args.lonlat,
@@ -386,6 +395,7 @@ def cli_main(args: argparse.Namespace) -> int:
         use_stopping=not args.no_stopping,
         seed=args.seed,
         dtype=args.dtype,
+        device=device,
     )
     if args.mode == "ui" and points.cov_xy is None:
         print(f"{args.input}: no input covariances: training with deterministic inputs (DI)", file=sys.stderr)

@@ -424,3 +424,52 @@ def test_raster_arrays_round_trip_and_checks(maps_by_nu, queries) -> None:
     for name, (arrays, match) in bad.items():
         with pytest.raises(ValueError, match=match):
             RasterPredictor.from_arrays(arrays)
+
+
+def test_device_cpu_is_bit_for_bit_and_cuda_absent_is_clear(maps_by_nu, monkeypatch):
+    """device="cpu"/"auto" (no GPU) runs the same code as before: identical numbers; the raster is
+    one batched predict_latent over its nodes (same grid, bit for bit); CUDA absent: ValueError."""
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    m = maps_by_nu[2.5]
+    q = np.random.default_rng(5).uniform(-10, 160, (700, 2))
+    ref = CompiledPredictor(m).predict_latent(q)
+    for dev in ("cpu", "auto", torch.device("cpu")):
+        got = CompiledPredictor(m, device=dev).predict_latent(q)
+        assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
+    r = RasterPredictor(m, resolution_m=5.0, device="auto")
+    gx, gy = np.meshgrid(r.x, r.y)
+    mu, var = CompiledPredictor(m).predict_latent(np.stack([gx, gy], axis=-1))
+    assert np.array_equal(r.mean_grid, mu) and np.array_equal(r.var_grid, var)
+    for make in (lambda: CompiledPredictor(m, device="cuda"), lambda: RasterPredictor(m, 5.0, device="cuda")):
+        with pytest.raises(ValueError, match="CUDA is not available"):
+            make()
+
+
+def test_raster_cache_two_processes_build_the_same_raster(tmp_path, maps_by_nu, monkeypatch):
+    """Two processes building the same cached raster at once: both get a verified raster, the cache
+    file is complete (the atomic write: the last one wins) and no temporary file is left behind."""
+    import subprocess
+    import sys
+
+    from auvgp_env.envs.assets import _read_cached_raster, raster_cache_path
+
+    path = tmp_path / "m.map"
+    maps_by_nu[1.5].save(path)
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("AUVGP_CACHE_DIR", str(cache))
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    code = ("import sys, numpy as np; from auvgp_env.envs.assets import _cached_raster; "
+            "from maps.svgp_map import SVGPMap; p = sys.argv[1]; r = _cached_raster(p, SVGPMap.load(p), 2.0); "
+            "print(repr(float(np.sum(r.mean_grid))), repr(float(np.sum(r.var_grid))))")
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(path)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [o[1][-2000:] for o in outs]
+    assert outs[0][0] == outs[1][0]
+    files = sorted(f.name for f in cache.iterdir())
+    assert len(files) == 1 and files[0].endswith(".npz"), files  # one entry, no .tmp left
+    cpath, digest = raster_cache_path(str(path), 2.0)
+    r = _read_cached_raster(cpath, digest, 2.0, maps_by_nu[1.5].extent)
+    assert r is not None
+    fresh = RasterPredictor(maps_by_nu[1.5], 2.0)
+    assert np.array_equal(r.mean_grid, fresh.mean_grid) and np.array_equal(r.var_grid, fresh.var_grid)

@@ -385,3 +385,34 @@ def test_train_config_errors_name_the_field(field, bad):
     """issue 16 defect 9/10: a NaN or string setting gave "cannot convert float NaN to integer"."""
     with pytest.raises(ValueError, match=field):
         TrainConfig(**{field: bad}).validate()
+
+
+def test_device_cuda_absent_is_one_clear_error_and_auto_is_cpu(tmp_path, data, capsys, monkeypatch):
+    """--device: cuda without CUDA is one line naming the flag and the fix (exit 2, no map); auto falls
+    back to the CPU and gives the same map, bit for bit, as the default."""
+    from maps.compiled import resolve_device
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)  # also on a machine with a GPU
+    xy, z = data
+    csv = tmp_path / "cloud.csv"
+    save_points_csv(csv, PointSet(xy[:300], z[:300], None, {"source": "test"}))
+    base = ["train-map", str(csv), "--inducing", "16", "--steps", "5", "--batch", "100", "--mode", "di", "--quiet"]
+    out = tmp_path / "cuda.map"
+    assert cli([*base, "--out", str(out), "--device", "cuda"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert "--device 'cuda'" in err and "CUDA is not available" in err and "--device cpu" in err, err
+    assert not out.exists()
+    with pytest.raises(ValueError, match="TrainConfig.device 'cuda'"):
+        train_map(xy[:300], z[:300], config=TrainConfig(**{**FAST, "max_steps": 2, "device": "cuda"}), progress=False)
+    with pytest.raises(ValueError, match="not supported"):
+        resolve_device("mps")
+    with pytest.raises(ValueError, match="not a device"):
+        resolve_device("gpu")
+    assert resolve_device("auto") == torch.device("cpu")
+    a, b = tmp_path / "auto.map", tmp_path / "cpu.map"
+    assert cli([*base, "--out", str(a), "--device", "auto"]) == 0
+    assert cli([*base, "--out", str(b)]) == 0
+    ma, mb = SVGPMap.load(a), SVGPMap.load(b)
+    for ta, tb in zip(ma.model.state_dict().values(), mb.model.state_dict().values()):
+        assert torch.equal(ta, tb)
