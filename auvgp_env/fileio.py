@@ -155,14 +155,13 @@ def _publish(tmp: str, target: str, force: bool) -> None:
     os.replace(tmp, target)
 
 
-def atomic_write(path: PathLike, write: Callable[[IO[bytes]], Any], *, inputs: Iterable[PathLike | None] = (),
-                 force: bool = False, what: str = "output", flag: str = "--out") -> Path:
-    """Write ``path`` atomically through ``write(binary_file)`` under the output rule (module docstring).
+@contextlib.contextmanager
+def _staged(path: PathLike, inputs: Iterable[PathLike | None], force: bool, what: str,
+            flag: str) -> Iterator[tuple[str, str]]:
+    """The one temp-file-then-publish sequence behind both writers: yields ``(temp path, target)``.
 
-    ``write`` gets an open binary file in the target folder; it must not close it. Returns the
-    path written (a symlink's target). Raises what :func:`check_output` raises, and ``OSError``
-    naming ``path`` when the folder is not writable or the disk is full; an older file at
-    ``path`` is left untouched by every failure.
+    The output rule is checked first; the temp file lies in the target's folder; after the block it
+    is fsync'ed, given the umask's mode and published (:func:`_publish`); on ANY failure it is removed.
     """
     inputs = tuple(inputs)
     target = os.fspath(check_output(path, inputs=inputs, force=force, what=what, flag=flag))
@@ -171,10 +170,10 @@ def atomic_write(path: PathLike, write: Callable[[IO[bytes]], Any], *, inputs: I
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{name}.", suffix=".tmp")
     except OSError as exc:
         raise OSError(f"cannot write {what} {os.fspath(path)!r}: {exc.strerror or exc}") from None
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
+        yield tmp, target
+        with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         os.chmod(tmp, 0o666 & ~_UMASK)
         _publish(tmp, target, force)
@@ -185,6 +184,20 @@ def atomic_write(path: PathLike, write: Callable[[IO[bytes]], Any], *, inputs: I
             raise OSError(f"writing {what} {os.fspath(path)!r} failed: {exc.strerror or exc}") from None
         raise
     _fsync_dir(folder)
+
+
+def atomic_write(path: PathLike, write: Callable[[IO[bytes]], Any], *, inputs: Iterable[PathLike | None] = (),
+                 force: bool = False, what: str = "output", flag: str = "--out") -> Path:
+    """Write ``path`` atomically through ``write(binary_file)`` under the output rule (module docstring).
+
+    ``write`` gets an open binary file in the target folder; it must not close it. Returns the
+    path written (a symlink's target). Raises what :func:`check_output` raises, and ``OSError``
+    naming ``path`` when the folder is not writable or the disk is full; an older file at
+    ``path`` is left untouched by every failure.
+    """
+    with _staged(path, inputs, force, what, flag) as (tmp, target):
+        with open(tmp, "wb") as f:
+            write(f)
     return Path(target)
 
 
@@ -378,24 +391,5 @@ def atomic_write_path(path: PathLike, *, inputs: Iterable[PathLike | None] = (),
     over ``path`` (no-clobber unless ``force``), on ANY failure it is removed and an older file at
     ``path`` is left untouched. The output rule is checked before the block runs.
     """
-    inputs = tuple(inputs)
-    target = os.fspath(check_output(path, inputs=inputs, force=force, what=what, flag=flag))
-    folder, name = os.path.split(target)
-    try:
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{name}.", suffix=".tmp")
-    except OSError as exc:
-        raise OSError(f"cannot write {what} {os.fspath(path)!r}: {exc.strerror or exc}") from None
-    os.close(fd)
-    try:
+    with _staged(path, inputs, force, what, flag) as (tmp, _target):
         yield tmp
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_UMASK)
-        _publish(tmp, target, force)
-    except BaseException as exc:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        if isinstance(exc, OSError) and not isinstance(exc, FileExistsError):
-            raise OSError(f"writing {what} {os.fspath(path)!r} failed: {exc.strerror or exc}") from None
-        raise
-    _fsync_dir(folder)
