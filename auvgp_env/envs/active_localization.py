@@ -11,7 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from agents.localize import initial_pose_offset
 from auvgp_env.envs.base import AUVEnvBase
-from auvgp_env.envs.config import real_number, whole_number
+from auvgp_env.envs.config import real_number
 from auvgp_env.envs.episodes import child_seeds
 from auvgp_env.envs.features import (
     DIAG_HIGH,
@@ -23,6 +23,7 @@ from auvgp_env.envs.features import (
     position_error_cap,
 )
 from auvgp_env.envs.scoring import check_action, pose_error
+from auvgp_env.limits import check_count
 from auvgp_env.sim.dead_reckoning import DRNoise, corrupt_step, propagate_poses
 from auvgp_env.sim.faults import FaultConfig, FaultCounts, inject_odometry_faults, inject_ping_faults, with_faults
 from auvgp_env.sim.sonar import SonarConfig, simulate_pings
@@ -128,7 +129,7 @@ class ActiveLocalizationEnv(AUVEnvBase):
             real_number(name, v, positive=True)
         for name, v in (("control_cost", control_cost), ("off_map_penalty_per_step", off_map_penalty_per_step)):
             real_number(name, v, positive=False)
-        whole_number("patch_size", patch_size, 1)
+        check_count(patch_size, "patch_size", 1)
         if not (isinstance(control_speed, (bool, np.bool_)) or control_speed in (0, 1)):
             raise ValueError(f"control_speed must be True or False, got {control_speed!r}")
         self.control_speed = bool(control_speed)

@@ -15,7 +15,7 @@ from auvgp_env.sim.mission import mission_nbytes
 from auvgp_env.sim.sonar import SonarConfig
 from maps.predictor import predictor_names
 
-__all__ = ["ORACLE_MAP", "ORACLE_VARIANCE", "SharedConfig", "real_number", "whole_number"]
+__all__ = ["ORACLE_MAP", "ORACLE_VARIANCE", "SharedConfig", "real_number"]
 
 # map_path value that uses the ground-truth terrain as the map (GroundTruthPredictor): no SVGP
 # map at all, useful for tests and as an upper bound on what the filter can do.
@@ -36,11 +36,6 @@ def real_number(name: str, value: Any, *, positive: bool, maximum: float | None 
     if not (math.isfinite(v) and (v > 0 if positive else v >= 0) and (maximum is None or v <= maximum)):
         raise ValueError(f"{name} must be a finite number {bound}{upper}, got {value!r}")
     return v
-
-
-def whole_number(name: str, value: Any, minimum: int) -> int:
-    """``value`` as an int ``>= minimum``, else a ValueError naming the kwarg ``name`` (1e3 is accepted)."""
-    return check_count(value, name, minimum)
 
 
 @dataclass(frozen=True)
@@ -108,7 +103,7 @@ class SharedConfig:
             if not isinstance(v, str) or v not in allowed:
                 raise ValueError(f"{name} must be one of {list(allowed)}, got {v!r}")
         for name, lo in (("n_particles", 1), ("beams_per_ping", 1), ("episode_steps", 1), ("terrain_seed", 0)):
-            object.__setattr__(self, name, whole_number(name, getattr(self, name), lo))
+            object.__setattr__(self, name, check_count(getattr(self, name), name, lo))
         for name in ("mission_length_m", "raster_resolution_m", "speed", "altitude", "measurement_noise_std"):
             object.__setattr__(self, name, real_number(name, getattr(self, name), positive=True))
         for name in ("init_offset_m", "heading_weight_m_per_rad", "yaw_rate_std"):
