@@ -56,9 +56,13 @@ class SharedConfig:
         predictor: a ``maps.predictor.predictor_names()`` entry: ``"raster"`` (precomputed grid,
             fast) or ``"compiled"`` (exact SVGP predictive); ignored with the oracle map.
         raster_resolution_m: grid spacing of the raster predictor (m).
-        episode_steps: most steps per episode (the env truncates there; pass the same value as
-            ``max_episode_steps`` to ``gym.make`` when raising it above the registered limit).
+        episode_steps: most steps per episode. ``-v1`` ids: the one episode-length knob
+            (``gym.make``'s ``max_episode_steps`` sets the same budget; the default transect is
+            made long enough for it). ``-v0`` ids: the env truncates there and the registered
+            ``TimeLimit`` (200) still applies, so pass the same ``max_episode_steps`` when raising it.
         heading_weight_m_per_rad: weight of the heading error in the reward (m per rad).
+        reward_scale: factor applied to every reward (> 0; default 1: rewards in metres);
+            ``info["reward_m"]`` keeps the unscaled reward in metres.
         speed: vehicle speed of generated missions (m/s).
         altitude: vehicle altitude above the seabed of generated missions (m).
         yaw_rate_std: DR iid yaw-rate noise std of generated missions (rad/s).
@@ -82,6 +86,7 @@ class SharedConfig:
     raster_resolution_m: float = 2.0
     episode_steps: int = 200
     heading_weight_m_per_rad: float = 10.0
+    reward_scale: float = 1.0
     speed: float = 1.5
     altitude: float = 20.0
     yaw_rate_std: float = 1e-3
@@ -104,7 +109,8 @@ class SharedConfig:
                 raise ValueError(f"{name} must be one of {list(allowed)}, got {v!r}")
         for name, lo in (("n_particles", 1), ("beams_per_ping", 1), ("episode_steps", 1), ("terrain_seed", 0)):
             object.__setattr__(self, name, check_count(getattr(self, name), name, lo))
-        for name in ("mission_length_m", "raster_resolution_m", "speed", "altitude", "measurement_noise_std"):
+        for name in ("mission_length_m", "raster_resolution_m", "speed", "altitude", "measurement_noise_std",
+                     "reward_scale"):
             object.__setattr__(self, name, real_number(name, getattr(self, name), positive=True))
         for name in ("init_offset_m", "heading_weight_m_per_rad", "yaw_rate_std"):
             object.__setattr__(self, name, real_number(name, getattr(self, name), positive=False))
