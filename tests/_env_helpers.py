@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 IDS = ("auvgp_env/TerrainLocalization-v0", "auvgp_env/FilterTuning-v0", "auvgp_env/ActiveLocalization-v0")
+IDS_V1 = tuple(i.replace("-v0", "-v1") for i in IDS)  # issue 13: learning-friendly contracts, one step knob
 FAST = {"map_path": "oracle"}  # the true terrain as the map: no raster to build, same code paths
 
 

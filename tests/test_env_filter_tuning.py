@@ -215,3 +215,90 @@ def test_faults_option_is_injected_counted_and_stays_finite():
     a = rollout(gym.make(ID, n_particles=40, **FAST), 2, [FilterTuningEnv.baseline_action()] * 5, 5)
     b = rollout(gym.make(ID, n_particles=40, faults=None, **FAST), 2, [FilterTuningEnv.baseline_action()] * 5, 5)
     assert equal(a, b)
+
+
+# ---------------------------------------------------------------------- issue 13: -v1, zero action = baseline
+from agents.base import swath_subsample  # noqa: E402
+from auvgp_env.envs.features import make_pf_agent  # noqa: E402
+from auvgp_env.envs.filter_tuning import (  # noqa: E402
+    FilterTuningV1Env,
+    action_from_knobs_v1,
+    baseline_knobs,
+    knobs_from_action_v1,
+)
+
+ID_V1 = "auvgp_env/FilterTuning-v1"
+
+
+def test_v1_knobs_are_centred_on_the_baseline():
+    assert FilterTuningV1Env.baseline_action().tolist() == [0, 0, 0, 0]
+    assert knobs_from_action_v1(np.zeros(4)) == baseline_knobs() == knobs_from_action(FilterTuningEnv.baseline_action())
+    lo, hi = knobs_from_action_v1([-1, -1, -1, -1]), knobs_from_action_v1([1, 1, 1, 1])
+    # Same ranges as -v0 around the paper's filter (1, 1, 0.5, 0); roughening grows with |a3|.
+    assert lo == pytest.approx({"process_noise_scale": 0.1, "measurement_noise_inflation": 0.1,
+                                "ess_threshold": 0.05, "roughening_scale": 0.5})
+    assert hi == pytest.approx({"process_noise_scale": 10.0, "measurement_noise_inflation": 10.0,
+                                "ess_threshold": 0.95, "roughening_scale": 0.5})
+    # Another baseline is scaled, not replaced; the ESS threshold stays inside (0, 1).
+    b = {"process_noise_scale": 2.0, "measurement_noise_inflation": 3.0, "ess_threshold": 0.9, "roughening_scale": 0.1}
+    k = knobs_from_action_v1([1, -1, 1, -0.5], b)
+    assert k["process_noise_scale"] == pytest.approx(20.0) and k["measurement_noise_inflation"] == pytest.approx(0.3)
+    assert 0.9 < k["ess_threshold"] < 1.0 and k["roughening_scale"] == pytest.approx(0.35)
+    for a in np.random.default_rng(0).uniform(-1, 1, (20, 4)):
+        a[3] = abs(a[3])  # the inverse gives a3 >= 0
+        assert np.allclose(action_from_knobs_v1(**knobs_from_action_v1(a)), a, atol=1e-6)
+
+
+def _baseline_agent_errors(env, seed, n):
+    """The baseline agent outside the env: an SVGPPFAgent from the env's settings, reset at the
+    episode's initial estimate with its seed, fed the mission's pings through Agent.act."""
+    obs, info = env.reset(seed=seed)
+    base = env.unwrapped
+    m = base.mission
+    agent = make_pf_agent(base.cfg, base.predictor, m.sonar)
+    pose0 = info["initial_estimate"].copy()
+    pose0[2:5] = m.depth_attitude[0]
+    agent.reset(pose0, seed=info["agent_seed"])
+    sel = swath_subsample(m.n_beams, base.cfg.beams_per_ping)
+    dt = np.diff(m.t, prepend=m.t[:1])
+    errs = []
+    for k in range(n):
+        b = m.beams[k, sel]
+        o = {"odometry": m.odometry[k], "dt": dt[k:k + 1], "beams": b, "depth_attitude": m.depth_attitude[k],
+             "valid": (m.valid[k, sel] & np.all(np.isfinite(b), axis=-1)).astype(np.float64), "dr_pose": m.poses_dr[k]}
+        e = agent.act(o)
+        errs.append(float(np.hypot(*(e[:2] - m.poses_gt[k, :2]))))
+    return errs
+
+
+def test_v1_zero_action_episode_is_the_baseline_agent_episode():
+    e = gym.make(ID_V1, n_particles=40, episode_steps=40, **FAST)
+    out = rollout(e, 7, lambda o: np.zeros(4, np.float32), 100)
+    env_errs = [x[4]["position_error"] for x in out[1:]]
+    assert len(env_errs) == 40
+    want = _baseline_agent_errors(gym.make(ID_V1, n_particles=40, episode_steps=40, **FAST), 7, 40)
+    # Same filter, same seed, same pings: the same arithmetic, so bitwise-equal up to float64 noise.
+    assert np.allclose(env_errs, want, rtol=0, atol=1e-9)
+    # ... and the -v0 baseline action runs the same filter (on -v1's 40-step transect, 60 m).
+    v0 = rollout(gym.make(ID, n_particles=40, episode_steps=40, mission_length_m=60.0, **FAST), 7,
+                 lambda o: FilterTuningEnv.baseline_action(), 40)
+    assert np.allclose([x[4]["position_error"] for x in v0[1:]], env_errs, rtol=0, atol=1e-9)
+
+
+def test_v1_checkers_pass_and_knobs_reach_the_filter():
+    assert run_checkers(ID_V1, **FAST) == []
+    e = gym.make(ID_V1, **FAST)
+    e.reset(seed=0)
+    *_, info = e.step(np.array([0.5, -0.5, 0.0, -0.4], np.float32))
+    f = e.unwrapped.agent.filter
+    assert f.process_noise_scale == pytest.approx(10 ** 0.5, rel=1e-6)
+    assert f.measurement_noise_inflation == pytest.approx(10 ** -0.5, rel=1e-6)
+    assert f.ess_threshold == 0.5 and f.roughening_scale == pytest.approx(0.2, rel=1e-6)
+
+
+def test_reward_scale():
+    acts = [FilterTuningV1Env.baseline_action()] * 5
+    a = rollout(gym.make(ID_V1, n_particles=20, **FAST), 3, acts, 5)
+    b = rollout(gym.make(ID_V1, n_particles=20, reward_scale=1e-3, **FAST), 3, acts, 5)
+    for x, y in zip(a[1:], b[1:]):
+        assert y[1] == pytest.approx(1e-3 * x[1], rel=1e-12) and y[4]["reward_m"] == x[1]

@@ -259,3 +259,109 @@ def test_rewards_are_bounded_and_faults_are_counted():
     base._dr[base._k] = far
     *_, r, te, tr, info = e.step(np.zeros(3, np.float32))
     assert info["position_error"] > 1e8 and r >= -base.reward_bound
+
+
+# ---------------------------------------------------------------------- issue 13: -v1, unclipped scoring
+ID_V1 = "auvgp_env/TerrainLocalization-v1"
+
+
+class _PFFromTruth:
+    """The env's SVGP-PF started at the true pose instead of DR: with DR 80 m off (init_offset_m),
+    its estimates (metre level on the oracle map) lie ~80 m from DR, beyond -v0's ±50 m box."""
+
+    def __init__(self, env, pose_gt):
+        self.pf = env.unwrapped.make_pf_agent()
+        self.pose = np.asarray(pose_gt, dtype=np.float64)
+        self.estimates = []
+
+    def reset(self, observation, seed=None):
+        self.pf.reset(self.pose, seed=seed)
+
+    def act(self, observation):
+        e = self.pf.act(observation)
+        self.estimates.append((e.copy(), np.asarray(observation["dr_pose"], dtype=np.float64).copy()))
+        return e
+
+
+def _run_pf_from_truth(env_id, steps=60):
+    e = gym.make(env_id, init_offset_m=80.0, n_particles=50, episode_steps=steps, **FAST)
+    obs, info = e.reset(seed=3)
+    agent = _PFFromTruth(e, info["pose_gt"])
+    policy = EstimateToAction(agent, e)
+    policy.reset(obs, info)
+    infos = []
+    while True:
+        obs, r, te, tr, info = e.step(policy.act(obs))
+        infos.append((r, info))
+        if te or tr:
+            break
+    return e, agent, infos
+
+
+def test_v0_counts_the_clips_of_estimates_beyond_the_box():
+    """Issue 13: EstimateToAction clipped the PF's estimate before the env saw it, so
+    n_action_clipped stayed 0 while a true error was scored at the box edge."""
+    e, agent, infos = _run_pf_from_truth(ID)
+    off = np.array([est[:2] - dr[:2] for est, dr in agent.estimates])
+    outside = np.any(np.abs(off) > 50.0, axis=1)  # the ±50 m box of -v0, per axis
+    assert outside.sum() >= len(infos) // 2  # not vacuous: most estimates leave the box
+    assert infos[-1][1]["n_action_clipped"] >= outside.sum()  # every such estimate is a counted clip
+    # and is scored at the box edge: worse than the agent's own (metre-level) error
+    errs = np.array([i["position_error"] for _, i in infos])
+    own = np.array([np.hypot(*(est[:2] - i["pose_gt"][:2])) for (est, _), (_, i) in zip(agent.estimates, infos)])
+    assert np.all(errs[outside] > own[outside] + 1.0)
+
+
+def test_v1_scores_every_estimate_unclipped():
+    e, agent, infos = _run_pf_from_truth(ID_V1)
+    assert infos[-1][1]["n_action_clipped"] == 0
+    for (est, _), (r, info) in zip(agent.estimates, infos):
+        # float32 action rounding: the offset a/(1-|a|)·50 m of ~80 m moves by < 1e-4 m
+        assert np.allclose(info["estimate"][:2], est[:2], atol=1e-3)
+        own = np.hypot(*(est[:2] - info["pose_gt"][:2]))
+        assert info["position_error"] == pytest.approx(own, abs=1e-3)
+        assert r == pytest.approx(info["reward_m"]) and r == pytest.approx(-(info["position_error"] + 10.0 * info["heading_error"]))
+    # The estimates really are far from DR (~80 m), and the filter tracks the truth: metres, not 30 m.
+    assert np.mean([np.hypot(*(est[:2] - dr[:2])) for est, dr in agent.estimates]) > 60.0
+    assert np.mean([i["position_error"] for _, i in infos[-20:]]) < 5.0
+
+
+def test_v1_action_mapping():
+    e = gym.make(ID_V1, **FAST)
+    base = e.unwrapped
+    dr = np.array([100.0, 200.0, -30.0, 0.0, 0.0, 3.0])
+    # 0 is DR; ±0.5 is the v0 range; ±0.8 four times it; the yaw offset wraps.
+    assert np.allclose(base.action_to_estimate([0, 0, 0], dr), [100.0, 200.0, 3.0])
+    assert np.allclose(base.action_to_estimate([0.5, -0.8, 0.0], dr), [150.0, 0.0, 3.0])
+    assert np.allclose(base.action_to_estimate([0, 0, 0.5], dr)[2], wrap_angle(3.0 + np.pi / 4))
+    # Every finite estimate maps into (-1, 1) and back (float32 rounding: relative 1e-6 of the offset).
+    rng = np.random.default_rng(0)
+    for off in rng.normal(0, 1, (50, 3)) * [[300.0, 3000.0, 1.0]]:
+        est = np.array([dr[0] + off[0], dr[1] + off[1], wrap_angle(dr[5] + off[2])])
+        a = base.estimate_to_action(est, dr)
+        assert np.all(np.abs(a) < 1.0)
+        back = base.action_to_estimate(a, dr)
+        assert np.allclose(back[:2], est[:2], atol=1e-6 * (50.0 + np.abs(off[:2])) ** 2 / 50.0 + 1e-6)
+        assert abs(wrap_angle(back[2] - est[2])) < 1e-5
+    # ±1 exactly is finite (capped in the reward, not NaN).
+    assert np.all(np.isfinite(base.action_to_estimate([1, -1, 1], dr)))
+    obs, _ = e.reset(seed=0)
+    *_, r, te, tr, info = e.step(np.ones(3, np.float32))
+    assert -base.reward_bound <= r <= 0 and info["position_error"] > 1e8
+
+
+def test_v1_zero_action_is_dead_reckoning_and_checkers_pass():
+    assert run_checkers(ID_V1, **FAST) == []
+    e = gym.make(ID_V1, **FAST)
+    e.reset(seed=2)
+    *_, info = e.step(np.zeros(3, np.float32))
+    assert info["position_error"] == pytest.approx(info["dr_position_error"], abs=1e-9)
+
+
+def test_reward_scale_multiplies_the_reward_and_info_keeps_metres():
+    acts = [np.array([0.2, -0.1, 0.0], np.float32)] * 5
+    a = rollout(gym.make(ID_V1, **FAST), 4, acts, 5)
+    b = rollout(gym.make(ID_V1, reward_scale=0.01, **FAST), 4, acts, 5)
+    for x, y in zip(a[1:], b[1:]):
+        assert y[1] == pytest.approx(0.01 * x[1], rel=1e-12) and y[4]["reward_m"] == x[4]["reward_m"] == x[1]
+        assert equal(x[0], y[0])  # only the reward changes

@@ -1,4 +1,4 @@
-"""``auvgp_env/ActiveLocalization-v0``: steer the vehicle so that the SVGP-PF inside localizes well."""
+"""``auvgp_env/ActiveLocalization-v0`` / ``-v1``: steer the vehicle so that the SVGP-PF inside localizes well."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ from auvgp_env.sim.faults import FaultConfig, FaultCounts, inject_odometry_fault
 from auvgp_env.sim.sonar import SonarConfig, simulate_pings
 from auvgp_env.sim.vehicle import MIN_DEPTH, altitude_hold_depth, kinematic_step
 
-__all__ = ["ActiveLocalizationEnv"]
+__all__ = ["ActiveLocalizationEnv", "ActiveLocalizationV1Env"]
 
 
 class ActiveLocalizationEnv(AUVEnvBase):
@@ -39,12 +39,12 @@ class ActiveLocalizationEnv(AUVEnvBase):
     |---|---|
     | Observation | ``Box((73,), float32)``: filter diagnostics, 5×5 map patch (relative depth, log variance), estimate position and heading |
     | Action | ``Box(-1, 1, (1,), float32)``: turn rate ±6 deg/s (``(2,)`` with speed when ``control_speed``) |
-    | Reward | ``-(min(position error, D) + 10 m/rad * |heading error|) - control_cost * a0²``, off-map penalty on leaving; in ``[-reward_bound, 0]`` |
+    | Reward | ``-(min(position error, D) + 10 m/rad * |heading error|) - control_cost * a0²``, off-map penalty on leaving; in ``[-reward_bound, 0]``; times ``reward_scale`` (1) |
     | Start state | random pose in the central half of the map, estimate 20 m off |
     | Termination | the vehicle leaves the mapped area |
     | Truncation | ``episode_steps`` (200) time budget |
     | Arguments | shared (``SharedConfig``), ``control_speed``, ``max_turn_rate_deg``, ``control_cost``, ``off_map_penalty_per_step``, ``patch_size``, ``patch_spacing_m``, ``faults``, ``render_mode`` |
-    | Import | ``gym.make("auvgp_env/ActiveLocalization-v0")`` |
+    | Import | ``gym.make("auvgp_env/ActiveLocalization-v0")``; ``-v1`` (one episode-length knob): :class:`ActiveLocalizationV1Env` |
 
     Every step the vehicle moves for one ping period with the commanded turn rate (and optionally
     speed) at ``altitude`` above the true seabed (never above 2 m depth); the ping is simulated on
@@ -77,7 +77,8 @@ class ActiveLocalizationEnv(AUVEnvBase):
     leaves the map, additionally ``- off_map_penalty_per_step`` (20 m) for every step left in the
     budget, so leaving early never pays. Every reward lies in ``[-reward_bound, 0]``,
     ``reward_bound = D + heading_weight_m_per_rad π + control_cost + off_map_penalty_per_step
-    episode_steps`` (an attribute of the env); the bounded filter never raises mid-episode.
+    episode_steps`` (an attribute of the env, m); the bounded filter never raises mid-episode.
+    ``reward_scale`` (default 1) multiplies the returned reward; ``info["reward_m"]`` is it in metres.
 
     ## Starting State
     True start uniform in the central half of the map (each axis), heading uniform in [0, 2π);
@@ -99,7 +100,7 @@ class ActiveLocalizationEnv(AUVEnvBase):
 
     ## Info
     ``pose_gt``, ``estimate``, ``position_error`` (m), ``heading_error`` (rad),
-    ``dr_position_error`` (m), ``off_map``, ``filter_failures`` (every kind), ``offmap_updates``,
+    ``dr_position_error`` (m), ``reward_m`` (m), ``off_map``, ``filter_failures`` (every kind), ``offmap_updates``,
     ``lost`` (the filter is lost now: dead-reckoning fallback), ``n_lost``, ``faults`` (the
     episode's injected fault counts so far), ``action_clipped``, ``n_action_clipped``,
     ``n_obs_clipped``, ``step``.
@@ -137,8 +138,7 @@ class ActiveLocalizationEnv(AUVEnvBase):
         self.control_cost = float(control_cost)
         self.off_map_penalty_per_step = float(off_map_penalty_per_step)
         self._pos_cap = position_error_cap(self.map_extent)
-        self.reward_bound = (self._pos_cap + self.cfg.heading_weight_m_per_rad * math.pi + self.control_cost
-                             + self.off_map_penalty_per_step * self.cfg.episode_steps)
+        self._on_budget()
         P = int(patch_size)
         self.patch_size = P
         g = (np.arange(P) - (P - 1) / 2.0) * float(patch_spacing_m)
@@ -155,6 +155,11 @@ class ActiveLocalizationEnv(AUVEnvBase):
         self.dt = self.sonar.ping_period
         self.agent = make_pf_agent(self.cfg, self.predictor, self.sonar)
         self._pose: NDArray[np.float64] | None = None
+
+    def _on_budget(self) -> None:
+        """The reward bound (m) depends on the budget through the off-map penalty."""
+        self.reward_bound = (self._pos_cap + self.cfg.heading_weight_m_per_rad * math.pi + self.control_cost
+                             + self.off_map_penalty_per_step * self.cfg.episode_steps)
 
     @staticmethod
     def straight_action(control_speed: bool = False) -> NDArray[np.float32]:
@@ -243,7 +248,7 @@ class ActiveLocalizationEnv(AUVEnvBase):
         est = f.estimate
         e3 = est[[0, 1, 5]]
         ep, eh, _ = pose_error(e3, pose, self.cfg.heading_weight_m_per_rad)
-        reward = -(min(ep, self._pos_cap) + self.cfg.heading_weight_m_per_rad * eh)
+        reward = -(min(ep, self._pos_cap) + self.cfg.heading_weight_m_per_rad * eh)  # m
         reward -= self.control_cost * float(a[0]) ** 2
         self._k += 1
         self._steps = self._k
@@ -256,9 +261,22 @@ class ActiveLocalizationEnv(AUVEnvBase):
         obs = self._observe(odo, dt)
         info = {"pose_gt": pose.copy(), "estimate": e3, "position_error": ep, "heading_error": eh,
                 "dr_position_error": float(math.hypot(self._dr[0] - pose[0], self._dr[1] - pose[1])),
-                "off_map": off_map, **filter_info(self.agent), "faults": self._fault_counts.as_dict(),
-                "action_clipped": nclip, **self._counters()}
+                "reward_m": float(reward), "off_map": off_map, **filter_info(self.agent),
+                "faults": self._fault_counts.as_dict(), "action_clipped": nclip, **self._counters()}
         if self.render_mode == "human":
             self.render()
         truncated = (self._k >= self.cfg.episode_steps) and not off_map
-        return obs, float(reward), bool(off_map), bool(truncated), info
+        return obs, self._scaled(reward), bool(off_map), bool(truncated), info
+
+
+class ActiveLocalizationV1Env(ActiveLocalizationEnv):
+    """``auvgp_env/ActiveLocalization-v1``: ``-v0`` with one episode-length knob.
+
+    | | |
+    |---|---|
+    | Truncation | after ``episode_steps`` steps: ``gym.make(id, max_episode_steps=n)`` and ``episode_steps=n`` both set that budget (and ``reward_bound``'s off-map term); no separate ``TimeLimit`` of 200 is registered |
+
+    Everything else is :class:`ActiveLocalizationEnv`'s.
+    """
+
+    one_step_knob = True

@@ -15,12 +15,19 @@ from auvgp_env.sim.simulate import simulate_transect
 from auvgp_env.sim.sonar import SonarConfig
 from auvgp_env.sim.terrain import Terrain
 
-__all__ = ["apply_faults", "child_seeds", "default_transect", "load_mission_option", "redo_dead_reckoning"]
+__all__ = ["apply_faults", "child_seeds", "default_transect", "load_mission_option", "redo_dead_reckoning",
+           "transect_length_m"]
 
 
 def child_seeds(rng: np.random.Generator, n: int) -> list[int]:
     """``n`` independent 63-bit seeds drawn from the env's ``np_random`` (for the PF, simulator ...)."""
     return [int(s) for s in rng.integers(0, 2**63 - 1, size=n)]
+
+
+def transect_length_m(cfg: SharedConfig, steps: int) -> float:
+    """Length (m) of a transect with ``steps + 1`` pings at ``cfg.speed``: ``steps`` scored steps in
+    TerrainLocalization (the last ping is only shown) and in FilterTuning (300 m for the defaults)."""
+    return float(steps) * cfg.speed * SonarConfig(n_beams=cfg.beams_per_ping).ping_period
 
 
 def default_transect(cfg: SharedConfig, terrain: Terrain, rng: np.random.Generator) -> Mission:

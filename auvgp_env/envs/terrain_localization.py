@@ -1,4 +1,4 @@
-"""``auvgp_env/TerrainLocalization-v0``: mission replay; the agent reports its pose estimate each ping."""
+"""``auvgp_env/TerrainLocalization-v0`` / ``-v1``: mission replay; the agent reports its pose estimate each ping."""
 
 from __future__ import annotations
 
@@ -28,9 +28,12 @@ from auvgp_env.sim.geometry import wrap_angle
 from auvgp_env.sim.mission import Mission
 from auvgp_env.sim.sonar import SonarConfig
 
-__all__ = ["TerrainLocalizationEnv", "EstimateToAction", "observation_for_agent"]
+__all__ = ["TerrainLocalizationEnv", "TerrainLocalizationV1Env", "EstimateToAction", "observation_for_agent"]
 
 _OBS_MARGIN_M = 1000.0  # DR positions may drift off the map: the Box is the map extent ± this (m)
+# -v1's offset = range * a / (1 - |a|): 1 - |a| is floored at float32's half-epsilon, so an action
+# of exactly ±1 is a finite (~1.7e7 ranges) offset rather than an infinity.
+_V1_FLOOR = 2.0 ** -24
 
 
 class TerrainLocalizationEnv(AUVEnvBase):
@@ -43,12 +46,12 @@ class TerrainLocalizationEnv(AUVEnvBase):
     |---|---|
     | Observation | ``Dict``: odometry (6,), dt (1,), beams (3B,), valid (B,), depth_attitude (3,), dr_pose (6,) (float32) |
     | Action | ``Box(-1, 1, (3,), float32)``: estimate offset from DR, ±50 m, ±50 m, ±π/4 rad |
-    | Reward | ``-(min(position error, D) + 10 m/rad * |heading error|)`` of the estimate, in ``[-(D + 10 π), 0]`` (D: map diagonal, m) |
+    | Reward | ``-(min(position error, D) + 10 m/rad * |heading error|)`` of the estimate, in ``[-(D + 10 π), 0]`` (D: map diagonal, m), times ``reward_scale`` (1) |
     | Start state | seeded centre transect (or ``options["mission"]``), DR 20 m off the true start |
     | Termination | never |
     | Truncation | mission or ``episode_steps`` exhausted (200) |
     | Arguments | shared (``SharedConfig``), ``action_range_m``, ``action_range_rad``, ``faults``, ``render_mode`` |
-    | Import | ``gym.make("auvgp_env/TerrainLocalization-v0")`` |
+    | Import | ``gym.make("auvgp_env/TerrainLocalization-v0")``; ``-v1``: :class:`TerrainLocalizationV1Env` |
 
     ## Observation Space
     A one-level ``Dict`` of float32 ``Box`` es (``B = beams_per_ping``; sensor frame for beams,
@@ -68,14 +71,18 @@ class TerrainLocalizationEnv(AUVEnvBase):
     ``x = x_dr + 50 a0`` (m), ``y = y_dr + 50 a1`` (m), ``yaw = wrap(yaw_dr + π/4 a2)`` (rad)
     (ranges ``action_range_m`` and ``action_range_rad``). Out-of-bounds actions are clipped and
     counted (``info["n_action_clipped"]``); NaN/inf raise ``ValueError``. An agent returning
-    ``[x, y, yaw]`` acts through :class:`EstimateToAction` (or :meth:`estimate_to_action`).
+    ``[x, y, yaw]`` acts through :class:`EstimateToAction` (or :meth:`estimate_to_action`); an
+    estimate beyond the range reaches the env unclipped, so the env's clip of it is counted — but
+    scored clipped: use ``-v1`` to score every estimate as it is.
 
     ## Rewards
     ``r = -(min(|(x, y) - (x_gt, y_gt)|, D) + heading_weight_m_per_rad * |wrap(yaw - yaw_gt)|)``:
     minus the horizontal position error (m, capped at the diagonal ``D`` of the map extent) plus
     10 m per rad of heading error (default), of the estimate for the ping shown in the previous
     observation. Every reward lies in ``[-reward_bound, 0]``, ``reward_bound = D +
-    heading_weight_m_per_rad * π`` (an attribute of the env); ``info["position_error"]`` is uncapped.
+    heading_weight_m_per_rad * π`` (an attribute of the env, m); ``info["position_error"]`` is uncapped.
+    ``reward_scale`` (default 1) multiplies the returned reward; ``info["reward_m"]`` is the
+    reward in metres.
 
     ## Starting State
     A mission: by default a straight transect of ``mission_length_m`` through the centre of the
@@ -100,12 +107,14 @@ class TerrainLocalizationEnv(AUVEnvBase):
 
     ## Info
     ``pose_gt``, ``estimate`` (x, y, yaw), ``position_error`` (m), ``heading_error`` (rad),
-    ``dr_position_error`` (m), ``action_clipped`` (this step), ``n_action_clipped``,
+    ``dr_position_error`` (m), ``reward_m`` (the unscaled reward, m), ``action_clipped`` (this step), ``n_action_clipped``,
     ``n_obs_clipped`` (episode totals), ``faults`` (the episode's injected fault counts,
     ``FaultCounts.as_dict``), ``step``; on reset also ``agent_seed`` and ``n_pings``. The localizer
     is the agent here, not the env, so the filter's health (``lost``, ``filter_failures``) is the
     agent's own (``agents.pf_agent.SVGPPFAgent.diagnostics``).
     """
+
+    replays_missions = True
 
     def __init__(
         self,
@@ -208,7 +217,7 @@ class TerrainLocalizationEnv(AUVEnvBase):
         est = self.action_to_estimate(a, self._dr[k])
         gt = self.mission.poses_gt[k]
         ep, eh, _ = pose_error(est, gt, self.cfg.heading_weight_m_per_rad)
-        reward = -(min(ep, self._pos_cap) + self.cfg.heading_weight_m_per_rad * eh)
+        reward_m = -(min(ep, self._pos_cap) + self.cfg.heading_weight_m_per_rad * eh)
         self._record(gt, self._dr[k], est)
         self._k = k + 1
         self._steps = self._k
@@ -217,12 +226,12 @@ class TerrainLocalizationEnv(AUVEnvBase):
         dr = self._dr[k]
         info = {
             "pose_gt": gt.copy(), "estimate": est, "position_error": ep, "heading_error": eh,
-            "dr_position_error": float(np.hypot(dr[0] - gt[0], dr[1] - gt[1])), "action_clipped": nclip,
-            "faults": dict(self._fault_counts), **self._counters(),
+            "dr_position_error": float(np.hypot(dr[0] - gt[0], dr[1] - gt[1])), "reward_m": float(reward_m),
+            "action_clipped": nclip, "faults": dict(self._fault_counts), **self._counters(),
         }
         if self.render_mode == "human":
             self.render()
-        return obs, float(reward), False, bool(truncated), info
+        return obs, self._scaled(reward_m), False, bool(truncated), info
 
     # ------------------------------------------------------------------ action mapping
     def action_to_estimate(self, action: ArrayLike, dr_pose: ArrayLike) -> NDArray[np.float64]:
@@ -233,20 +242,66 @@ class TerrainLocalizationEnv(AUVEnvBase):
         e[2] = float(wrap_angle(e[2]))
         return e
 
-    def estimate_to_action(self, estimate: ArrayLike, dr_pose: ArrayLike) -> NDArray[np.float32]:
-        """Inverse of :meth:`action_to_estimate`, clipped into [-1, 1] (float32 action)."""
+    def estimate_to_action(self, estimate: ArrayLike, dr_pose: ArrayLike, clip: bool = True) -> NDArray[np.float32]:
+        """Inverse of :meth:`action_to_estimate` (float32 action), clipped into [-1, 1] unless
+        ``clip=False`` (then an estimate beyond the range gives an action outside the Box, which
+        ``step`` clips and counts in ``info["n_action_clipped"]``)."""
+        off = self._offset(estimate, dr_pose)
+        a = self._offset_to_action(off)
+        if clip:
+            a = np.clip(a, -1.0, 1.0)
+        return np.where(np.isfinite(a), a, 0.0).astype(np.float32)
+
+    @staticmethod
+    def _offset(estimate: ArrayLike, dr_pose: ArrayLike) -> NDArray[np.float64]:
+        """``estimate - DR`` as ``[dx (m), dy (m), wrapped dyaw (rad)]``."""
         e = np.asarray(estimate, dtype=np.float64).reshape(3)
         d = np.asarray(dr_pose, dtype=np.float64)
         off = e - d[[0, 1, 5]]
         off[2] = float(wrap_angle(off[2]))
-        a = np.clip(off / self.action_scale, -1.0, 1.0)
-        return np.where(np.isfinite(a), a, 0.0).astype(np.float32)
+        return off
+
+    def _offset_to_action(self, off: NDArray[np.float64]) -> NDArray[np.float64]:
+        """-v0: linear, ``off / range`` (outside [-1, 1] beyond the range)."""
+        return off / self.action_scale
 
     def make_pf_agent(self) -> SVGPPFAgent:
         """The paper's SVGP-PF agent on this env's map (``auvgp_env.envs.features.make_pf_agent``:
         ``n_particles``, ``beams_per_ping``, ``measurement_noise_std``), mounted like the mission's sonar."""
         sonar = self.mission.sonar if self.mission is not None else SonarConfig(n_beams=self.cfg.beams_per_ping)
         return make_pf_agent(self.cfg, self.predictor, sonar)
+
+
+class TerrainLocalizationV1Env(TerrainLocalizationEnv):
+    """``auvgp_env/TerrainLocalization-v1``: every estimate is representable and scored as it is.
+
+    Differences from ``-v0`` (everything else is the same, see :class:`TerrainLocalizationEnv`):
+
+    | | |
+    |---|---|
+    | Action | ``Box(-1, 1, (3,), float32)``, offset from DR ``x = x_dr + 50 a0 / (1 - |a0|)``, ``y`` likewise, ``yaw = wrap(yaw_dr + π/4 a2 / (1 - |a2|))``: 0 is DR, ±0.5 is ±50 m (±π/4), ±0.8 is ±200 m, → ±1 unbounded; inverse ``a = offset / (range + |offset|)`` |
+    | Reward | the v0 formula of the *unclipped* estimate (an agent's estimate 151 m off scores 151 m, not the 50 m box edge) |
+    | Truncation | after ``min(episode_steps, pings - 1)`` steps, ``episode_steps`` being the one episode-length knob: ``gym.make(id, max_episode_steps=n)`` and ``episode_steps=n`` both give ``n`` steps; the default transect has ``n + 1`` pings (``n · speed · ping period``, 300 m for 200) unless ``mission_length_m`` is given |
+
+    Slope at 0 is the v0 range (50 m, π/4 per unit), so small actions mean what they meant in
+    v0. :meth:`estimate_to_action` never needs to clip a finite estimate, and
+    ``info["n_action_clipped"]`` counts only actions outside [-1, 1] (which a policy's clipped
+    output never is; an action of exactly ±1 is an offset of ~1.7e7 ranges, capped in the reward).
+    """
+
+    one_step_knob = True
+
+    def action_to_estimate(self, action: ArrayLike, dr_pose: ArrayLike) -> NDArray[np.float64]:
+        """``[x, y, yaw]`` (m, rad) of an action in [-1, 1]³: DR + ``range · a / (1 - |a|)`` per axis."""
+        a = np.asarray(action, dtype=np.float64).reshape(3)
+        d = np.asarray(dr_pose, dtype=np.float64)
+        e = d[[0, 1, 5]] + self.action_scale * a / np.maximum(1.0 - np.abs(a), _V1_FLOOR)
+        e[2] = float(wrap_angle(e[2]))
+        return e
+
+    def _offset_to_action(self, off: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``off / (range + |off|)``: always inside (-1, 1) for a finite offset."""
+        return off / (self.action_scale + np.abs(off))
 
 
 def observation_for_agent(observation: dict[str, Any]) -> Observation:
@@ -272,7 +327,10 @@ class EstimateToAction:
             if terminated or truncated:
                 break
 
-    An estimate more than ``action_range_m`` / ``action_range_rad`` from DR is clipped.
+    ``act`` does not clip: in ``-v0`` an estimate more than ``action_range_m`` /
+    ``action_range_rad`` from DR gives an action outside the Box, which the env clips (scored at
+    the range) and counts in ``info["n_action_clipped"]``; ``-v1`` maps every estimate into the
+    Box and scores it unclipped.
     """
 
     def __init__(self, agent: Agent, env: gym.Env[Any, Any]) -> None:
@@ -299,4 +357,4 @@ class EstimateToAction:
         """The agent's estimate for this observation as a normalised action."""
         o = observation_for_agent(observation)
         est = self.agent.act(o)
-        return self.env.estimate_to_action(est, o["dr_pose"])
+        return self.env.estimate_to_action(est, o["dr_pose"], clip=False)
