@@ -231,3 +231,12 @@ def test_faults_option_injects_into_every_ping_and_step():
     a = rollout(gym.make(ID, faults=faults, n_particles=40, **FAST), 3, [np.array([0.1], np.float32)] * 5, 5)
     b = rollout(gym.make(ID, faults=faults, n_particles=40, **FAST), 3, [np.array([0.1], np.float32)] * 5, 5)
     assert equal(a, b)
+
+
+def test_reward_scale_and_reward_m():
+    """Issue 13: reward_scale multiplies the reward (metres by default); info["reward_m"] keeps metres."""
+    a = rollout(gym.make(ID, n_particles=20, **FAST), 1, [STRAIGHT] * 5, 5)
+    b = rollout(gym.make("auvgp_env/ActiveLocalization-v1", n_particles=20, reward_scale=0.1, **FAST), 1, [STRAIGHT] * 5, 5)
+    for x, y in zip(a[1:], b[1:]):  # -v1 differs from -v0 only in the step knob: the same episode
+        assert x[1] == x[4]["reward_m"] and y[1] == pytest.approx(0.1 * x[1], rel=1e-12)
+        assert equal(x[0], y[0])
