@@ -365,3 +365,49 @@ def test_reward_scale_multiplies_the_reward_and_info_keeps_metres():
     for x, y in zip(a[1:], b[1:]):
         assert y[1] == pytest.approx(0.01 * x[1], rel=1e-12) and y[4]["reward_m"] == x[4]["reward_m"] == x[1]
         assert equal(x[0], y[0])  # only the reward changes
+
+
+def _paper_filter_kwargs(monkeypatch):
+    """The issue's filter: the paper's independent-beam likelihood, through SharedConfig's
+    ``likelihood`` where it exists, else by wrapping ``features.pf_settings`` (the PFSettings field)."""
+    import dataclasses
+
+    from agents.pf_agent import PFSettings
+    from auvgp_env.envs import features
+
+    if "likelihood" in {f.name for f in dataclasses.fields(SharedConfig)}:
+        return {"likelihood": "paper"}
+    if "likelihood" in {f.name for f in dataclasses.fields(PFSettings)}:
+        orig = features.pf_settings
+        monkeypatch.setattr(features, "pf_settings", lambda cfg: dataclasses.replace(orig(cfg), likelihood="paper"))
+    return {}
+
+
+def _pf_errors(env_id, seed, **kw):
+    e = gym.make(env_id, **kw)
+    obs, info = e.reset(seed=seed)
+    policy = EstimateToAction.svgp_pf(e) if "Terrain" in env_id else None
+    if policy is not None:
+        policy.reset(obs, info)
+    errs = []
+    while True:
+        a = policy.act(obs) if policy is not None else np.zeros(4, np.float32)
+        obs, r, te, tr, info = e.step(a)
+        errs.append(info["position_error"])
+        if te or tr:
+            return np.array(errs), info
+
+
+def test_issue_seed_1005_v0_counts_the_clips_and_v1_scores_what_filter_tuning_scores(monkeypatch):
+    """Issue 13, bundled UI map, seed 1005: the PF's estimate leaves DR ± 50 m (its true final
+    error was scored as 45 m in v0, where FilterTuning scores the same filter's 151 m)."""
+    kw = _paper_filter_kwargs(monkeypatch)
+    v0, info0 = _pf_errors(ID, 1005, **kw)
+    v1, info1 = _pf_errors(ID_V1, 1005, **kw)
+    ft, _ = _pf_errors("auvgp_env/FilterTuning-v1", 1005, **kw)
+    assert info0["n_action_clipped"] > 0 and info1["n_action_clipped"] == 0
+    # Same mission, filter and seed; the TerrainLocalization agent reads float32 observations
+    # (measured differences < 1e-4 m), a different resampling draw would differ by metres.
+    assert np.allclose(v1, ft, rtol=0, atol=1e-3)
+    assert v1.max() > 60.0  # the filter's error really exceeds the box ...
+    assert (v1 - v0).max() > 10.0  # ... and v0 scored it at the box edge instead
