@@ -77,3 +77,10 @@ def test_wrapper_without_a_time_limit_changes_nothing():
     env = gym.make(IDS_V1[1], max_episode_steps=-1, **CHEAP)  # -1: gym.make adds no TimeLimit
     assert time_limit_steps(env) is None and env.unwrapped.cfg.episode_steps == 200
     assert isinstance(env, EpisodeBudget)
+
+
+def test_a_made_envs_spec_remakes_the_same_budget():
+    e = gym.make(IDS_V1[1], max_episode_steps=40, **CHEAP)
+    again = gym.make(e.spec)  # the spec carries max_episode_steps and the EpisodeBudget wrapper
+    assert again.spec.max_episode_steps == 40 and again.unwrapped.cfg.episode_steps == 40
+    assert _steps(again, _action("Filter")) == 40
