@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from agents.base import Agent, observations_from_mission
 from agents.measurement_model import BEAM_LIKELIHOODS
 from agents.particle_filter import check_filter_memory
-from agents.pf_agent import PFSettings, make_pf_agent
+from agents.pf_agent import PFSettings, add_likelihood_arguments, likelihood_settings, make_pf_agent
 from agents.resampling import resampler_names
 from auvgp_env.fileio import add_force_argument, atomic_write, check_output, write_text
 from auvgp_env.limits import parse_size
@@ -37,6 +37,8 @@ from maps.svgp_map import SVGPMap
 __all__ = [
     "LocalizationResult",
     "check_result_paths",
+    "CHI2_2DOF_95",
+    "consistency",
     "initial_pose_offset",
     "offmap_pings",
     "run_localization",
@@ -68,6 +70,11 @@ class LocalizationResult:
         lost: the filter was lost at some point of the run (dead-reckoning fallback).
         n_offmap_pings: pings whose true swath lies mostly (> half its valid beams) outside the
             map extent: the transect left the map (0 when the agent's map has no extent).
+        coverage95: fraction of pings whose true x, y lie inside the agent's 95 % covariance
+            ellipse (x, y block; NEES ≤ χ²₂(0.95) = 5.991); a consistent filter gives ≈ 0.95.
+            NaN for an agent without a covariance (dead reckoning).
+        nees: mean over the pings of the x, y normalised estimation error squared
+            ``eᵀ C⁻¹ e`` (consistent: ≈ 2, its degrees of freedom); NaN without a covariance.
     """
 
     t: NDArray[np.float64]
@@ -90,6 +97,8 @@ class LocalizationResult:
     n_offmap: int = 0
     lost: bool = False
     n_offmap_pings: int = 0
+    coverage95: float = float("nan")
+    nees: float = float("nan")
 
     def warnings(self, failed_fraction: float = 0.2) -> list[str]:
         """One-line warnings: the filter got lost, more than ``failed_fraction`` of the updates
@@ -126,6 +135,8 @@ class LocalizationResult:
             "n_offmap": int(self.n_offmap),
             "lost": bool(self.lost),
             "n_offmap_pings": int(self.n_offmap_pings),
+            "coverage95": float(self.coverage95),
+            "nees": float(self.nees),
         }
 
     def save(self, path: str | Path, *, force: bool = True,
@@ -187,6 +198,25 @@ def initial_pose_offset(pose_gt: ArrayLike, offset_m: float, rng: np.random.Gene
     return p
 
 
+CHI2_2DOF_95 = 5.991464547107979  # 95 % quantile of a chi-square with 2 degrees of freedom
+
+
+def consistency(estimates: ArrayLike, covariances: ArrayLike, truth: ArrayLike) -> tuple[float, float]:
+    """``(coverage95, mean NEES)`` of x, y estimates ``(T, ≥2)`` with covariances ``(T, ≥2, ≥2)``
+    (m, m²) against ``truth`` ``(T, ≥2)``: the fraction of steps whose truth lies in the 95 %
+    ellipse, and the mean ``eᵀ C⁻¹ e`` (≈ 2 when consistent). ``(nan, nan)`` when any x, y
+    covariance is not positive definite (an agent without a covariance, e.g. dead reckoning).
+    """
+    e = np.asarray(estimates, dtype=np.float64)[:, :2] - np.asarray(truth, dtype=np.float64)[:, :2]
+    C = np.asarray(covariances, dtype=np.float64)[:, :2, :2]
+    det = C[:, 0, 0] * C[:, 1, 1] - C[:, 0, 1] * C[:, 1, 0]
+    if e.shape[0] == 0 or not np.all(np.isfinite(det)) or np.any(det <= 0) or np.any(C[:, 0, 0] <= 0):
+        return float("nan"), float("nan")
+    # 2 x 2 inverse in closed form: no per-step Python loop, no LinAlgError.
+    q = (C[:, 1, 1] * e[:, 0] ** 2 - (C[:, 0, 1] + C[:, 1, 0]) * e[:, 0] * e[:, 1] + C[:, 0, 0] * e[:, 1] ** 2) / det
+    return float(np.mean(q <= CHI2_2DOF_95)), float(np.mean(q))
+
+
 def run_localization(
     mission: Mission,
     agent: Agent,
@@ -236,6 +266,7 @@ def run_localization(
     dhe = wrap_angle(dr[:, 5] - gt[:, 5])
     diag = getattr(agent, "diagnostics", None)
     dd = diag.as_dict() if diag is not None else {}
+    cov95, nees = consistency(est, cov, gt)
     return LocalizationResult(
         t=np.asarray(mission.t, dtype=np.float64), estimates=est, covariances=cov, poses_gt=gt,
         position_error=pe, heading_error=he, dr_position_error=dpe, dr_heading_error=dhe,
@@ -245,6 +276,7 @@ def run_localization(
         diagnostics=dd, seconds=secs, n_failed=int(dd.get("n_failed_updates", 0)),
         n_offmap=int(dd.get("n_offmap_updates", 0)), lost=bool(dd.get("n_lost", 0)),
         n_offmap_pings=offmap_pings(mission, getattr(getattr(agent, "predictor", None), "extent", None)),
+        coverage95=cov95, nees=nees,
     )
 
 
@@ -291,6 +323,7 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--beam-likelihood", choices=BEAM_LIKELIHOODS, default="gaussian",
                         help="per-beam likelihood: gaussian (the paper's) or a robust one for gross outlier "
                         "beams (student_t, nu = 4; outlier_mixture, 5 %% uniform over 100 m)")
+    add_likelihood_arguments(parser)
     parser.add_argument("--seed", type=int, default=0, help="seed of the initial offset and the filter")
     parser.add_argument("--max-memory", type=parse_size, default=None, metavar="SIZE",
                         help="memory limit such as 8G (default: $AUVGP_MAX_MEMORY or half the RAM)")
@@ -307,6 +340,7 @@ def settings_from_args(args: argparse.Namespace) -> PFSettings:
         xy_noise=args.xy_noise, yaw_noise=args.yaw_noise, init_std=args.init_std,
         init_yaw_std_deg=args.init_yaw_std_deg, resampler=args.resampler, predictor=args.predictor,
         raster_resolution=args.raster_resolution, beam_likelihood=getattr(args, "beam_likelihood", "gaussian"),
+        **likelihood_settings(args),
     )
     st.validate()
     return st

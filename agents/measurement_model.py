@@ -111,6 +111,11 @@ class MeasurementModel(Protocol):
     beam), ``noise_inflation`` multiplies the measurement-noise variance (the filter's knob).
     Returns a :class:`PingLikelihood` (``loglik`` ``(J,)`` may hold ``-inf``; ``norm_sq`` may be
     None, the filter then derives it from ``residual`` and ``total_var``).
+
+    Optional hooks the filter calls when a model has them: ``set_reference_pose(pose (6,))``
+    with the filter's estimate before every update (a model that linearises there, e.g.
+    :class:`agents.correlated_measurement_model.CorrelatedGPMeasurementModel`), and
+    ``reset_track()`` on every filter reset (a model with along-track state).
     """
 
     def log_likelihood(

@@ -263,6 +263,9 @@ class ParticleFilter:
         p[:, 3:6] = wrap_angle(p[:, 3:6])
         self._set(p, np.full(J, -np.log(J)))
         self.diagnostics = FilterDiagnostics()
+        track = getattr(self.measurement_model, "reset_track", None)
+        if track is not None:  # an updater with along-track state starts a new track
+            track()
         self._initialised = True
 
     def _check_ready(self) -> None:
@@ -290,6 +293,9 @@ class ParticleFilter:
         """
         self._check_ready()
         d = self.diagnostics
+        hook = getattr(self.measurement_model, "set_reference_pose", None)
+        if hook is not None:  # an updater that linearises at the estimate (the correlated likelihood)
+            hook(self.estimate)
         lik = self.measurement_model.log_likelihood(
             self._particles, beams, valid, noise_inflation=self._measurement_noise_inflation
         )

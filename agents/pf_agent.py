@@ -7,6 +7,7 @@ the environments expose. :func:`make_pf_agent` is the one way from ``PFSettings`
 
 from __future__ import annotations
 
+import argparse
 import math
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -15,15 +16,21 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents.base import Observation
+from agents.correlated_measurement_model import CorrelatedGPMeasurementModel
 from agents.diagnostics import FilterDiagnostics
-from agents.measurement_model import BEAM_LIKELIHOODS, GPMeasurementModel
+from agents.measurement_model import BEAM_LIKELIHOODS, GPMeasurementModel, MeasurementModel
 from agents.motion_model import DEFAULT_ATTITUDE_NOISE_STD, DEFAULT_PROCESS_NOISE_STD, OdometryMotionModel
 from agents.particle_filter import FilterConfig, ParticleFilter
 from agents.resampling import resampler_names
 from auvgp_env.sim.sonar import SonarConfig
 from maps.predictor import MapPredictor, predictor_names
 
-__all__ = ["PFAgentConfig", "PFSettings", "SVGPPFAgent", "make_pf_agent"]
+__all__ = ["LIKELIHOODS", "add_likelihood_arguments", "likelihood_settings", "PFAgentConfig", "PFSettings", "SVGPPFAgent", "make_pf_agent"]
+
+# "correlated": joint Gaussian per ping with the map's error covariance, tempered along the track
+# (agents.correlated_measurement_model; the default baseline); "paper": independent beams with
+# the map's marginal variance (agents.measurement_model, the paper's Algorithm 1).
+LIKELIHOODS = ("correlated", "paper")
 
 # Initial-cloud std of z (m), roll and pitch (rad): small, those come from the vehicle's sensors.
 _INIT_STD_Z_ROLL_PITCH = (0.1, 0.01, 0.01)
@@ -51,6 +58,12 @@ class PFAgentConfig:
             (``agents.measurement_model.BEAM_LIKELIHOODS``; robust ones need ``depth_bias_std = 0``).
         student_t_nu: degrees of freedom of ``"student_t"``.
         outlier_weight: weight of the uniform outlier component of ``"outlier_mixture"``.
+        likelihood: ``"correlated"`` (default) or ``"paper"`` (``LIKELIHOODS``).
+        model_error_std: std (m) of the map's correlated model error (correlated likelihood;
+            None: from the map, see ``agents.correlated_measurement_model``).
+        error_correlation_m: its correlation length (m) (None: from the map).
+        track_tempering: temper updates by the new map seen since the last one (correlated).
+        likelihood_form: ``"shared"`` (one correlation per ping) or ``"per_particle"`` (exact).
     """
 
     filter: FilterConfig = field(default_factory=lambda: FilterConfig(n_particles=60))
@@ -67,6 +80,27 @@ class PFAgentConfig:
     beam_likelihood: str = "gaussian"
     student_t_nu: float = 4.0
     outlier_weight: float = 0.05
+    likelihood: str = "correlated"
+    model_error_std: float | None = None
+    error_correlation_m: float | None = None
+    track_tempering: bool = True
+    likelihood_form: str = "shared"
+
+    def measurement_model(self, predictor: MapPredictor) -> MeasurementModel:
+        """The updater of this config on ``predictor``: correlated or the paper's (``likelihood``)."""
+        if self.likelihood == "paper":
+            return GPMeasurementModel(
+                predictor, self.measurement_noise_std, self.mount_xyz, self.mount_rpy, self.beams_per_ping,
+                self.include_map_noise, self.offmap_beam_loglik, self.depth_bias_std,
+                self.beam_likelihood, self.student_t_nu, self.outlier_weight,
+            )
+        if self.likelihood != "correlated":
+            raise ValueError(f"likelihood must be one of {list(LIKELIHOODS)}, got {self.likelihood!r}")
+        return CorrelatedGPMeasurementModel(
+            predictor, self.measurement_noise_std, self.mount_xyz, self.mount_rpy, self.beams_per_ping,
+            self.include_map_noise, self.offmap_beam_loglik, self.depth_bias_std, self.beam_likelihood,
+            self.model_error_std, self.error_correlation_m, self.likelihood_form, self.track_tempering,
+        )
 
     @classmethod
     def from_sonar(cls, sonar: SonarConfig, **overrides: Any) -> PFAgentConfig:
@@ -100,7 +134,12 @@ class PFSettings:
             use it for their yaw std of 0.05 rad.
         beam_likelihood: ``"gaussian"`` (the paper's), ``"student_t"`` (ν = 4) or
             ``"outlier_mixture"`` (ε = 0.05 over 100 m): robust to gross outlier beams; the
-            robust ones need ``depth_bias_std = 0`` (``agents.measurement_model``).
+            robust ones need ``depth_bias_std = 0`` (``agents.measurement_model``) and
+            ``likelihood="paper"``.
+        likelihood: ``"correlated"`` (the default baseline: joint Gaussian per ping with the map's
+            error covariance, tempered along the track) or ``"paper"`` (independent beams).
+        model_error_std: the correlated likelihood's model-error std (m); None: from the map.
+        error_correlation_m: its correlation length (m); None: from the map.
     """
 
     particles: int = 60
@@ -116,6 +155,9 @@ class PFSettings:
     depth_bias_std: float = 0.0
     initial_std: tuple[float, ...] | None = None
     beam_likelihood: str = "gaussian"
+    likelihood: str = "correlated"
+    model_error_std: float | None = None
+    error_correlation_m: float | None = None
 
     def validate(self) -> None:
         """ValueError naming the first bad field."""
@@ -139,6 +181,16 @@ class PFSettings:
         if self.beam_likelihood != "gaussian" and b > 0:
             raise ValueError(f"depth_bias_std > 0 (got {b} m) is supported only with beam_likelihood='gaussian', "
                              f"got {self.beam_likelihood!r}")
+        if self.likelihood not in LIKELIHOODS:
+            raise ValueError(f"likelihood must be one of {list(LIKELIHOODS)}, got {self.likelihood!r}")
+        if self.likelihood == "correlated" and self.beam_likelihood != "gaussian":
+            raise ValueError(f"beam_likelihood {self.beam_likelihood!r} is a per-beam density; it needs "
+                             "likelihood='paper' (the correlated likelihood is a joint Gaussian)")
+        for name in ("model_error_std", "error_correlation_m"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(float(v)) and float(v) >= (0 if name == "model_error_std" else 1e-9)):
+                raise ValueError(f"{name} must be a finite value {'>= 0' if name == 'model_error_std' else '> 0'} "
+                                 f"(m) or None (from the map), got {v}")
         if self.initial_std is not None:
             s = np.asarray(self.initial_std, dtype=np.float64)
             if s.shape != (6,) or not np.all(np.isfinite(s)) or np.any(s < 0):
@@ -153,6 +205,27 @@ class PFSettings:
         if self.initial_std is not None:
             return tuple(float(v) for v in self.initial_std)
         return (self.init_std, self.init_std, *_INIT_STD_Z_ROLL_PITCH, float(np.radians(self.init_yaw_std_deg)))
+
+
+def add_likelihood_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--likelihood``, ``--model-error-std`` and ``--error-correlation`` (shared by the PF CLIs)."""
+    parser.add_argument("--likelihood", choices=LIKELIHOODS, default="correlated",
+                        help="map likelihood: correlated (joint Gaussian per ping with the map's error covariance, "
+                        "tempered along the track; the default baseline) or paper (independent beams, the map's "
+                        "marginal variance, the paper's Algorithm 1)")
+    parser.add_argument("--model-error-std", type=float, default=None, metavar="M",
+                        help="correlated likelihood: std of the map's correlated model error (m); default: from the "
+                        "map (its calibration by `auvgp calibrate-map`, else its learned noise)")
+    parser.add_argument("--error-correlation", type=float, default=None, metavar="M",
+                        help="correlated likelihood: correlation length of the map error (m); default: from the map "
+                        "(calibration, else its inducing-point spacing)")
+
+
+def likelihood_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The ``PFSettings`` fields of :func:`add_likelihood_arguments`' options."""
+    return {"likelihood": getattr(args, "likelihood", "correlated"),
+            "model_error_std": getattr(args, "model_error_std", None),
+            "error_correlation_m": getattr(args, "error_correlation", None)}
 
 
 def make_pf_agent(predictor: MapPredictor, settings: PFSettings, sonar: SonarConfig) -> SVGPPFAgent:
@@ -172,6 +245,9 @@ def make_pf_agent(predictor: MapPredictor, settings: PFSettings, sonar: SonarCon
         initial_std=settings.initial_cloud_std(),
         depth_bias_std=float(settings.depth_bias_std),
         beam_likelihood=settings.beam_likelihood,
+        likelihood=settings.likelihood,
+        model_error_std=settings.model_error_std,
+        error_correlation_m=settings.error_correlation_m,
     )
     return SVGPPFAgent(predictor, cfg)
 
@@ -192,11 +268,7 @@ class SVGPPFAgent:
         self.predictor = predictor
         self.filter = ParticleFilter(
             OdometryMotionModel(c.process_noise_std, c.attitude_noise_std),
-            GPMeasurementModel(
-                predictor, c.measurement_noise_std, c.mount_xyz, c.mount_rpy, c.beams_per_ping,
-                c.include_map_noise, c.offmap_beam_loglik, c.depth_bias_std,
-                c.beam_likelihood, c.student_t_nu, c.outlier_weight,
-            ),
+            c.measurement_model(predictor),
             c.filter,
         )
         self._ready = False

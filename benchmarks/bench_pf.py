@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -25,13 +26,19 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+# One BLAS thread, like torch below: the filter's matrices are small (32 x 32), and BLAS threads
+# spinning on a shared 2-core machine make them 10-50x slower and the timings meaningless.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch  # noqa: E402
 from scipy.stats import multivariate_normal  # noqa: E402
 
+from agents.correlated_measurement_model import CorrelatedGPMeasurementModel  # noqa: E402
 from agents.measurement_model import GPMeasurementModel  # noqa: E402
 from agents.motion_model import OdometryMotionModel  # noqa: E402
 from agents.particle_filter import FilterConfig, ParticleFilter  # noqa: E402
@@ -132,6 +139,35 @@ def ours(pred, pose, ping, J: int, B: int, seed: int = 0):
     return upd, step
 
 
+def correlated_rates(raster: Any, pose: np.ndarray, ping: np.ndarray, J: int, B: int, min_time: float,
+                     speed_m: float = 1.5) -> dict[str, float]:
+    """Seconds per predict+update step of the paper's and the correlated likelihood on ``raster``,
+    the vehicle moving ``speed_m`` metres per ping (so the correlated model rebuilds its shared
+    correlation at its own refresh distance), plus the correlated update rebuilt on every ping."""
+    out: dict[str, float] = {}
+    odom = np.array([speed_m, 0, 0, 0, 0, 0])
+    valid = np.isfinite(ping).all(axis=1)
+    for name, mm in (
+        ("paper", GPMeasurementModel(raster, np.sqrt(Q_Z), beams_per_ping=B)),
+        ("correlated", CorrelatedGPMeasurementModel(raster, np.sqrt(Q_Z), beams_per_ping=B)),
+        ("correlated_rebuild_every_ping", CorrelatedGPMeasurementModel(raster, np.sqrt(Q_Z), beams_per_ping=B,
+                                                                       refresh_m=0.0)),
+    ):
+        pf = ParticleFilter(OdometryMotionModel(), mm, FilterConfig(n_particles=J, gate_sigma=np.inf, respread_after=0),
+                            seed=0)
+        state = {"k": 0}
+
+        def step(pf: ParticleFilter = pf) -> None:
+            # Back to the start every 40 pings (60 m) so the cloud stays over the map.
+            if state["k"] % 40 == 0:
+                pf.reset(pose, [3.0, 3.0, 0.0, 0.0, 0.0, 0.02], seed=0)
+            state["k"] += 1
+            pf.step(odom, 1.0, ping, valid, pose[2:5])
+
+        out[f"{name}_step_s"] = time_it(step, min_time)
+    return out
+
+
 def _headline(raster: Any, compiled: Any, svgp: SVGPMap, pose: np.ndarray, ping: np.ndarray, J: int, B: int,
               min_time: float) -> tuple[dict[str, float], float]:
     """Seconds per update / step at ``J`` particles x ``B`` beams, and the max weight gap to the reference."""
@@ -221,11 +257,18 @@ def main(argv: list[str] | None = None) -> int:
     J, B = 100, 32
     res, weight_err = _headline(raster, compiled, svgp, pose, sub(B), J, B, min_time)
     scaling = _scaling(raster, compiled, pose, sub, q, min_time)
+    corr = correlated_rates(raster, pose, sub(B), J, B, min_time)
+    ratio_corr = corr["paper_step_s"] / corr["correlated_step_s"]
+    print(f"\n{J} particles x {B} beams, vehicle moving 1.5 m per ping (predict+update steps/s):")
+    for k, v in corr.items():
+        print(f"  raster, {k[:-7]:40s} {1 / v:10.0f} /s")
+    print(f"  correlated / paper likelihood: {ratio_corr:.2f}x (goal >= 0.5x)")
 
     ups_raster = 1.0 / res["raster_update_s"]
     ratio_raster = res["reference_update_s"] / res["raster_update_s"]
     ratio_compiled = res["reference_update_s"] / res["compiled_update_s"]
-    goals = {"raster_updates_per_s>=1000": ups_raster >= 1000.0, "raster_vs_reference>=100x": ratio_raster >= 100.0}
+    goals = {"raster_updates_per_s>=1000": ups_raster >= 1000.0, "raster_vs_reference>=100x": ratio_raster >= 100.0,
+             "correlated_vs_paper_raster>=0.5x": ratio_corr >= 0.5}
     print(f"\nraster {ups_raster:.0f} updates/s ({ratio_raster:.0f}x reference), compiled "
           f"{1 / res['compiled_update_s']:.0f} updates/s ({ratio_compiled:.0f}x reference); goals: {goals}")
     out = {
@@ -245,6 +288,10 @@ def main(argv: list[str] | None = None) -> int:
         "ratio_raster_vs_reference": ratio_raster,
         "ratio_compiled_vs_reference": ratio_compiled,
         "max_weight_abs_diff_vs_reference": weight_err,
+        "paper_raster_steps_per_s_moving": 1.0 / corr["paper_step_s"],
+        "correlated_raster_steps_per_s_moving": 1.0 / corr["correlated_step_s"],
+        "correlated_rebuild_every_ping_steps_per_s": 1.0 / corr["correlated_rebuild_every_ping_step_s"],
+        "ratio_correlated_vs_paper_raster": ratio_corr,
         "scaling_updates_per_s": scaling,
         "goals_met": goals,
         "reference": "python loop over particle objects + one packed GPyTorch predictive + scipy multivariate_normal.pdf",

@@ -68,7 +68,8 @@ def experiment(n_transects: int = 8, length_m: float = 300.0, fraction: float = 
     res: dict[str, Any] = {"n_transects": n_transects, "length_m": length_m, "outlier_fraction": fraction,
                            "outlier_m": outlier_m, "particles": particles}
     for lik in likelihoods:
-        st = PFSettings(particles=particles, beam_likelihood=lik)
+        # Per-beam densities: the paper's (independent-beam) likelihood is the one they plug into.
+        st = PFSettings(particles=particles, beam_likelihood=lik, likelihood="paper")
         clean, dirty = [], []
         for i, (pred, m) in enumerate(pairs):
             bad = with_outliers(m, fraction, outlier_m, seed=500 + i)

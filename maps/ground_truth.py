@@ -69,3 +69,15 @@ class GroundTruthPredictor(QueryCounters):
         self.n_outside += int(np.count_nonzero(ok & ~inside))
         return mean.reshape(shape), var.reshape(shape)
 
+    def predict_covariance(self, xy: ArrayLike) -> NDArray[np.float64]:
+        """Covariance ``(..., n, n)`` (m²) between the points of ``xy`` ``(..., n, 2)``: the oracle's
+        errors are independent, so ``diag`` of its variance (``prior_variance`` outside the terrain)."""
+        a = np.asarray(xy, dtype=np.float64)
+        if a.ndim < 2 or a.shape[-1] != 2:
+            raise ValueError(f"predict_covariance needs points of shape (..., n, 2) = (x, y) in metres, got {a.shape}")
+        counts = (self.n_queries, self.n_nan, self.n_outside)
+        var = self.predict(a)[1]
+        self.n_queries, self.n_nan, self.n_outside = counts  # covariance queries are not depth queries
+        n = a.shape[-2]
+        return var[..., :, None] * np.eye(n)
+

@@ -44,11 +44,14 @@ def test_env_agent_is_the_pre_factory_configuration():
 
 def test_beam_likelihood_reaches_the_env_filter_and_is_validated():
     """Issue 16: the robust beam likelihood is a gym.make kwarg (SharedConfig.beam_likelihood)."""
-    assert features.pf_settings(SharedConfig(beam_likelihood="student_t")).beam_likelihood == "student_t"
+    assert features.pf_settings(SharedConfig(beam_likelihood="student_t", likelihood="paper")).beam_likelihood == "student_t"
+    with pytest.raises(ValueError, match="needs likelihood='paper'"):
+        SharedConfig(beam_likelihood="student_t")  # the default likelihood is the correlated joint Gaussian
     assert features.pf_settings(SharedConfig()).beam_likelihood == "gaussian"  # the paper's, unchanged
     with pytest.raises(ValueError, match="beam_likelihood must be one of"):
         SharedConfig(beam_likelihood="cauchy")
-    e = gym.make("auvgp_env/FilterTuning-v0", map_path="oracle", beam_likelihood="outlier_mixture")
+    e = gym.make("auvgp_env/FilterTuning-v0", map_path="oracle", beam_likelihood="outlier_mixture",
+                 likelihood="paper")
     e.reset(seed=0)
     assert e.unwrapped.agent.filter.measurement_model.beam_likelihood == "outlier_mixture"
 

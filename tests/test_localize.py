@@ -172,13 +172,17 @@ def test_cli_beam_likelihood_flag_reaches_the_measurement_model(world):
     p = argparse.ArgumentParser()
     add_cli_arguments(p)
     st = settings_from_args(p.parse_args(["--map", "m", "--mission", "x", "--out", "o.npz",
-                                          "--beam-likelihood", "student_t"]))
+                                          "--beam-likelihood", "student_t", "--likelihood", "paper"]))
     assert st.beam_likelihood == "student_t"
     ter, m = world
     agent = make_pf_agent(FakePredictor(ter), st, m.sonar)
     assert agent.filter.measurement_model.beam_likelihood == "student_t"
     with pytest.raises(SystemExit):
         p.parse_args(["--map", "m", "--mission", "x", "--out", "o.npz", "--beam-likelihood", "cauchy"])
+    # A robust per-beam density needs the paper's likelihood: the default (correlated) says so.
+    with pytest.raises(ValueError, match="likelihood='paper'"):
+        settings_from_args(p.parse_args(["--map", "m", "--mission", "x", "--out", "o.npz",
+                                         "--beam-likelihood", "student_t"]))
 
 
 # ---------------------------------------------------------------------- issue 16

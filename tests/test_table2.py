@@ -83,10 +83,13 @@ def test_reuse_of_a_table1_folder_gives_the_same_table(trained, tmp_path):
     t1.save(out)
     rc = main(["table2", "--from", str(out), "--seeds", "1", "--pf-seeds", "2", "--particles", "30",
                "--pf-beams", "8", "--raster-resolution", "2", "--measurement-noise",
-               f"{res.settings.measurement_noise_std:g}", "--out", str(tmp_path), "--quiet", "--no-figures"])
+               f"{res.settings.measurement_noise_std:g}", "--likelihoods", "correlated", "--out", str(tmp_path),
+               "--quiet", "--no-figures"])
     assert rc == 0
     again = json.loads((tmp_path / "table2.json").read_text())["runs"]
-    want = [{k: v for k, v in r.items() if not k.startswith("_")} for r in res.runs]
+    # The CLI run has the correlated rows only (its one --measurement-noise is the correlated tuning's).
+    want = [{k: v for k, v in r.items() if not k.startswith("_")} for r in res.runs if "paper" not in r["method"]]
+    assert len(again) == len(want)
     for a, b in zip(again, want):
         assert a["method"] == b["method"]
         # Same maps, transects and seeds: identical up to the raster rebuild (float round-off).
@@ -100,7 +103,10 @@ def test_joint_tuning_picks_the_best_combination_for_both_maps(trained, tmp_path
                 raster_resolution=2.0), tune_measurement_noise=(1.0,), tune_yaw_noise=(0.002, 0.01),
                 tune_xy_noise=(0.1, 0.3), out_dir=tmp_path, figures=False, progress=False)
     assert len(r2.tuning) == 4  # 1 x 2 x 2 grid
-    best = min(r2.tuning, key=r2.tuning.get)
+    cover = r2.config["tuning_by_likelihood"]["correlated"]["coverage95"]
+    ok = [k for k in r2.tuning if cover[k] >= 0.8]
+    # The lowest RMSE among the candidates that are consistent enough, else the most consistent one.
+    best = min(ok, key=r2.tuning.get) if ok else max(cover, key=cover.get)
     st = r2.settings
     assert best == f"sqrt_Qz=1 m, yaw={st.yaw_noise:g} rad/sqrt(s), xy={st.xy_noise:g} m/sqrt(s)"
     assert json.loads((tmp_path / "table2.json").read_text())["settings"]["yaw_noise"] == st.yaw_noise
@@ -129,7 +135,7 @@ def test_bad_input_is_a_clear_error(tmp_path):
 
 def test_markdown_of_known_runs():
     runs = [{"map_seed": 0, "pf_seed": s, "method": m, "rmse_xyz": v + s, "rmse_heading": 0.01, "final_error": 1.0}
-            for s in range(2) for m, v in zip(METHODS, (20.0, 1.0, 10.0, 8.0, 0.5))]
+            for s in range(2) for m, v in zip(METHODS, (20.0, 1.0, 30.0, 25.0, 10.0, 8.0, 0.5))]
     res = Table2Result(runs, PFSettings())
     assert res.stats("UI SVGP-PF", "rmse_xyz")[0] == pytest.approx(8.5)
     assert res.paired_difference() == (pytest.approx(-2.0), 0.0)
@@ -138,6 +144,10 @@ def test_markdown_of_known_runs():
     res.runs += [{"map_seed": -1, "pf_seed": 0, "method": "PF on true seabed", "rmse_xyz": 1.0, "rmse_heading": 0.0,
                   "final_error": 1.0}]
     assert "over 1 map(s) × 2 filter seed(s)" in res.to_markdown()  # the true-seabed runs are no map
+    # No covariances in these runs: the consistency columns say n/a, the paired rows use the pairs.
+    assert "| n/a | n/a |" in res.to_markdown()
+    assert res.paired_difference("rmse_xyz", "UI SVGP-PF", "DR") == (pytest.approx(-12.0), 0.0)
+    assert "Paired UI SVGP-PF − DR: RMSE_xyz -12.000" in res.to_markdown()
 
 
 

@@ -93,6 +93,8 @@ def get_predictor(cfg: SharedConfig, terrain: Terrain) -> tuple[MapPredictor, tu
                 svgp = _MAPS.setdefault(path, svgp)
         if cfg.predictor == _RASTER:
             p = _cached_raster(path, svgp, cfg.raster_resolution_m)
+            if isinstance(p, RasterPredictor) and p.covariance_source is None:
+                p.attach_covariance(svgp)  # read back from the cache: the correlated likelihood needs the SVGP
         else:
             p = make_predictor(cfg.predictor, svgp, resolution_m=cfg.raster_resolution_m)
         with _LOCK:

@@ -10,6 +10,7 @@ from typing import Any
 
 from agents.measurement_model import BEAM_LIKELIHOODS
 from agents.particle_filter import check_filter_memory
+from agents.pf_agent import LIKELIHOODS
 from auvgp_env.limits import check_count, check_memory, parse_size
 from auvgp_env.sim.mission import mission_nbytes
 from auvgp_env.sim.sonar import SonarConfig
@@ -70,6 +71,9 @@ class SharedConfig:
         beam_likelihood: the PF's per-beam likelihood, one of
             ``agents.measurement_model.BEAM_LIKELIHOODS``: ``"gaussian"`` (the paper's),
             ``"student_t"`` or ``"outlier_mixture"`` (robust to gross outlier beams).
+        likelihood: the PF's map likelihood, ``"correlated"`` (default: joint Gaussian per ping
+            with the map's error covariance, tempered along the track) or ``"paper"`` (independent
+            beams, the paper's); ``agents.pf_agent.LIKELIHOODS``.
         max_memory: memory limit for the filter and the missions (bytes or a size such as
             ``"8G"``); None: ``$AUVGP_MAX_MEMORY`` or half the RAM (``auvgp_env.limits``).
     """
@@ -92,6 +96,7 @@ class SharedConfig:
     yaw_rate_std: float = 1e-3
     measurement_noise_std: float = 0.5
     beam_likelihood: str = "gaussian"
+    likelihood: str = "correlated"
     max_memory: int | str | None = None
 
     def __post_init__(self) -> None:
@@ -103,10 +108,13 @@ class SharedConfig:
             raise ValueError(f"terrain must be a terrain name or a grid file path, got {self.terrain!r}")
         object.__setattr__(self, "terrain", os.fspath(self.terrain))
         for name, allowed in (("map_kind", ("di", "ui")), ("beam_likelihood", tuple(BEAM_LIKELIHOODS)),
-                              ("predictor", tuple(predictor_names()))):
+                              ("predictor", tuple(predictor_names())), ("likelihood", tuple(LIKELIHOODS))):
             v = getattr(self, name)
             if not isinstance(v, str) or v not in allowed:
                 raise ValueError(f"{name} must be one of {list(allowed)}, got {v!r}")
+        if self.likelihood == "correlated" and self.beam_likelihood != "gaussian":
+            raise ValueError(f"beam_likelihood={self.beam_likelihood!r} is a per-beam density and needs "
+                             "likelihood='paper' (the correlated likelihood is a joint Gaussian); pass both")
         for name, lo in (("n_particles", 1), ("beams_per_ping", 1), ("episode_steps", 1), ("terrain_seed", 0)):
             object.__setattr__(self, name, check_count(getattr(self, name), name, lo))
         for name in ("mission_length_m", "raster_resolution_m", "speed", "altitude", "measurement_noise_std",

@@ -20,17 +20,18 @@ __all__ = ["make_pf_agent", "pf_settings", "DIAG_NAMES", "DIAG_LOW", "DIAG_HIGH"
 
 def pf_settings(cfg: SharedConfig) -> PFSettings:
     """The env's filter as ``agents.pf_agent.PFSettings``: ``n_particles``, ``beams_per_ping`` and
-    ``measurement_noise_std``, ``beam_likelihood`` from ``cfg``; the agent's default process noise
-    and initial cloud (15 m in x, y; 0.05 rad in yaw), residual resampling."""
+    ``measurement_noise_std``, ``beam_likelihood``, ``likelihood`` from ``cfg``; the agent's default
+    process noise and initial cloud (15 m in x, y; 0.05 rad in yaw), residual resampling."""
     return PFSettings(
         particles=cfg.n_particles, measurement_noise_std=cfg.measurement_noise_std,
         beams_per_ping=cfg.beams_per_ping, predictor=cfg.predictor, raster_resolution=cfg.raster_resolution_m,
-        initial_std=PFAgentConfig.initial_std, beam_likelihood=cfg.beam_likelihood,
+        initial_std=PFAgentConfig.initial_std, beam_likelihood=cfg.beam_likelihood, likelihood=cfg.likelihood,
     )
 
 
 def make_pf_agent(cfg: SharedConfig, predictor: MapPredictor, sonar: SonarConfig) -> SVGPPFAgent:
-    """The paper's SVGP-PF (``agents.pf_agent.make_pf_agent``) with the env's :func:`pf_settings`."""
+    """The SVGP-PF (``agents.pf_agent.make_pf_agent``; correlated likelihood unless ``cfg.likelihood``
+    says ``"paper"``) with the env's :func:`pf_settings`."""
     return make_agent_from_settings(predictor, pf_settings(cfg), sonar)
 
 

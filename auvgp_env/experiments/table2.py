@@ -43,7 +43,7 @@ from numpy.typing import NDArray
 
 from agents.dr_agent import DeadReckoningAgent
 from agents.localize import LocalizationResult, run_localization
-from agents.pf_agent import PFSettings, make_pf_agent
+from agents.pf_agent import LIKELIHOODS, PFSettings, make_pf_agent
 from agents.resampling import resampler_names
 from auvgp_env.experiments.figures import trajectory_figure_from_runs
 from auvgp_env.experiments.report import format_mean_ci
@@ -77,7 +77,11 @@ __all__ = [
     "cli_main",
 ]
 
-METHODS = ("DR", "DR (true start)", "DI SVGP-PF", "UI SVGP-PF", "PF on true seabed")
+# "DI/UI SVGP-PF": the baseline, the correlated likelihood; "DI/UI paper PF": the paper's likelihood.
+METHODS = ("DR", "DR (true start)", "DI paper PF", "UI paper PF", "DI SVGP-PF", "UI SVGP-PF", "PF on true seabed")
+PF_METHODS = {("DI", "paper"): "DI paper PF", ("UI", "paper"): "UI paper PF",
+              ("DI", "correlated"): "DI SVGP-PF", ("UI", "correlated"): "UI SVGP-PF"}
+MIN_TUNING_COVERAGE = 0.8  # tuning never selects settings whose 95 % ellipse covers the truth less often
 TUNE_SEED_OFFSET = 1000  # tuning filter/transect seeds are disjoint from the evaluation seeds
 TRANSECT_SEED_OFFSET = 10_000
 
@@ -114,37 +118,44 @@ def simulate_transects(terrain: Terrain, centre_extent: Sequence[float], survey:
 
 def _row(map_seed: int, pf_seed: int, method: str, rmse_xyz: float, rmse_heading: float, final_error: float,
          seconds: float, res: LocalizationResult | None, **extra: float) -> dict[str, Any]:
-    """One run of the table (m, rad, s); ``_res`` keeps the trajectory for the figure (not saved)."""
+    """One run of the table (m, rad, s); ``_res`` keeps the trajectory for the figure (not saved).
+    ``coverage95`` and ``nees`` (x, y consistency, ``agents.localize.consistency``) come from ``res``."""
+    cons = {"coverage95": float(res.coverage95) if res is not None else float("nan"),
+            "nees": float(res.nees) if res is not None else float("nan")}
     return {"map_seed": map_seed, "pf_seed": pf_seed, "method": method, "rmse_xyz": rmse_xyz,
-            "rmse_heading": rmse_heading, "final_error": final_error, "seconds": seconds, **extra, "_res": res}
+            "rmse_heading": rmse_heading, "final_error": final_error, "seconds": seconds, **cons, **extra,
+            "_res": res}
 
 
 def _run_all(map_seeds: Sequence[int], preds: dict[tuple[int, str], MapPredictor], missions: list[Mission],
-             pf_seeds: Sequence[int], settings: PFSettings, init_offset: float,
+             pf_seeds: Sequence[int], settings: PFSettings | dict[str, PFSettings], init_offset: float,
              oracle: MapPredictor | None = None) -> list[dict[str, Any]]:
     """Every (map seed, filter seed, method) run → list of row dicts (+ trajectories under ``_res``).
 
-    ``preds[(map seed, "DI" | "UI")]`` is the filter's map. ``oracle``: a predictor of the true
-    seabed; adds one "PF on true seabed" run per filter seed (``map_seed`` −1), the filter's upper
-    bound with a perfect map.
+    ``preds[(map seed, "DI" | "UI")]`` is the filter's map. ``settings``: one ``PFSettings`` (its
+    ``likelihood`` decides the rows) or one per likelihood (``"paper"``, ``"correlated"``).
+    ``oracle``: a predictor of the true seabed; adds one "PF on true seabed" run per filter seed
+    (``map_seed`` −1) with the first settings, the filter's upper bound with a perfect map.
     """
+    by_lik = settings if isinstance(settings, dict) else {settings.likelihood: settings}
+    first = next(iter(by_lik.values()))
     rows: list[dict[str, Any]] = []
     for r, mission in zip(pf_seeds, missions):
         dr = run_localization(mission, DeadReckoningAgent(), init_offset=init_offset, seed=int(r))
         if oracle is not None:
-            res = run_localization(mission, make_pf_agent(oracle, settings, mission.sonar),
+            res = run_localization(mission, make_pf_agent(oracle, first, mission.sonar),
                                    init_offset=init_offset, seed=int(r))
             rows.append(_row(-1, int(r), "PF on true seabed", res.rmse_xyz, res.rmse_heading,
-                             float(res.position_error[-1]), res.seconds, None))
+                             float(res.position_error[-1]), res.seconds, res))
         for ms in map_seeds:
             rows.append(_row(ms, int(r), "DR", dr.rmse_xyz, dr.rmse_heading, float(dr.position_error[-1]),
                              dr.seconds, dr))
             rows.append(_row(ms, int(r), "DR (true start)", dr.dr_rmse_xyz, dr.dr_rmse_heading,
                              float(dr.dr_position_error[-1]), 0.0, None))
-            for kind in ("DI", "UI"):
-                res = run_localization(mission, make_pf_agent(preds[(ms, kind)], settings, mission.sonar),
+            for (lik, st), kind in itertools.product(by_lik.items(), ("DI", "UI")):
+                res = run_localization(mission, make_pf_agent(preds[(ms, kind)], st, mission.sonar),
                                        init_offset=init_offset, seed=int(r))
-                rows.append(_row(ms, int(r), f"{kind} SVGP-PF", res.rmse_xyz, res.rmse_heading,
+                rows.append(_row(ms, int(r), PF_METHODS[(kind, lik)], res.rmse_xyz, res.rmse_heading,
                                  float(res.position_error[-1]), res.seconds, res,
                                  failed_updates=float(res.diagnostics.get("n_failed_updates", float("nan")))))
     return rows
@@ -157,7 +168,8 @@ class Table2Result:
     Attributes:
         runs: one dict per (map seed, filter seed, method): ``rmse_xyz`` (m), ``rmse_heading``
             (rad), ``final_error`` (m), ``seconds``.
-        settings: the ``PFSettings`` used for every run (after tuning).
+        settings: the ``PFSettings`` of the baseline (correlated) rows, after tuning.
+        settings_by_likelihood: the tuned ``PFSettings`` of each likelihood's rows.
         tuning: measurement-noise candidates → mean tuning RMSE_xyz (m) over DI and UI maps.
         config: the experiment's settings (seeds, transect, maps source).
         seconds: total wall time (s).
@@ -165,19 +177,29 @@ class Table2Result:
 
     runs: list[dict[str, Any]]
     settings: PFSettings
-    tuning: dict[str, float] = field(default_factory=dict)
+    tuning: dict[str, Any] = field(default_factory=dict)
     config: dict[str, Any] = field(default_factory=dict)
     seconds: float = 0.0
+    settings_by_likelihood: dict[str, PFSettings] = field(default_factory=dict)
+
+    def methods(self) -> list[str]:
+        """The ``METHODS`` that have runs, in table order."""
+        have = {r["method"] for r in self.runs}
+        return [m for m in METHODS if m in have]
 
     def stats(self, method: str, key: str) -> tuple[float, float]:
-        """Mean and 95 % CI half-width of ``key`` over all runs of ``method``."""
-        return mean_ci95([r[key] for r in self.runs if r["method"] == method])
+        """Mean and 95 % CI half-width of ``key`` over all runs of ``method`` (NaN runs left out)."""
+        vals = [r.get(key, float("nan")) for r in self.runs if r["method"] == method]  # older runs: no coverage
+        vals = [v for v in vals if v is not None and math.isfinite(float(v))]
+        return mean_ci95(vals) if vals else (float("nan"), float("nan"))
 
-    def paired_difference(self, key: str = "rmse_xyz") -> tuple[float, float]:
-        """Mean ± 95 % CI of UI − DI over paired runs (same map seed, transect and filter seed)."""
-        di = {(r["map_seed"], r["pf_seed"]): r[key] for r in self.runs if r["method"] == "DI SVGP-PF"}
-        d = [r[key] - di[(r["map_seed"], r["pf_seed"])] for r in self.runs if r["method"] == "UI SVGP-PF"]
-        return mean_ci95(d)
+    def paired_difference(self, key: str = "rmse_xyz", a: str = "UI SVGP-PF", b: str = "DI SVGP-PF") -> tuple[float, float]:
+        """Mean ± 95 % CI of ``a`` − ``b`` over paired runs (same map seed, transect and filter seed);
+        by default UI − DI of the baseline filter."""
+        base = {(r["map_seed"], r["pf_seed"]): r[key] for r in self.runs if r["method"] == b}
+        d = [r[key] - base[(r["map_seed"], r["pf_seed"])] for r in self.runs
+             if r["method"] == a and (r["map_seed"], r["pf_seed"]) in base]
+        return mean_ci95(d) if d else (float("nan"), float("nan"))
 
     def to_markdown(self) -> str:
         """Table II in the paper's layout (mean ± 95 % CI), plus the paired UI − DI difference."""
@@ -186,15 +208,26 @@ class Table2Result:
         lines = [
             f"Table II: PF localisation and DR errors against GT; mean ± 95 % CI over {n_maps} map(s) × "
             f"{n_pf} filter seed(s).", "",
-            "| AUV localization | RMSE_xyz (m) | RMSE_θ (rad) | final position error (m) |",
-            "|---|---:|---:|---:|",
+            "| AUV localization | RMSE_xyz (m) | RMSE_θ (rad) | final position error (m) | 95 % coverage | NEES (x, y) |",
+            "|---|---:|---:|---:|---:|---:|",
         ]
-        for m in METHODS:
+        for m in self.methods():
             a, b, c = self.stats(m, "rmse_xyz"), self.stats(m, "rmse_heading"), self.stats(m, "final_error")
-            lines.append(f"| {m} | {format_mean_ci(*a, 3)} | {format_mean_ci(*b, 4)} | {format_mean_ci(*c, 3)} |")
-        dx, dh = self.paired_difference("rmse_xyz"), self.paired_difference("rmse_heading")
-        lines += ["", f"Paired UI − DI: RMSE_xyz {format_mean_ci(*dx, 3)} m, RMSE_θ {format_mean_ci(*dh, 4)} rad "
-                      "(negative = UI better).", ""]
+            cv, ne = self.stats(m, "coverage95"), self.stats(m, "nees")
+            cons = ("n/a", "n/a") if not math.isfinite(cv[0]) else (format_mean_ci(*cv, 2), format_mean_ci(*ne, 1))
+            lines.append(f"| {m} | {format_mean_ci(*a, 3)} | {format_mean_ci(*b, 4)} | {format_mean_ci(*c, 3)} "
+                         f"| {cons[0]} | {cons[1]} |")
+        lines += ["", "95 % coverage: fraction of pings whose true x, y lie inside the filter's 95 % covariance "
+                      "ellipse (consistent: 0.95); NEES: mean normalised x, y error squared (consistent: 2).", ""]
+        for a, b, label in (("UI SVGP-PF", "DI SVGP-PF", "UI − DI (SVGP-PF)"), ("DI SVGP-PF", "DR", "DI SVGP-PF − DR"),
+                            ("UI SVGP-PF", "DR", "UI SVGP-PF − DR"), ("UI paper PF", "DI paper PF", "UI − DI (paper PF)"),
+                            ("DI SVGP-PF", "DI paper PF", "DI SVGP-PF − DI paper PF"),
+                            ("UI SVGP-PF", "UI paper PF", "UI SVGP-PF − UI paper PF")):
+            dx, dh = self.paired_difference("rmse_xyz", a, b), self.paired_difference("rmse_heading", a, b)
+            if math.isfinite(dx[0]):
+                lines.append(f"Paired {label}: RMSE_xyz {format_mean_ci(*dx, 3)} m, RMSE_θ {format_mean_ci(*dh, 4)} rad "
+                             "(negative = the first better).")
+        lines.append("")
         return "\n".join(lines)
 
     def to_csv(self) -> str:
@@ -203,11 +236,13 @@ class Table2Result:
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(["method", "n_runs", "rmse_xyz_m_mean", "rmse_xyz_m_ci95", "rmse_heading_rad_mean",
                     "rmse_heading_rad_ci95", "rmse_heading_deg_mean", "rmse_heading_deg_ci95",
-                    "final_error_m_mean", "final_error_m_ci95"])
-        for m in METHODS:
+                    "final_error_m_mean", "final_error_m_ci95", "coverage95_mean", "coverage95_ci95",
+                    "nees_mean", "nees_ci95"])
+        for m in self.methods():
             n = sum(1 for r in self.runs if r["method"] == m)
             a, b, c = self.stats(m, "rmse_xyz"), self.stats(m, "rmse_heading"), self.stats(m, "final_error")
-            w.writerow([m, n] + [f"{v:.6g}" for v in (*a, *b, math.degrees(b[0]), math.degrees(b[1]), *c)])
+            cv, ne = self.stats(m, "coverage95"), self.stats(m, "nees")
+            w.writerow([m, n] + [f"{v:.6g}" for v in (*a, *b, math.degrees(b[0]), math.degrees(b[1]), *c, *cv, *ne)])
         return buf.getvalue()
 
     def save(self, out_dir: str | Path) -> list[Path]:
@@ -217,6 +252,7 @@ class Table2Result:
         texts = [self.to_markdown(), self.to_csv(), json.dumps({
             "runs": [{k: v for k, v in r.items() if not k.startswith("_")} for r in self.runs],
             "settings": asdict(self.settings), "tuning": self.tuning, "config": self.config,
+            "settings_by_likelihood": {k: asdict(v) for k, v in self.settings_by_likelihood.items()},
             "seconds": self.seconds,
         }, indent=1, allow_nan=True)]
         for p, text in zip(files, texts):
@@ -265,13 +301,18 @@ def _load_or_train_maps(from_dir: str | Path | None, terrain: Terrain, survey: S
 
 def _tune(map_seeds: list[int], preds: dict[tuple[int, str], MapPredictor], transects: Callable[[], list[Mission]],
           seeds: list[int], settings: PFSettings, candidates: tuple[Sequence[float], Sequence[float], Sequence[float]],
-          init_offset: float, progress: bool) -> tuple[PFSettings, dict[str, float]]:
-    """The combination of ``candidates`` with the lowest mean RMSE_xyz over DI and UI maps → ``(settings, tuning)``.
+          init_offset: float, progress: bool,
+          min_coverage: float = MIN_TUNING_COVERAGE) -> tuple[PFSettings, dict[str, float], dict[str, float]]:
+    """The combination of ``candidates`` with the lowest mean RMSE_xyz over DI and UI maps among those
+    whose mean 95 % coverage is at least ``min_coverage`` → ``(settings, tuning, coverage)``.
 
     ``candidates``: sqrt(Q_z) (m), yaw (rad/√s) and x/y (m/√s) process-noise values; an empty one
     keeps the value of ``settings``; the Cartesian product is tried on the tuning ``transects()``
-    (simulated only when something is tuned) with filter ``seeds``. ``tuning``: candidate key →
-    mean tuning RMSE_xyz (m); empty, with ``settings`` unchanged, when nothing is tuned.
+    (simulated only when something is tuned) with filter ``seeds`` and ``settings.likelihood``.
+    ``tuning``: candidate key → mean tuning RMSE_xyz (m); ``coverage``: key → mean 95 % coverage.
+    When no candidate reaches ``min_coverage`` (an overconfident filter, e.g. the paper's
+    likelihood), the one with the highest coverage is kept and a line says so: a lower RMSE
+    bought with a filter that does not know its error is not a better filter.
     """
     tune_q, tune_yaw, tune_xy = candidates
     grid_axes = {
@@ -281,25 +322,31 @@ def _tune(map_seeds: list[int], preds: dict[tuple[int, str], MapPredictor], tran
     }
     tuned_axes = [k for k, v in grid_axes.items() if len(v) > 1 or (k == "measurement_noise_std" and tune_q)]
     tuning: dict[str, float] = {}
+    coverage: dict[str, float] = {}
     if not tuned_axes:
-        return settings, tuning
+        return settings, tuning, coverage
     missions = transects()
-    best_key, best_val, best_st = None, math.inf, settings
+    cands: dict[str, PFSettings] = {}
     for q, yw, xyn in itertools.product(*grid_axes.values()):
         cand = replace(settings, measurement_noise_std=q, yaw_noise=yw, xy_noise=xyn)
         cand.validate()
         # Only the measurement noise tuned: the key is its value (m), as the table prints it.
         key = f"{q:g}" if tuned_axes == ["measurement_noise_std"] else (
             f"sqrt_Qz={q:g} m, yaw={yw:g} rad/sqrt(s), xy={xyn:g} m/sqrt(s)")
-        rows = _run_all(map_seeds, preds, missions, seeds, cand, init_offset)
-        tuning[key] = float(np.mean([r["rmse_xyz"] for r in rows if r["method"].endswith("SVGP-PF")]))
-        if tuning[key] < best_val:
-            best_key, best_val, best_st = key, tuning[key], cand
+        rows = [r for r in _run_all(map_seeds, preds, missions, seeds, cand, init_offset)
+                if r["method"] in PF_METHODS.values()]
+        tuning[key] = float(np.mean([r["rmse_xyz"] for r in rows]))
+        coverage[key] = float(np.mean([r["coverage95"] for r in rows]))
+        cands[key] = cand
         if progress:
-            print(f"[table2] tuning {key}: mean RMSE_xyz over DI+UI {tuning[key]:.3f} m", flush=True)
+            print(f"[table2] tuning {settings.likelihood} {key}: mean RMSE_xyz over DI+UI {tuning[key]:.3f} m, "
+                  f"95 % coverage {coverage[key]:.2f}", flush=True)
+    ok = [k for k in tuning if coverage[k] >= min_coverage]
+    best_key = min(ok, key=tuning.__getitem__) if ok else max(coverage, key=coverage.__getitem__)
     if progress:
-        print(f"[table2] tuned: {best_key} (kept for DI and UI)", flush=True)
-    return best_st, tuning
+        why = "" if ok else f" (no candidate reached {min_coverage:.0%} coverage: the most consistent one)"
+        print(f"[table2] tuned {settings.likelihood}: {best_key}{why} (kept for DI and UI)", flush=True)
+    return cands[best_key], tuning, coverage
 
 
 def _seeds(n_or_list: int | Sequence[int]) -> list[int]:
@@ -329,6 +376,7 @@ def table2(
     length_m: float = 500.0,
     init_offset: float = 20.0,
     settings: PFSettings | None = None,
+    likelihoods: Sequence[str] = ("paper", "correlated"),
     tune_measurement_noise: Sequence[float] = (),
     tune_yaw_noise: Sequence[float] = (),
     tune_xy_noise: Sequence[float] = (),
@@ -351,11 +399,15 @@ def table2(
         length_m: transect length (m; capped at 90 % of the centre diagonal).
         init_offset: distance of the initial estimate from the true start (m; paper ~20).
         settings: filter settings; ``tune_measurement_noise`` overrides its measurement noise.
+        likelihoods: the filter likelihoods with rows in the table (``agents.pf_agent.LIKELIHOODS``;
+            ``settings.likelihood`` is overridden per row), each tuned on its own.
         tune_measurement_noise: candidate sqrt(Q_z) values (m).
         tune_yaw_noise: candidate yaw process-noise stds (rad/√s).
         tune_xy_noise: candidate x/y process-noise stds (m/√s). The combination (Cartesian
             product) with the lowest mean RMSE_xyz over the DI and UI maps together, on
-            ``tune_seeds`` separate transects/filter seeds, is used for both maps.
+            ``tune_seeds`` separate transects/filter seeds, is used for both maps; a combination
+            whose 95 % coverage is below ``MIN_TUNING_COVERAGE`` is never chosen while another
+            reaches it.
         out_dir: writes table2.md/.csv/.json and trajectory.png there.
         figures: write the trajectory figure (first map seed and filter seed).
         progress: print progress lines.
@@ -378,11 +430,27 @@ def table2(
     if progress:
         print(f"[table2] {len(preds)} {st.predictor} predictors in {time.perf_counter() - t0:.1f} s", flush=True)
     tseeds = [TUNE_SEED_OFFSET + i for i in range(max(1, int(tune_seeds)))]
-    st, tuning = _tune(list(maps), preds, lambda: simulate_transects(ter, centre, opts, tseeds, length_m, yaw_noise),
-                       tseeds, st, (tune_measurement_noise, tune_yaw_noise, tune_xy_noise), init_offset, progress)
+    tmissions: list[Mission] = []
+
+    def transects() -> list[Mission]:  # simulated once, only if something is tuned
+        if not tmissions:
+            tmissions.extend(simulate_transects(ter, centre, opts, tseeds, length_m, yaw_noise))
+        return tmissions
+
+    by_lik: dict[str, PFSettings] = {}
+    tuned: dict[str, Any] = {}
+    for lik in likelihoods:
+        s_lik, rm, cv = _tune(list(maps), preds, transects, tseeds, replace(st, likelihood=lik),
+                              (tune_measurement_noise, tune_yaw_noise, tune_xy_noise), init_offset, progress)
+        by_lik[lik] = s_lik
+        tuned[lik] = {"rmse_xyz": rm, "coverage95": cv}
+    # The baseline's settings and tuning are the table's (the oracle row uses them too).
+    base = "correlated" if "correlated" in by_lik else next(iter(by_lik))
+    by_lik = {base: by_lik[base], **{k: v for k, v in by_lik.items() if k != base}}
+    st, tuning = by_lik[base], tuned[base]["rmse_xyz"]
     t0 = time.perf_counter()
     missions = simulate_transects(ter, centre, opts, pf_list, length_m, yaw_noise)
-    runs = _run_all(list(maps), preds, missions, pf_list, st, init_offset, oracle=GroundTruthPredictor(ter))
+    runs = _run_all(list(maps), preds, missions, pf_list, by_lik, init_offset, oracle=GroundTruthPredictor(ter))
     if progress:
         print(f"[table2] {len(runs)} runs in {time.perf_counter() - t0:.1f} s", flush=True)
     start, heading, length = transect_geometry(centre, length_m)
@@ -394,8 +462,9 @@ def table2(
         "transect": {"start_xy": start.tolist(), "heading_rad": heading, "length_m": length,
                      "n_pings": int(missions[0].n_pings), "seed": f"{TRANSECT_SEED_OFFSET} + filter seed"},
         "init_offset_m": float(init_offset), "centre_extent": centre, "tuning_seeds": tseeds if tuning else [],
+        "likelihoods": list(by_lik), "tuning_by_likelihood": tuned, "min_tuning_coverage": MIN_TUNING_COVERAGE,
     }
-    res = Table2Result(runs, st, tuning, config, time.perf_counter() - t_start)
+    res = Table2Result(runs, st, tuning, config, time.perf_counter() - t_start, settings_by_likelihood=by_lik)
     if out is not None:
         res.save(out)
         if figures:
@@ -428,6 +497,12 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--init-std", type=float, default=d.init_std, help="initial particle spread in x and y (m)")
     parser.add_argument("--depth-bias-std", type=float, default=d.depth_bias_std,
                         help="std of a per-ping depth offset integrated out of the likelihood (m; 0 = the paper's)")
+    parser.add_argument("--likelihoods", nargs="+", choices=LIKELIHOODS, default=list(LIKELIHOODS),
+                        help="filter likelihoods with rows in the table: correlated (the baseline) and/or paper")
+    parser.add_argument("--model-error-std", type=float, default=None, metavar="M",
+                        help="correlated likelihood: std of the map's correlated model error (m); default: from the map")
+    parser.add_argument("--error-correlation", type=float, default=None, metavar="M",
+                        help="correlated likelihood: correlation length of the map error (m); default: from the map")
     parser.add_argument("--predictor", choices=predictor_names(), default=d.predictor, help="map query path")
     parser.add_argument("--resampler", choices=resampler_names(), default=d.resampler,
                         help="particle resampling scheme (the paper's: residual)")
@@ -448,11 +523,12 @@ def cli_main(args: argparse.Namespace) -> int:
                     beams_per_ping=args.pf_beams, xy_noise=args.xy_noise[0], yaw_noise=args.yaw_process_noise[0],
                     init_std=args.init_std, resampler=args.resampler, predictor=args.predictor,
                     raster_resolution=args.raster_resolution,
-                    depth_bias_std=args.depth_bias_std)
+                    depth_bias_std=args.depth_bias_std, model_error_std=args.model_error_std,
+                    error_correlation_m=args.error_correlation)
     res = table2(
         from_dir=args.from_dir, survey=survey_from_args(args), train_config=train_config_from_args(args),
         map_seeds=args.seeds, pf_seeds=args.pf_seeds, yaw_noise=args.yaw_noise, length_m=args.length,
-        init_offset=args.init_offset, settings=st,
+        init_offset=args.init_offset, settings=st, likelihoods=tuple(args.likelihoods),
         tune_measurement_noise=args.measurement_noise if len(args.measurement_noise) > 1 else (),
         tune_yaw_noise=args.yaw_process_noise if len(args.yaw_process_noise) > 1 else (),
         tune_xy_noise=args.xy_noise if len(args.xy_noise) > 1 else (),
