@@ -185,6 +185,13 @@ class _DeeperMap:
         mu, var = self.inner.predict(xy, include_noise)
         return mu - 1000.0, var
 
+    def __getattr__(self, name):
+        # Everything else (the correlated likelihood's predict_covariance, ...) is the inner map's:
+        # a constant depth offset leaves the map's error covariance unchanged.
+        if name == "inner":  # not set yet (copy/pickle): no recursion
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
 
 def test_200_steps_with_a_map_that_explains_nothing_stay_bounded():
     """Issue 16 defect 5: a filter that cannot explain its pings re-spread x3 each time (rewards to
