@@ -47,6 +47,7 @@ import torch
 from linear_operator.utils.cholesky import psd_safe_cholesky
 from numpy.typing import ArrayLike, NDArray
 
+from maps.calibration import IDENTITY, MapCalibration
 from maps.predictor import QueryCounters, as_queries, register_predictor
 from maps.svgp_model import SVGPModel, SVGPParameters
 
@@ -265,6 +266,8 @@ class CompiledPredictor(QueryCounters):
         self.outputscale = svgp_map.outputscale
         self.noise = svgp_map.noise
         self.lengthscale = svgp_map.lengthscale
+        # The map's variance calibration (maps.calibration), applied by predict (not predict_latent).
+        self.calibration: MapCalibration = getattr(svgp_map, "calibration", IDENTITY)
         Z = svgp_map.inducing_points
         # Coordinates are shifted to the extent centre so that float32 queries keep cm precision.
         x0, x1, y0, y1 = self.extent
@@ -514,8 +517,12 @@ class CompiledPredictor(QueryCounters):
         return mean.reshape(shape), var.reshape(shape)
 
     def predict(self, xy: ArrayLike, include_noise: bool = False) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Posterior mean z (m) and variance (m²) at ``xy`` ``(..., 2)`` (map frame, m)."""
+        """Posterior mean z (m) and variance (m²) at ``xy`` ``(..., 2)`` (map frame, m).
+
+        The latent variance goes through ``self.calibration`` (``predict_latent`` is the raw one).
+        """
         mean, var = self.predict_latent(xy)
+        var = self.calibration.variance(var)
         if include_noise:
             var = var + self.noise
         return mean, var

@@ -2,7 +2,9 @@
 grid, answered by bilinear lookup (O(1) per query; the fast path of the particle filter).
 
 Implements ``maps.predictor.MapPredictor`` (map frame, m; z up; variance in m²) and is registered
-as ``"raster"`` in its registry.
+as ``"raster"`` in its registry. The grid holds the *latent* variance; ``predict`` applies the
+map's calibration (``maps.calibration``) to it, and ``to_arrays``/``from_arrays`` carry that
+calibration along (the environments' on-disk raster cache).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from maps.calibration import MapCalibration
 from maps.compiled import CUDA_CHUNK, CompiledPredictor, resolve_device
 from maps.predictor import QueryCounters, as_queries, register_predictor
 from maps.svgp_model import SVGPParameters
@@ -31,7 +34,9 @@ class RasterPredictor(QueryCounters):
     ``resolution_m`` metres on both axes (the last node is placed at or beyond the upper
     bound). Lookup is vectorised and O(1) per query. Queries outside the grid (or NaN) are
     answered with the prior: ``prior_mean`` and ``prior_variance`` (``+ noise``); they are
-    counted in ``n_outside`` (``n_nan`` for non-finite ones) out of ``n_queries``.
+    counted in ``n_outside`` (``n_nan`` for non-finite ones) out of ``n_queries``. Every
+    returned variance (grid and prior) goes through ``calibration`` (the source's), as in
+    ``CompiledPredictor.predict``; ``var_grid`` and ``prior_variance`` stay latent.
 
     Args:
         source: an ``SVGPMap`` (compiled internally in float64) or any ``CompiledPredictor``.
@@ -82,6 +87,7 @@ class RasterPredictor(QueryCounters):
         self.noise = comp.noise
         self.prior_mean = comp.constant_mean
         self.prior_variance = comp.outputscale
+        self.calibration: MapCalibration = comp.calibration
         # Flattened (ny*nx,) copies: one gather per corner in the hot path.
         self._m = np.ascontiguousarray(mean.reshape(-1))
         self._v = np.ascontiguousarray(var.reshape(-1))
@@ -90,11 +96,18 @@ class RasterPredictor(QueryCounters):
     # Array fields of ``to_arrays`` / ``from_arrays``: grids and axes, then the scalars.
     ARRAY_FIELDS = ("x", "y", "mean_grid", "var_grid")
     SCALAR_FIELDS = ("resolution_m", "margin_m", "noise", "prior_mean", "prior_variance")
+    # The calibration as 0-d arrays; error_correlation_m 0 stands for None (white model error).
+    CALIBRATION_FIELDS = ("calibration_variance_scale", "calibration_model_error_var_m2",
+                          "calibration_error_correlation_m")
 
     def to_arrays(self) -> dict[str, NDArray[np.float64]]:
         """The predictor as plain float64 arrays (``extent`` (4,), grids, axes, 0-d scalars): an npz's members."""
         out = {k: np.asarray(getattr(self, k), dtype=np.float64) for k in (*self.ARRAY_FIELDS, *self.SCALAR_FIELDS)}
         out["extent"] = np.asarray(self.extent, dtype=np.float64)
+        cal = self.calibration
+        for k, v in zip(self.CALIBRATION_FIELDS, (cal.variance_scale, cal.model_error_var_m2,
+                                                  cal.error_correlation_m or 0.0)):
+            out[k] = np.asarray(v, dtype=np.float64)
         return out
 
     @classmethod
@@ -105,11 +118,14 @@ class RasterPredictor(QueryCounters):
         grid is not ``(len(y), len(x))``, an axis is not spaced ``resolution_m`` apart from
         ``extent − margin_m``, a variance is negative or the extent is not ordered.
         """
-        missing = [k for k in (*cls.ARRAY_FIELDS, *cls.SCALAR_FIELDS, "extent") if k not in arrays]
+        # The calibration fields are required too: an older array set (written before calibration
+        # existed) is refused, so a cache entry is rebuilt rather than read without its calibration.
+        fields = (*cls.ARRAY_FIELDS, *cls.SCALAR_FIELDS, *cls.CALIBRATION_FIELDS, "extent")
+        missing = [k for k in fields if k not in arrays]
         if missing:
             raise ValueError(f"raster arrays lack {missing}")
         a: dict[str, NDArray[np.float64]] = {}
-        for k in (*cls.ARRAY_FIELDS, *cls.SCALAR_FIELDS, "extent"):
+        for k in fields:
             v = np.asarray(arrays[k])
             if v.dtype.kind not in "fiu" or not np.all(np.isfinite(v)):
                 raise ValueError(f"raster field {k!r} must be real and finite, got dtype {v.dtype}")
@@ -135,6 +151,9 @@ class RasterPredictor(QueryCounters):
         r.resolution_m, r.margin_m = res, margin
         r.x, r.y, r.mean_grid, r.var_grid = x, y, a["mean_grid"], a["var_grid"]
         r.noise, r.prior_mean, r.prior_variance = float(a["noise"]), float(a["prior_mean"]), float(a["prior_variance"])
+        ell = float(a["calibration_error_correlation_m"])
+        r.calibration = MapCalibration(float(a["calibration_variance_scale"]),
+                                       float(a["calibration_model_error_var_m2"]), ell if ell > 0 else None)
         r._m = np.ascontiguousarray(r.mean_grid.reshape(-1))
         r._v = np.ascontiguousarray(r.var_grid.reshape(-1))
         r.reset_counters()
@@ -172,6 +191,7 @@ class RasterPredictor(QueryCounters):
         var[out] = self.prior_variance
         mean[~ok] = np.nan
         var[~ok] = np.nan
+        var = self.calibration.variance(var)
         if include_noise:
             var += self.noise
         self.n_queries += n

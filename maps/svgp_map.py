@@ -39,6 +39,7 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 
 from auvgp_env.fileio import atomic_write
+from maps.calibration import MapCalibration
 from maps.compiled import CompiledPredictor
 from maps.map_checks import check_extent, check_finite_tensors, check_map_parameters
 from maps.predictor import as_queries
@@ -140,6 +141,7 @@ class SVGPMap:
         mode = md.get("input_mode")
         if mode is not None and mode not in ("di", "ui"):
             raise ValueError(f"metadata input_mode must be 'di' or 'ui', got {mode!r}")
+        MapCalibration.from_metadata(md)  # a bad metadata["calibration"] is refused here, not at predict time
         self.model = model
         self.likelihood = likelihood
         self.metadata = md
@@ -190,6 +192,14 @@ class SVGPMap:
         """Likelihood (measurement) noise variance (m²)."""
         return float(self.likelihood.noise.detach().reshape(-1)[0])
 
+    @property
+    def calibration(self) -> MapCalibration:
+        """The variance calibration of ``metadata["calibration"]`` (``maps.calibration``; identity when absent).
+
+        Every predictor built from this map applies it to the latent variance it returns.
+        """
+        return MapCalibration.from_metadata(self.metadata)
+
     def __repr__(self) -> str:
         return (
             f"SVGPMap(S={self.num_inducing}, nu={self.nu}, ard={self.model.ard}, "
@@ -197,12 +207,15 @@ class SVGPMap:
         )
 
     # ------------------------------------------------------------------ prediction
-    def predict(self, xy: ArrayLike, include_noise: bool = False) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def predict(self, xy: ArrayLike, include_noise: bool = False,
+                calibrated: bool = True) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Posterior mean z (m) and variance (m²) at ``xy`` ``(..., 2)`` (map frame, m).
 
         The exact reference path: GPyTorch's own predictive in eval mode, ``no_grad``, with
         ``fast_pred_var`` off, in chunks of queries. Non-finite query rows give NaN outputs.
-        The model's train/eval mode is restored afterwards.
+        The model's train/eval mode is restored afterwards. The latent variance goes through
+        :attr:`calibration` (``calibrated=False``: the raw latent variance, for fitting one), then
+        ``include_noise`` adds the likelihood noise.
         """
         q, shape, ok = as_queries(xy)
         mean = np.full(q.shape[0], np.nan)
@@ -219,12 +232,15 @@ class SVGPMap:
                         sel = idx[s : s + _REFERENCE_CHUNK]
                         x = torch.as_tensor(q[sel], dtype=dtype)
                         f = self.model(x)
-                        dist = self.likelihood(f) if include_noise else f
-                        mean[sel] = dist.mean.double().cpu().numpy()
-                        var[sel] = dist.variance.double().cpu().numpy()
+                        mean[sel] = f.mean.double().cpu().numpy()
+                        var[sel] = f.variance.double().cpu().numpy()
             finally:
                 self.model.train(was_training[0])
                 self.likelihood.train(was_training[1])
+        if calibrated:
+            var = self.calibration.variance(var)
+        if include_noise:
+            var = var + self.noise  # GPyTorch's likelihood(f) adds exactly this (a homoscedastic noise)
         return mean.reshape(shape), var.reshape(shape)
 
     def compiled(self, dtype: type | np.dtype = np.float64, **kwargs: Any) -> CompiledPredictor:
