@@ -30,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("auvgp_env.sim.simulate", "simulate a lawnmower survey or a straight transect and write a mission file"),
     "propagate": ("auvgp_env.uncertainty.propagate", "propagate DR and sonar uncertainty to every beam (uncertain-input dataset)"),
     "train-map": ("maps.train", "train a DI or UI SVGP map on a mission, UI dataset or point cloud"),
+    "calibrate-map": ("maps.calibrate", "score a map's variance on held-out survey lines and fit its calibration"),
     "import-map": ("maps.map_file", "import a GPyTorch SVGP checkpoint (paper code layout) as a map file"),
     "predict": ("maps.map_products", "predict a map at points (CSV) or on a grid (GeoTIFF/NetCDF): mean, std"),
     "table1": ("auvgp_env.experiments.table1", "regenerate the paper's Table I (map reconstruction and prediction)"),

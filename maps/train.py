@@ -30,20 +30,21 @@ from typing import Any, Literal
 import numpy as np
 import torch
 from linear_operator.utils.errors import NotPSDError
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from auvgp_env.fileio import add_force_argument, check_output
 from auvgp_env.limits import check_count, check_memory, parse_size
 from maps.compiled import DEVICE_CHOICES, resolve_device
 from maps.inducing import INDUCING_INITS
 from maps.points_io import PointSet, load_points
+from maps.survey_lines import holdout_line_ids, holdout_record, mission_lines, pings_of_lines, point_ping_index
 from maps.svgp_map import SVGPMap
 from maps.train_data import Minibatches, setup_data
 from maps.train_loop import LoopSettings, NumericalBreakdown, full_elbo, run_loop
 from maps.train_result import finish_model, map_metadata
 from maps.train_setup import build_model, make_optimisers, start_hyperparameters, training_nbytes
 
-__all__ = ["TrainConfig", "train_map", "train_map_from_points", "add_cli_arguments", "cli_main"]
+__all__ = ["TrainConfig", "train_map", "train_map_from_points", "split_holdout_lines", "add_cli_arguments", "cli_main"]
 
 log = logging.getLogger("maps.train")
 
@@ -94,6 +95,10 @@ class TrainConfig:
             map). Costs about N / m training steps' worth of forward passes per evaluation.
         full_elbo_target: with ``full_elbo_every``, stop as soon as a monitored full-data ELBO
             per datum reaches this value (``stopped_by="target"``), e.g. another run's final ELBO.
+        standardize_targets: train on z-scored depths ``(z − mean) / max(std, 1 m)``, so that
+            the optimiser's steps and float32 mean the same on a 10 m and a 1000 m deep survey;
+            the map is converted exactly back to metres (``metadata["target_standardization"]``)
+            and every ELBO (trace, stopping rule, targets) is reported in metres.
         standardize_inputs: train on (xy − mean)/σ with one σ for both axes, as the paper's code
             (StandardScaler) does, so that lr 0.1 means what it meant there; the returned map is
             converted exactly back to metres.
@@ -130,6 +135,7 @@ class TrainConfig:
     full_elbo_every: int = 0
     full_elbo_target: float | None = None
     standardize_inputs: bool = True
+    standardize_targets: bool = True
     seed: int = 0
     dtype: Literal["float64", "float32"] = "float32"
     float64_fallback: bool = True
@@ -238,7 +244,8 @@ def _train_map(
     messages: list[str] = []
     t0 = time.perf_counter()
     td = setup_data(xy, z, cov_xy, mode=cfg.mode, num_inducing=cfg.num_inducing, batch_size=cfg.batch_size,
-                    standardize=cfg.standardize_inputs, messages=messages)
+                    standardize=cfg.standardize_inputs, messages=messages,
+                    standardize_targets=cfg.standardize_targets)
     n_hyper = 0 if cfg.hyper_init != "collapsed" else min(td.n, cfg.hyper_init_points or max(2000, 8 * td.num_inducing))
     check_memory(training_nbytes(td.num_inducing, td.batch_size, n_hyper, 4 if cfg.dtype == "float32" else 8),
                  f"training with {td.num_inducing} inducing points and {td.batch_size}-point minibatches "
@@ -255,19 +262,21 @@ def _train_map(
         model, lik = build_model(td.xs, td.num_inducing, inducing_init=cfg.inducing_init, nu=cfg.nu, ard=cfg.ard,
                                  natural=natural, dtype=dtype, device=device, rng=rng)
         xy_t = torch.as_tensor(td.xs, dtype=dtype, device=device)
-        z_t = torch.as_tensor(td.data.z, dtype=dtype, device=device)
+        z_t = torch.as_tensor(td.z_train, dtype=dtype, device=device)
         hyper_info = start_hyperparameters(model, lik, xy_t, z_t, method=cfg.hyper_init,
                                            n_points=cfg.hyper_init_points, iters=cfg.hyper_init_iters,
                                            rng=rng, messages=messages)
         batches = Minibatches(td, xy_t, z_t, cfg.seed)
         opt = make_optimisers(model, lik, num_data=td.n, natural=natural, lr=cfg.lr, ngd_lr=cfg.ngd_lr)
-        settings = LoopSettings(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(LoopSettings)})
+        offset = math.log(td.scale_z)  # per-datum log-Jacobian: ELBOs in metres
+        settings = LoopSettings(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(LoopSettings)
+                                   if f.name != "loss_offset"}, loss_offset=offset)
         loop = run_loop(model, lik, opt, batches, settings, progress=progress, callback=callback, messages=messages)
         wall = time.perf_counter() - t0 - loop.trace.eval_spent
         if loop.best_state is not None:
             model.load_state_dict(loop.best_state[0])
             lik.load_state_dict(loop.best_state[1])
-        final_full = full_elbo(model, lik, xy_t, z_t) if cfg.full_elbo_every else None
+        final_full = full_elbo(model, lik, xy_t, z_t) - offset if cfg.full_elbo_every else None
         model, lik = finish_model(model, lik, td, standardized=cfg.standardize_inputs, natural=natural,
                                   device=device)
         if device.type != "cpu":  # the map (and its file) lives on the CPU whatever trained it
@@ -286,6 +295,26 @@ def train_map_from_points(points: PointSet, config: TrainConfig | None = None, p
     src = {k: v for k, v in points.metadata.items() if _jsonable(v)}
     smap.metadata["data_source"] = src
     return smap
+
+
+def split_holdout_lines(points: PointSet, every: int) -> tuple[PointSet, NDArray[np.bool_], dict[str, Any]]:
+    """Hold out every ``every``-th straight survey line of ``points``' mission (``maps.survey_lines``).
+
+    ``points`` must come from ``maps.points_io.load_points`` of a mission, or of a UI dataset with
+    ``mission=``. → ``(training points, held-out mask (N,), metadata["holdout"] record)``.
+    """
+    ping, mission = point_ping_index(points.metadata, len(points))
+    lines = mission_lines(mission)
+    held_ids = holdout_line_ids(lines, mission.section, every)
+    held = pings_of_lines(lines, held_ids)[ping]
+    if held.all():
+        raise ValueError("every training point lies on a held-out line: use a larger --holdout-lines")
+    keep = ~held
+    train = PointSet(xy=points.xy[keep], z=points.z[keep],
+                     cov_xy=None if points.cov_xy is None else points.cov_xy[keep], metadata=dict(points.metadata))
+    mpath = points.metadata["source"] if points.metadata.get("kind") == "mission" else points.metadata["mission"]
+    rec = holdout_record(mission, mpath, lines, held_ids, every, int(keep.sum()), int(held.sum()))
+    return train, held, rec
 
 
 def _jsonable(v: Any) -> bool:
@@ -338,6 +367,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mission", default=None,
                         help="with a UI dataset: the mission .npz it was propagated from, to train on its training "
                         "section (outer loops) only, as the paper does; without it every beam is used")
+    parser.add_argument("--holdout-lines", type=int, default=None, metavar="K",
+                        help="hold out every K-th straight survey line of the training section (K >= 2; needs a "
+                        "mission, or a UI dataset with --mission), recorded in the map for `auvgp calibrate-map`")
     parser.add_argument("--kind", choices=("auto", "mission", "ui", "points"), default="auto", help="input file kind")
     parser.add_argument("--columns", default=None,
                         help="point clouds: comma-separated column names or 0-based indices for x,y,z[,sxx,sxy,syy]")
@@ -399,7 +431,14 @@ def cli_main(args: argparse.Namespace) -> int:
     )
     if args.mode == "ui" and points.cov_xy is None:
         print(f"{args.input}: no input covariances: training with deterministic inputs (DI)", file=sys.stderr)
+    holdout = None
+    if getattr(args, "holdout_lines", None) is not None:
+        points, _, holdout = split_holdout_lines(points, args.holdout_lines)
+        print(f"held out {len(holdout['line_ids'])} of {holdout['n_lines_training_section']} survey lines "
+              f"({holdout['n_heldout_points']} points); training on {holdout['n_train_points']}", file=sys.stderr)
     smap = train_map_from_points(points, cfg, progress=not args.quiet, max_memory=getattr(args, "max_memory", None))
+    if holdout is not None:
+        smap.metadata["holdout"] = holdout
     smap.save(args.out, force=args.force, inputs=inputs)
     md = smap.metadata
     for msg in md["messages"]:

@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from auvgp_env.limits import real_array
 
 __all__ = ["PreparedData", "TrainingData", "BatchSampler", "Minibatches", "prepare_data", "setup_data",
-           "input_scaling", "fingerprint", "note"]
+           "input_scaling", "target_scaling", "fingerprint", "note"]
 
 log = logging.getLogger("maps.train")
 
@@ -199,6 +199,17 @@ def input_scaling(xy: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
     return mu, (sc if sc > 0 and math.isfinite(sc) else 1.0)
 
 
+def target_scaling(z: NDArray[np.float64]) -> tuple[float, float]:
+    """Centre (m) and scale (m) of the depths: their mean and ``max(std, 1 m)``.
+
+    The floor keeps small-relief data in metres-sized units: GPyTorch's noise floor (1e-4 in
+    training units) must stay below the noise the map can need once converted back (1e-4 scale² m²).
+    """
+    mu = float(np.mean(z))
+    sd = float(np.std(z))
+    return mu, (sd if math.isfinite(sd) and sd > 1.0 else 1.0)
+
+
 @dataclass
 class TrainingData:
     """The validated data with the sizes and scaling training uses.
@@ -206,7 +217,8 @@ class TrainingData:
     ``ui``: uncertain inputs are used (mode "ui" and covariances given). ``num_inducing`` S and
     ``batch_size`` m are the requested ones reduced to N where N is smaller. ``xs`` are the
     training inputs ``(xy − mu_xy) / scale_xy`` (``mu_xy`` in m, ``scale_xy`` in m; 0 and 1
-    without standardisation).
+    without standardisation); ``zs`` the training targets ``(z − mu_z) / scale_z`` (m; 0 and 1
+    without target standardisation).
     """
 
     data: PreparedData
@@ -216,6 +228,14 @@ class TrainingData:
     mu_xy: NDArray[np.float64]
     scale_xy: float
     xs: NDArray[np.float64]
+    mu_z: float = 0.0
+    scale_z: float = 1.0
+    zs: NDArray[np.float64] | None = None
+
+    @property
+    def z_train(self) -> NDArray[np.float64]:
+        """The targets the optimiser sees (standardised when asked for)."""
+        return self.data.z if self.zs is None else self.zs
 
     @property
     def n(self) -> int:
@@ -233,8 +253,9 @@ def setup_data(
     batch_size: int,
     standardize: bool,
     messages: list[str],
+    standardize_targets: bool = False,
 ) -> TrainingData:
-    """``prepare_data`` plus the DI/UI choice, S and m reduced to N, and the input scaling.
+    """``prepare_data`` plus the DI/UI choice, S and m reduced to N, the input and target scaling.
 
     Every drop, repair or reduction is reported in ``messages`` (and logged).
     """
@@ -264,7 +285,13 @@ def setup_data(
     # convertible back to metres (Z = μ + σ Z', ℓ = σ ℓ') at the end.
     mu_xy, sc_xy = input_scaling(data.xy) if standardize else (np.zeros(2), 1.0)
     xs = (data.xy - mu_xy) / sc_xy
-    return TrainingData(data=data, ui=ui, num_inducing=S, batch_size=m, mu_xy=mu_xy, scale_xy=sc_xy, xs=xs)
+    # Depths of hundreds of metres would leave the data-scaled start's softplus parameters (outputscale,
+    # noise in m²) at 1e4..1e6, where Adam's lr 0.1 barely moves them and float32 loses the
+    # residuals; the optimiser sees z-scores instead and the map is converted back to metres exactly.
+    mu_z, sc_z = target_scaling(data.z) if standardize_targets else (0.0, 1.0)
+    zs = (data.z - mu_z) / sc_z if standardize_targets else None
+    return TrainingData(data=data, ui=ui, num_inducing=S, batch_size=m, mu_xy=mu_xy, scale_xy=sc_xy, xs=xs,
+                        mu_z=mu_z, scale_z=sc_z, zs=zs)
 
 
 class BatchSampler:

@@ -48,6 +48,9 @@ class LoopSettings:
     full_elbo_target: float | None
     ngd_lr: float
     ngd_decay_steps: float | None
+    # Added to every loss (negative ELBO per datum) so that the stopping rule, the best step and
+    # every reported ELBO are in metres whatever the training units: log(scale_z) for z-scored targets.
+    loss_offset: float = 0.0
 
 
 @dataclass
@@ -57,6 +60,7 @@ class ElboTrace:
     full-ELBO evaluations (their total is ``eval_spent``)."""
 
     t_loop: float = field(default_factory=time.perf_counter)
+    offset: float = 0.0  # subtracted from every full-data ELBO (see LoopSettings.loss_offset)
     eval_spent: float = 0.0
     step: list[int] = field(default_factory=list)
     elbo: list[float] = field(default_factory=list)
@@ -80,7 +84,7 @@ class ElboTrace:
         te = time.perf_counter()
         self.full_step.append(at)
         self.full_wall_s.append(te - self.t_loop - self.eval_spent)
-        self.full_elbo.append(full_elbo(model, lik, x, y))
+        self.full_elbo.append(full_elbo(model, lik, x, y) - self.offset)
         self.eval_spent += time.perf_counter() - te
         return self.full_elbo[-1]
 
@@ -177,11 +181,11 @@ def run_loop(
         maxiter=s.max_steps if s.use_stopping else 2**62, minimize=True,
         n_window=s.stop_n_window, eta=s.stop_eta, rel_tol=s.stop_rel_tol,
     )
-    r = LoopResult(crit=crit, trace=ElboTrace())
+    r = LoopResult(crit=crit, trace=ElboTrace(offset=s.loss_offset))
     bar = tqdm(total=s.max_steps, desc="train-map", unit="step", dynamic_ncols=True, leave=True) if progress else None
     try:
         while r.step < s.max_steps:
-            lval = _step(model, opt, batches, s, r.step)
+            lval = _step(model, opt, batches, s, r.step) + s.loss_offset
             r.step += 1
             r.last_elbo = -lval
             stop = crit.evaluate(lval)

@@ -17,7 +17,7 @@ from maps.svgp_model import SVGPModel, make_model
 from maps.train_data import TrainingData, fingerprint
 from maps.train_loop import LoopResult
 
-__all__ = ["to_metres", "finish_model", "map_metadata"]
+__all__ = ["to_metres", "targets_to_metres", "finish_model", "map_metadata"]
 
 
 def to_metres(
@@ -40,6 +40,21 @@ def to_metres(
     return out
 
 
+def targets_to_metres(model: SVGPModel, lik: gpytorch.likelihoods.GaussianLikelihood, mu_z: float,
+                      sc_z: float) -> None:
+    """In place: the GP of z-scored targets as the GP of depths z = μ_z + s_z z' (m).
+
+    Constant mean c = μ_z + s_z c', outputscale σ² = s_z² σ'², noise = s_z² n'. The whitened
+    q(u) is unchanged: f − c = k(x, Z) L⁻ᵀ m scales by s_z when K does by s_z² (L by s_z).
+    """
+    if mu_z == 0.0 and sc_z == 1.0:
+        return
+    with torch.no_grad():
+        model.mean.constant.copy_(mu_z + sc_z * model.mean.constant.detach())
+        model.cov.outputscale = (sc_z * sc_z) * model.cov.outputscale.detach()
+        lik.noise = (sc_z * sc_z) * lik.noise.detach()
+
+
 def finish_model(
     model: SVGPModel,
     lik: gpytorch.likelihoods.GaussianLikelihood,
@@ -55,6 +70,7 @@ def finish_model(
     model, lik = model.double(), lik.double()
     if standardized:
         model = to_metres(model, td.mu_xy, td.scale_xy, natural, torch.float64, device)
+    targets_to_metres(model, lik, td.mu_z, td.scale_z)
     model.eval()
     lik.eval()
     return model, lik
@@ -115,6 +131,10 @@ def map_metadata(
         "input_standardization": (
             {"mean_m": [float(v) for v in td.mu_xy], "scale_m": float(td.scale_xy)}
             if cfg["standardize_inputs"] else None
+        ),
+        # The optimiser saw (z - mean_m) / scale_m; the stored map is in metres (converted exactly).
+        "target_standardization": (
+            {"mean_m": float(td.mu_z), "scale_m": float(td.scale_z)} if td.zs is not None else None
         ),
         "stopped_by": loop.stopped_by,
         "stopping": {

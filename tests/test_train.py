@@ -1,5 +1,6 @@
 """SVGP map training: surface recovery, ELBO, DI/UI equivalence, seeding, bad input, interrupt, CLI."""
 
+import dataclasses
 import json
 import time
 
@@ -268,9 +269,24 @@ def test_full_data_elbo_monitor_matches_gpytorch_full_batch_elbo(data):
     model.eval()
     lik.eval()
     assert abs(ours - ref) < 1e-9 * max(1.0, abs(ref)), (ours, ref)
-    # The recorded value comes from the training model in standardised units: the same ELBO up
-    # to round-off of the unit conversion (1e-8 relative; a units mistake would be O(1)).
-    assert abs(smap.metadata["final_full_elbo"] - ref) < 1e-8 * max(1.0, abs(ref))
+    # The recorded value comes from the training model in standardised units, converted to metres
+    # (log-Jacobian log(scale_z) per datum). It is the same ELBO up to GPyTorch's K_ZZ jitter
+    # (1e-6 in z-score units, 1e-6 / scale_z² in m²: ~1e-5 nats per datum here); a units mistake
+    # (a missing log-Jacobian) would be off by log(scale_z) ~ 1.
+    assert smap.metadata["target_standardization"]["scale_m"] > 1.5
+    assert abs(smap.metadata["final_full_elbo"] - ref) < 1e-4 * max(1.0, abs(ref))
+    # Without target standardisation the only conversion is the inputs' (exact): 1e-8 relative.
+    cfg_m = dataclasses.replace(cfg, standardize_targets=False)
+    smap_m = train_map(xy, z, config=cfg_m, progress=False)
+    assert smap_m.metadata["target_standardization"] is None
+    model, lik = smap_m.model, smap_m.likelihood
+    model.train()
+    lik.train()
+    with torch.no_grad():
+        ref_m = float(gpytorch.mlls.VariationalELBO(lik, model, num_data=len(z))(model(X), Y))
+    model.eval()
+    lik.eval()
+    assert abs(smap_m.metadata["final_full_elbo"] - ref_m) < 1e-8 * max(1.0, abs(ref_m))
     # Off by default, and validated.
     assert train_map(xy, z, config=TrainConfig(**{**FAST, "max_steps": 5}), progress=False).metadata["final_full_elbo"] is None
     with pytest.raises(ValueError, match="full_elbo_every"):
@@ -416,3 +432,31 @@ def test_device_cuda_absent_is_one_clear_error_and_auto_is_cpu(tmp_path, data, c
     ma, mb = SVGPMap.load(a), SVGPMap.load(b)
     for ta, tb in zip(ma.model.state_dict().values(), mb.model.state_dict().values()):
         assert torch.equal(ta, tb)
+
+
+def test_target_standardisation_lets_deep_surveys_learn_their_scales():
+    # Soundings 800 m deep with 100 m of relief and 1 m noise. The data-scaled start puts the
+    # outputscale at var(z) (41 m std here) and the noise at 1 % of it (4.1 m std); in metres
+    # Adam's lr 0.1 on their softplus parameters (~1700 and ~17) is a 1e-4 relative step, so they
+    # stay where they started. On z-scores they move, and float32 trains without a breakdown.
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 2000, size=(1500, 2))
+    z = -800 + 100 * np.sin(xy[:, 0] / 600) * np.cos(xy[:, 1] / 800) + rng.standard_normal(1500)
+    base = dict(num_inducing=48, batch_size=750, max_steps=300, use_stopping=False, optimizer="ngd", ngd_lr=0.5,
+                inducing_init="kmeans", dtype="float32", nu=2.5, seed=0)
+    os0, noise0 = float(np.var(z)), 0.01 * float(np.var(z))  # maps.svgp_model.init_hyperparameters
+    std = train_map(xy, z, config=TrainConfig(**base), progress=False)
+    raw = train_map(xy, z, config=TrainConfig(**base, standardize_targets=False), progress=False)
+    ts = std.metadata["target_standardization"]
+    assert ts["mean_m"] == pytest.approx(float(np.mean(z))) and ts["scale_m"] == pytest.approx(float(np.std(z)))
+    assert std.metadata["precision_fallback"] is None and raw.metadata["target_standardization"] is None
+    # Standardised: the outputscale leaves its start by > 30 % and the noise falls by > 20 % towards
+    # the true 1 m² (measured: 0.40 and 0.62 of their starts at 300 steps; in metres 1.000 and 0.98).
+    assert abs(std.outputscale / os0 - 1) > 0.3 and std.noise < 0.8 * noise0
+    # In metres the outputscale stays within 1 % of its start (the issue's "stayed at their initial values").
+    assert abs(raw.outputscale / os0 - 1) < 0.01
+    # The map is in metres: its prior mean is the data's depth, its predictions are depths.
+    q = rng.uniform(200, 1800, size=(500, 2))
+    mu, _ = std.predict(q)
+    truth = -800 + 100 * np.sin(q[:, 0] / 600) * np.cos(q[:, 1] / 800)
+    assert np.sqrt(np.mean((mu - truth) ** 2)) < 2.0  # measured 0.6 m; 100 m of relief
