@@ -1,6 +1,7 @@
 # PPO hyperparameters for the auvgp environments, in rl-zoo3's layout (keys are the env ids):
 #   python -m rl_zoo3.train --gym-packages auvgp_env --env auvgp_env/FilterTuning-v1 --algo ppo -conf hyperparams/ppo.yml
-# Budgets are small starting points for a 2-core machine (FilterTuning ~1e2 steps/s per process,
+# Budgets are small starting points for a 2-core machine (FilterTuning-v1 on the bundled UI map:
+# ~70 env steps/s per process with the default correlated filter, 3 s per 200-step episode;
 # docs/environments.md), not tuned results. `normalize: true` wraps the vector env in VecNormalize
 # (observations and rewards), so the rewards in metres need no reward_scale here. The -v1 ids are
 # the learning-friendly ones (zero action = the baseline; TerrainLocalization scores estimates
