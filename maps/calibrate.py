@@ -69,12 +69,16 @@ def _inside(smap: SVGPMap, xy: NDArray[np.float64]) -> NDArray[np.bool_]:
 def calibrate_map(
     smap: SVGPMap, xy: NDArray[np.float64], z: NDArray[np.float64], line_id: NDArray[np.int64] | None = None, *,
     model_error: Literal["auto", "none", "white", "correlated"] = "auto", fit: bool = True,
+    noise_var_m2: float | None = None,
 ) -> tuple[MapCalibration, dict[str, Any]]:
     """Score (and fit) ``smap``'s variance on held-out soundings ``xy`` (m), ``z`` (m) → ``(calibration, report)``.
 
     Only soundings inside the map extent with finite values are used (the others are counted).
     The latent variance is used, whatever calibration the map has now. ``fit=False`` returns the
     identity and the report ``{"before": ...}``; otherwise ``maps.calibration.fit_calibration``.
+    ``noise_var_m2`` replaces the map's learned noise in the z-scores (m²), e.g. the sonar's
+    specified noise: a UI map's learned noise also holds map error (docs/maps-training.md), which
+    the fit can then move into the map's variance.
     """
     p = np.asarray(xy, dtype=np.float64)
     zz = np.asarray(z, dtype=np.float64).reshape(-1)
@@ -85,16 +89,19 @@ def calibrate_map(
     if not ok.any():
         raise ValueError(f"none of the {zz.size} held-out soundings is finite and inside the map extent "
                          f"{smap.extent} (empty overlap)")
+    noise = float(smap.noise) if noise_var_m2 is None else float(noise_var_m2)
+    if not (np.isfinite(noise) and noise >= 0):
+        raise ValueError(f"--noise-var must be a finite variance >= 0 (m²), got {noise_var_m2}")
     pred = smap.compiled()
     mu, v = pred.predict_latent(p[ok])
     report: dict[str, Any] = {"n_soundings": int(zz.size), "n_outside_or_nonfinite": int(zz.size - ok.sum()),
-                              "noise_var_m2": float(smap.noise)}
+                              "noise_var_m2": noise, "noise_source": "map" if noise_var_m2 is None else "given"}
     if not fit:
-        report["before"] = coverage_report(zscores(zz[ok], mu, v, smap.noise))
+        report["before"] = coverage_report(zscores(zz[ok], mu, v, noise))
         return IDENTITY, report
-    cal, info = fit_calibration(zz[ok], mu, v, smap.noise, xy=p[ok], line_id=lid[ok], model_error=model_error)
+    cal, info = fit_calibration(zz[ok], mu, v, noise, xy=p[ok], line_id=lid[ok], model_error=model_error)
     report.update(info)
-    cv = _cross_validated(zz[ok], mu, v, smap.noise, p[ok], lid[ok], model_error)
+    cv = _cross_validated(zz[ok], mu, v, noise, p[ok], lid[ok], model_error)
     if cv is not None:
         report["cross_validated"] = cv
     return cal, report
@@ -142,6 +149,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
                         help="none: variance scale only; white/correlated: also a model-error variance (correlated: "
                         "with a correlation length from the residuals' autocorrelation); auto: the model error when "
                         "it lowers the AIC, correlated")
+    parser.add_argument("--noise-var", type=float, default=None, metavar="M2",
+                        help="sounding noise variance (m²) for the z-scores instead of the map's learned noise, e.g. "
+                        "the sonar's specification: a UI map's learned noise also holds map error")
     parser.add_argument("--no-fit", action="store_true", help="only report the coverage; write nothing")
 
 
@@ -160,7 +170,8 @@ def cli_main(args: argparse.Namespace) -> int:
     prefer: Literal["mean", "dr"] = "mean" if smap.metadata.get("input_mode") == "ui" else "dr"
     points = load_points(args.data, kind=args.kind, prefer=prefer, columns=args.columns, mission=args.mission)
     xy, z, lid, source = heldout_soundings(smap, points)
-    cal, report = calibrate_map(smap, xy, z, lid, model_error=args.model_error, fit=not args.no_fit)
+    cal, report = calibrate_map(smap, xy, z, lid, model_error=args.model_error, fit=not args.no_fit,
+                                noise_var_m2=args.noise_var)
     report["source"] = source
     print(_line(f"before ({source})", report["before"]))
     if args.no_fit:

@@ -286,6 +286,12 @@ def test_holdout_split_and_calibrate_cli(survey, tmp_path, capsys):
     assert report["after"]["n"] == report["before"]["n"] > 0
     # The fit moves the coverage towards the Gaussian's (whatever the short training left)
     assert abs(report["after"]["z_rms"] - 1) <= abs(report["before"]["z_rms"] - 1) + 1e-9
+    # A given sounding noise instead of the map's: smaller noise, so a larger variance scale or model error.
+    cal_n, rep_n = calibrate_map(smap, xy, z, lid, noise_var_m2=1e-4, model_error="none")
+    assert rep_n["noise_var_m2"] == 1e-4 and rep_n["noise_source"] == "given"
+    assert cal_n.variance_scale > calibrate_map(smap, xy, z, lid, model_error="none")[0].variance_scale
+    with pytest.raises(ValueError, match="noise-var"):
+        calibrate_map(smap, xy, z, lid, noise_var_m2=-1.0)
     cal_path = tmp_path / "h_cal.map"
     assert cli(["calibrate-map", str(out), str(mpath), "--out", str(cal_path)]) == 0
     text = capsys.readouterr().out
