@@ -55,6 +55,9 @@ def predict_points(svgp_map: SVGPMap, xy: ArrayLike, *, progress: bool = False, 
                    device: str = "cpu") -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Posterior mean z (m), std (m) and std including the likelihood noise (m) at ``xy`` ``(N, 2)``.
 
+    The std is the map's calibrated one (``metadata["calibration"]``, ``maps.calibration``; the
+    latent std when the map has none), as every predictor returns it.
+
     Through the float64 compiled predictor in chunks of ``chunk`` queries (a tqdm bar with
     ``progress`` when there is more than one chunk). Non-finite rows give NaN. ``device``
     (``cpu``, ``cuda``, ``auto``) is where the predictor's torch backend runs.
