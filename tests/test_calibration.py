@@ -25,7 +25,7 @@ from maps.calibration import (
     zscores,
 )
 from maps.map_products import predict_points
-from maps.points_io import PointSet
+from maps.points_io import PointSet, save_points_csv
 from maps.raster import RasterPredictor
 from maps.survey_lines import holdout_line_ids, segment_lines
 from maps.svgp_map import SVGPMap
@@ -311,6 +311,12 @@ def test_holdout_split_and_calibrate_cli(survey, tmp_path, capsys):
     smap2.save(plain)
     assert cli(["calibrate-map", str(plain), str(mpath), "--out", str(tmp_path / "x.map")]) == 2
     assert "no held-out survey lines" in capsys.readouterr().err and not (tmp_path / "x.map").exists()
+    # A points file of soundings the map never saw (here: the held-out lines' own, as CSV) is one "line".
+    csv = tmp_path / "held.csv"
+    save_points_csv(csv, PointSet(xy=xy, z=z))
+    assert cli(["calibrate-map", str(out), str(csv), "--no-fit"]) == 0
+    # the same soundings inside the map extent as from the mission (a few lie outside the training box)
+    assert f"before (points file): n={report['before']['n']} " in capsys.readouterr().out
     # A points file outside the map: empty overlap.
     far = PointSet(xy=np.array([[1e6, 1e6], [1e6 + 1, 1e6]]), z=np.array([-40.0, -41.0]))
     with pytest.raises(ValueError, match="empty overlap"):
