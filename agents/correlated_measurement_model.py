@@ -21,14 +21,16 @@ updater models that correlation in two ways.
 * ``τ_b² 11ᵀ``: the optional per-ping depth offset (``depth_bias_std``);
 * ``Q_z``: the sonar's white noise (the filter's ``noise_inflation`` knob scales it).
 
-Each particle ``j`` keeps its own marginal variances (the predictor's variance at *its* footprints,
-exactly as the paper's likelihood), and shares the *correlation* matrix ``C`` of ``Σ`` evaluated at
-the footprints of the reference pose (the filter's estimate): ``Σ_j = D_j C D_j`` with
-``D_j = diag(sqrt(var_j + τ² + Q_z · inflation))``. Then ``chol(Σ_j) = D_j chol(C)``: one
-``n × n`` Cholesky per ping serves all J particles, the per-particle cost is one triangular solve,
-and the form is exact in the marginals. ``form="per_particle"`` evaluates ``Σ_j`` exactly at each
-particle's own footprints (J covariance builds and Choleskys per ping; for measuring the shared
-approximation, ``docs/particle-filter.md``). The reference covariance is rebuilt when the
+All particles share the covariance ``Σ`` evaluated at the footprints of the reference pose (the
+filter's estimate): one ``n × n`` Cholesky per ping serves all J particles, and the per-particle
+cost is one triangular product. Sharing it is more than a speed-up. With each particle's own
+variances (``form="per_particle"``: ``Σ_j`` exactly at its own footprints, J covariance builds per
+ping, kept for measuring the approximation) the log-determinant differs between particles, and
+the filter is pulled towards where the map is most confident, not where the ping fits: over a
+map's unsurveyed centre, 32 beams with variances 2.3 against 1.5 m² give 6.8 nats per ping in
+favour of the surveyed edge whatever the residuals say. The truth is near the estimate, so the
+map's uncertainty there is the one to use for every hypothesis; particles are compared on their
+residuals alone. The reference covariance is rebuilt when the
 reference has moved more than ``refresh_m`` (or turned, or the beam set or the noise knob changed),
 since the correlation changes on the scale of the map's correlation length, not per ping.
 
@@ -156,21 +158,30 @@ class CorrelatedGPMeasurementModel(GPMeasurementModel):
             raise ValueError(f"refresh_m must be a distance >= 0 (m) or None, got {refresh_m}")
         self.refresh_m = r
         self._reference: NDArray[np.float64] | None = None
+        self._ping_alpha: float | None = None
         self.n_covariance_builds = 0
         self.reset_track()
 
     # ------------------------------------------------------------ filter hooks
     def set_reference_pose(self, pose: ArrayLike) -> None:
-        """The filter's current estimate ``(6,)`` (map frame): where the shared correlation is built."""
+        """Start a ping at the filter's estimate ``(6,)`` (map frame): the shared correlation is built
+        there, and the along-track tempering α of the ping is fixed here, so that the filter may
+        evaluate the ping more than once (progressive updates) with the same α."""
         p = np.asarray(pose, dtype=np.float64).reshape(-1)
-        self._reference = p.copy() if p.shape == (6,) and np.all(np.isfinite(p)) else None
+        if p.shape == (6,) and np.all(np.isfinite(p)):
+            self._reference = p.copy()
+            self._ping_alpha = self._temper(self._reference)
+        else:
+            self._reference, self._ping_alpha = None, None
 
     def reset_track(self) -> None:
         """Forget the along-track history and the cached correlation (a new episode)."""
         self._last_xy: NDArray[np.float64] | None = None
+        self._reference, self._ping_alpha = None, None
         self._chol_key: tuple[object, ...] | None = None
         self._chol_C: NDArray[np.float64] | None = None
-        self._corr_share: float = 0.0
+        self._rho_probe: float = 0.0
+        self._probe_m: float = 1.0
         self.last_temper = 1.0
 
     # ------------------------------------------------------------ likelihood
@@ -200,28 +211,45 @@ class CorrelatedGPMeasurementModel(GPMeasurementModel):
             turned = abs(float(np.angle(np.exp(1j * (ref[5] - kref[5])))))
             if moved <= self.refresh_m and turned * self.error_correlation_m <= max(self.refresh_m, 1e-9):
                 return self._chol_C
-        pts = self._georeference(ref[None, :], b[idx])[0]  # (n, 3)
-        cov = self._error_covariance(pts[None, :, :2], white)[0]
+        n = idx.size
+        # The reference footprints and the same swath ``probe`` metres back along the track: the
+        # cross block gives the correlation between consecutive pings' errors for the tempering.
+        probe = self._probe_m
+        back = ref.copy()
+        back[:2] -= probe * np.array([math.cos(ref[5]), math.sin(ref[5])])
+        pts = self._georeference(np.stack([ref, back]), b[idx])[..., :2].reshape(2 * n, 2)
+        big = self._error_covariance(pts[None], 0.0)[0]
+        cov = big[:n, :n] + white * np.eye(n)
         sd = np.sqrt(np.diag(cov))
+        sd_back = np.sqrt(np.diag(big[n:, n:]) + white)
+        rho_b = np.diag(big[:n, n:]) / np.maximum(sd * sd_back, 1e-300)
+        self._rho_probe = float(np.clip(np.mean(rho_b), 0.0, 1.0 - 1e-12))
+        self._sd_ref = sd
+        self._half_logdet_D = float(np.log(sd).sum())
         C = cov / np.outer(sd, sd)
         L = _safe_cholesky(C)
         self._chol_inv_T = np.ascontiguousarray(solve_triangular(L, np.eye(L.shape[0]), lower=True).T)  # (L⁻¹)ᵀ
         self._half_logdet_C = float(np.log(np.diag(L)).sum())
-        # The correlated share of the variance, for the along-track tempering.
-        self._corr_share = float(np.clip(np.mean(1.0 - white / np.maximum(sd * sd, 1e-300)), 0.0, 1.0))
         self._chol_key = (key_static, ref.copy())
         self._chol_C = L
         self.n_covariance_builds += 1
         return L
 
     def _temper(self, ref: NDArray[np.float64]) -> float:
-        """``α = (1 − ρ) / (1 + ρ)`` for the distance the reference moved since the last update."""
+        """``α = (1 − ρ) / (1 + ρ)`` for the distance Δs the reference moved since the last update.
+
+        ``ρ = ρ_probe^(Δs / probe)``: the mean per-beam correlation of the total residual error
+        between the swath at the reference and the same swath ``probe`` metres back (exact, from
+        the map's covariance and the model error), carried to Δs as an exponential decay.
+        """
         xy = ref[:2].copy()
         last, self._last_xy = self._last_xy, xy
         if not self.track_tempering or last is None:
             return 1.0
         ds = float(np.hypot(*(xy - last)))
-        rho = self._corr_share * math.exp(-ds / self.error_correlation_m)
+        if ds > 0.0:
+            self._probe_m = min(max(ds, 0.1), self.error_correlation_m)  # the next build probes this step
+        rho = self._rho_probe ** (ds / self._probe_m) if self._rho_probe > 0 else 0.0
         return (1.0 - rho) / (1.0 + rho)
 
     def log_likelihood(
@@ -234,8 +262,9 @@ class CorrelatedGPMeasurementModel(GPMeasurementModel):
         """Joint-Gaussian log-likelihood of one ping for ``(J, 6)`` particle poses (map frame).
 
         Args as :meth:`agents.measurement_model.GPMeasurementModel.log_likelihood`. The reference
-        pose is the one last given to :meth:`set_reference_pose` (the filter gives its estimate
-        before every update), else the particles' mean. ``last_temper`` holds the update's α.
+        pose and α are those of the last :meth:`set_reference_pose` (the filter calls it before
+        every update); without it every call is a new ping at the particles' mean.
+        ``last_temper`` holds the update's α.
         """
         p = np.asarray(particles, dtype=np.float64)
         b = np.asarray(beams, dtype=np.float64)
@@ -256,8 +285,11 @@ class CorrelatedGPMeasurementModel(GPMeasurementModel):
         if n == 0:
             e = np.empty((J, 0))
             return PingLikelihood(np.zeros(J), e, e, e, idx, True, np.zeros(J))
-        ref = self._reference if self._reference is not None else _mean_pose(p)
-        self._reference = None  # used once: the filter sets it before each update
+        if self._reference is not None and self._ping_alpha is not None:  # the filter started this ping
+            ref, alpha = self._reference, self._ping_alpha
+        else:  # called on its own: every call is a new ping at the particles' mean
+            ref = _mean_pose(p)
+            alpha = self._temper(ref)
         white = (self.measurement_noise_std ** 2) * float(noise_inflation)
         pts = self._georeference(p, b[idx])  # (J, n, 3)
         mu, var = self.predictor.predict(pts[..., :2], include_noise=self.include_map_noise)
@@ -269,14 +301,12 @@ class CorrelatedGPMeasurementModel(GPMeasurementModel):
         L = self._shared_cholesky(b, idx, ref, white)  # cached; also gives the correlated share for α
         if self.form == "shared" and np.isfinite(r).all() and np.isfinite(s2).all():
             # The common case, kept lean (the filter's hot path): u = D⁻¹ r, x = L⁻¹ u for all particles.
-            sd = np.sqrt(s2)
-            u = r / sd
+            u = r / self._sd_ref
             x = u @ self._chol_inv_T
-            ll = -0.5 * np.einsum("ij,ij->i", x, x) - np.log(sd).sum(axis=1) - self._half_logdet_C \
+            ll = -0.5 * np.einsum("ij,ij->i", x, x) - self._half_logdet_D - self._half_logdet_C \
                 - 0.5 * n * _LOG_2PI
-            alpha = self._temper(ref)
             self.last_temper = alpha
-            nsq = np.einsum("ij,ij->i", u, u) / n
+            nsq = np.einsum("ij,ij->i", r, r / s2) / n
             return PingLikelihood(alpha * ll, r, var, s2, idx, True, nsq, offmap)
         bad = ~(np.isfinite(r) & np.isfinite(s2))
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -286,21 +316,22 @@ class CorrelatedGPMeasurementModel(GPMeasurementModel):
         if self.form == "per_particle":
             ll = self._loglik_per_particle(pts[..., :2], r, bad, white)
         else:
-            ll = self._loglik_shared(L, r, s2, bad)
-        alpha = self._temper(ref)
+            ll = self._loglik_shared(L, r, bad)
         self.last_temper = alpha
         nbad = bad.sum(axis=1)
         off = np.where(nbad > 0, np.maximum(nbad, 1) * self.offmap_beam_loglik, 0.0)  # no 0 · (−inf)
         ll = np.where(good > 0, alpha * ll + off, off)
         return PingLikelihood(ll, r, var, s2, idx, not bad.any(), nsq, offmap)
 
-    def _loglik_shared(self, L: NDArray[np.float64], r: NDArray[np.float64], s2: NDArray[np.float64],
+    def _loglik_shared(self, L: NDArray[np.float64], r: NDArray[np.float64],
                        bad: NDArray[np.bool_]) -> NDArray[np.float64]:
-        """``log N(r_j; 0, D_j C D_j)`` for every particle, ``C = L Lᵀ`` shared."""
+        """``log N(r_j; 0, D C D)`` for every particle, ``D C D = Σ`` at the reference, shared
+        (the beams a particle cannot predict are marginalised out of its Gaussian)."""
         n = r.shape[1]
+        sd = self._sd_ref
         with np.errstate(invalid="ignore", divide="ignore"):
-            u = np.where(bad, 0.0, r / np.sqrt(s2))  # (J, n) whitened by the marginal std
-        logdet_d = np.where(bad, 0.0, 0.5 * np.log(np.where(bad, 1.0, s2))).sum(axis=1)
+            u = np.where(bad, 0.0, r / sd)  # (J, n) whitened by the reference's marginal std
+        logdet_d = np.where(bad, 0.0, np.log(sd)[None, :]).sum(axis=1)
         rows = bad.any(axis=1)
         ll = np.empty(r.shape[0])
         if (~rows).any():

@@ -50,6 +50,8 @@ class FilterDiagnostics:
             3 off the map (more than ``offmap_threshold`` of the beams outside the map extent).
         last_offmap_fraction: prior-weighted fraction of the last ping's particle-beam points
             outside the map extent (0 for a measurement model that does not report it).
+        n_progressive_stages: extra stages of progressive updates (``FilterConfig.progressive_ess``),
+            each a regularised resampling and a new likelihood evaluation.
     """
 
     n_steps: int = 0
@@ -75,6 +77,7 @@ class FilterDiagnostics:
     n_lost: int = 0
     n_lost_steps: int = 0
     last_offmap_fraction: float = 0.0
+    n_progressive_stages: int = 0
 
     def as_dict(self) -> dict[str, float]:
         """Plain dict of every field."""

@@ -46,6 +46,13 @@ class FilterConfig:
             particle-beam points outside the map extent exceeds this fraction in [0, 1).
         lost_after: the filter reports lost after this many failed updates in a row and falls
             back to dead reckoning until an update succeeds (0 = never).
+        progressive_ess: progressive (tempered) updates: when one ping would leave an ESS below
+            ``progressive_ess * J``, it is applied in stages, each the largest fraction of the
+            log-likelihood that keeps the ESS there, with a regularised resampling (Gaussian jitter
+            of the cloud's own spread) and a new likelihood evaluation between stages; 0 = off
+            (the paper's single update). Guards against collapsing on the nearest particle when
+            the likelihood is much narrower than the cloud (a first ping, an exact map).
+        progressive_max_stages: at most this many stages per ping (the last takes what is left).
     """
 
     n_particles: int = 100
@@ -62,6 +69,8 @@ class FilterConfig:
     extent_margin_m: float = 50.0
     offmap_threshold: float = 0.5
     lost_after: int = 20
+    progressive_ess: float = 0.0
+    progressive_max_stages: int = 6
 
     def __post_init__(self) -> None:
         if int(self.n_particles) < 1:
@@ -90,6 +99,13 @@ class FilterConfig:
         if int(self.lost_after) < 0:
             raise ValueError(f"lost_after must be >= 0 failed updates (0 = never lost), got {self.lost_after}")
         self.lost_after = int(self.lost_after)
+        pe = float(self.progressive_ess)
+        if not 0.0 <= pe < 1.0:
+            raise ValueError(f"progressive_ess must be a fraction in [0, 1) of the particles (0 = off), got {pe}")
+        self.progressive_ess = pe
+        if int(self.progressive_max_stages) < 1:
+            raise ValueError(f"progressive_max_stages must be >= 1, got {self.progressive_max_stages}")
+        self.progressive_max_stages = int(self.progressive_max_stages)
 
 
 def _three_stds(name: str, value: ArrayLike, lo: float) -> tuple[float, float, float]:

@@ -310,6 +310,10 @@ class ParticleFilter:
             self._fail(failure)
             return False
         logw = lw - lse
+        pe = self.config.progressive_ess
+        if pe > 0 and 1.0 / float(np.sum(np.exp(2.0 * logw))) < pe * self.n_particles:
+            # One update would collapse the cloud: apply the ping in stages instead.
+            logw = self._progressive(np.where(finite, lik.loglik, -np.inf), beams, valid)
         d.n_updates += 1
         d.consecutive_failures = 0
         d.failures_since_success = 0
@@ -400,6 +404,55 @@ class ParticleFilter:
         d.innovation_mean, d.innovation_std = mean, float(np.sqrt(max(var, 0.0)))
         d.normalized_innovation_rms, d.mean_map_variance = float(np.sqrt(max(nis, 0.0))), mvar
 
+    def _progressive(self, ll: NDArray[np.float64], beams: ArrayLike, valid: ArrayLike | None) -> NDArray[np.float64]:
+        """Apply one ping's log-likelihood ``ll`` ``(J,)`` in stages (``FilterConfig.progressive_ess``).
+
+        Each stage takes the largest fraction β of what is left of the log-likelihood that keeps
+        the ESS at ``progressive_ess · J`` (bisection), then resamples with a Gaussian jitter of
+        the cloud's own x, y, yaw covariance times the regularised-PF bandwidth
+        ``h = (4 / (J (d + 2)))^(1 / (d + 4))`` (d = 3), and evaluates the ping again at the moved
+        particles. The stages' fractions add up to the whole ping. Returns the final log-weights
+        (normalised); the particles are updated in place.
+        """
+        c, d = self.config, self.diagnostics
+        target = c.progressive_ess * self.n_particles
+        remaining = 1.0
+        logw0 = self._logw
+        lw = logw0
+        for stage in range(c.progressive_max_stages):
+            beta = remaining if stage == c.progressive_max_stages - 1 else _largest_fraction(logw0, ll, remaining, target)
+            lw = logw0 + beta * ll
+            lw = lw - _logsumexp(lw)
+            remaining -= beta
+            if remaining <= 1e-9:
+                break
+            self._set(self._particles, lw)
+            self._regularised_resample()
+            d.n_progressive_stages += 1
+            lik = self.measurement_model.log_likelihood(
+                self._particles, beams, valid, noise_inflation=self._measurement_noise_inflation)
+            ll = np.where(np.isfinite(lik.loglik), lik.loglik, -np.inf)
+            logw0 = self._logw
+            lw = logw0
+            if not np.isfinite(ll).any():  # the moved cloud explains nothing: keep what was applied
+                break
+        return lw
+
+    def _regularised_resample(self) -> None:
+        """Resample, then jitter x, y, yaw by ``h`` × the weighted cloud's covariance (regularised PF)."""
+        dims = list(ESTIMATED_DOFS)
+        _, P = self._moments()
+        C = P[np.ix_(dims, dims)]
+        J = self.n_particles
+        h = (4.0 / (J * (len(dims) + 2))) ** (1.0 / (len(dims) + 4))
+        L = _sqrt_psd(C if np.all(np.isfinite(C)) else np.zeros((3, 3)), "cloud covariance")
+        idx = self.resampler(np.exp(self._logw), self.rng)
+        p = self._particles[idx]
+        p[:, dims] += self.rng.standard_normal((J, len(dims))) @ (h * L).T
+        p[:, 5] = wrap_angle(p[:, 5])
+        self._set(p, np.full(J, -np.log(J)))
+        self.diagnostics.n_resamples += 1
+
     def resample(self) -> None:
         """Resample now with the configured scheme; weights reset to 1/J; optional roughening."""
         self._check_ready()
@@ -480,6 +533,26 @@ class ParticleFilter:
             self.diagnostics.last_update_ok = 0
             return False
         return self.update(beams, valid)
+
+
+def _largest_fraction(logw: NDArray[np.float64], ll: NDArray[np.float64], upper: float, target: float) -> float:
+    """The largest β in (0, ``upper``] whose weights ``logw + β ll`` keep an ESS ≥ ``target`` (bisection;
+    at least a small positive step, so that the stages always progress)."""
+    def ess(beta: float) -> float:
+        a = logw + beta * ll
+        a = a - _logsumexp(a)
+        return float(1.0 / np.sum(np.exp(2.0 * a)))
+
+    if ess(upper) >= target:
+        return upper
+    lo, hi = 0.0, upper
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        if ess(mid) >= target:
+            lo = mid
+        else:
+            hi = mid
+    return max(lo, 1e-3 * upper)
 
 
 def _sqrt_psd(C: NDArray[np.float64], name: str) -> NDArray[np.float64]:

@@ -25,12 +25,14 @@ from agents.resampling import resampler_names
 from auvgp_env.sim.sonar import SonarConfig
 from maps.predictor import MapPredictor, predictor_names
 
-__all__ = ["LIKELIHOODS", "add_likelihood_arguments", "likelihood_settings", "PFAgentConfig", "PFSettings", "SVGPPFAgent", "make_pf_agent"]
+__all__ = ["LIKELIHOODS", "PROGRESSIVE_ESS", "add_likelihood_arguments", "likelihood_settings", "PFAgentConfig", "PFSettings", "SVGPPFAgent", "make_pf_agent"]
 
 # "correlated": joint Gaussian per ping with the map's error covariance, tempered along the track
 # (agents.correlated_measurement_model; the default baseline); "paper": independent beams with
 # the map's marginal variance (agents.measurement_model, the paper's Algorithm 1).
 LIKELIHOODS = ("correlated", "paper")
+# ESS floor (fraction of J) of the progressive updates of PFSettings(progressive=True).
+PROGRESSIVE_ESS = 0.3
 
 # Initial-cloud std of z (m), roll and pitch (rad): small, those come from the vehicle's sensors.
 _INIT_STD_Z_ROLL_PITCH = (0.1, 0.01, 0.01)
@@ -140,6 +142,9 @@ class PFSettings:
             error covariance, tempered along the track) or ``"paper"`` (independent beams).
         model_error_std: the correlated likelihood's model-error std (m); None: from the map.
         error_correlation_m: its correlation length (m); None: from the map.
+        progressive: progressive updates (``FilterConfig.progressive_ess`` = ``PROGRESSIVE_ESS``):
+            a ping that would collapse the cloud is applied in stages with regularised
+            resampling; False: the paper's single update per ping.
     """
 
     particles: int = 60
@@ -158,6 +163,7 @@ class PFSettings:
     likelihood: str = "correlated"
     model_error_std: float | None = None
     error_correlation_m: float | None = None
+    progressive: bool = True
 
     def validate(self) -> None:
         """ValueError naming the first bad field."""
@@ -238,7 +244,8 @@ def make_pf_agent(predictor: MapPredictor, settings: PFSettings, sonar: SonarCon
     settings.validate()
     cfg = PFAgentConfig.from_sonar(
         sonar,
-        filter=FilterConfig(n_particles=int(settings.particles), resampler=settings.resampler),
+        filter=FilterConfig(n_particles=int(settings.particles), resampler=settings.resampler,
+                            progressive_ess=PROGRESSIVE_ESS if settings.progressive else 0.0),
         measurement_noise_std=float(settings.measurement_noise_std),
         beams_per_ping=int(settings.beams_per_ping),
         process_noise_std=settings.process_noise(),

@@ -527,6 +527,36 @@ class CompiledPredictor(QueryCounters):
             var = var + self.noise
         return mean, var
 
+    def predict_covariance(self, xy: ArrayLike) -> NDArray[np.float64]:
+        """Latent posterior covariance (m²) between the points of ``xy`` ``(..., n, 2)`` (map frame, m).
+
+        Returns ``(..., n, n)``: ``σ²ρ(X, X) + σ⁴ ρ(X, Z) M ρ(Z, X)`` (whitened SVGP predictive,
+        float64, dense middle term; ``jitter`` on the diagonal), so its diagonal is
+        :meth:`predict_latent`'s variance. The map's calibration (``self.calibration``, if any)
+        is applied as for the variances. Cost ``n·S² + n²·S`` per set; a non-finite point gives
+        NaN in its row and column. This is what the correlated particle-filter likelihood uses.
+        """
+        a = np.asarray(xy, dtype=np.float64)
+        if a.ndim < 2 or a.shape[-1] != 2:
+            raise ValueError(f"predict_covariance needs points of shape (..., n, 2) = (x, y) in metres, got {a.shape}")
+        lead, n = a.shape[:-2], a.shape[-2]
+        q = a.reshape(-1, n, 2)
+        qs = (q - self.origin) / self.lengthscale  # (m, n, 2) scaled, centred
+        d = self._dense64
+        zp = np.stack([d["z0"][0], d["z1"][0]], axis=-1)  # (S, 2) pivot order, as d["M"]
+        dz = qs[:, :, None, :] - zp[None, None, :, :]
+        k = _matern(np.sqrt(np.einsum("mnsk,mnsk->mns", dz, dz)), self.nu)  # (m, n, S)
+        dq = qs[:, :, None, :] - qs[:, None, :, :]
+        kxx = _matern(np.sqrt(np.einsum("mijk,mijk->mij", dq, dq)), self.nu)  # (m, n, n)
+        cov = self.outputscale * kxx + np.matmul(k @ d["M"], k.transpose(0, 2, 1))
+        cov = 0.5 * (cov + cov.transpose(0, 2, 1))  # exact symmetry for the Cholesky downstream
+        cov += self.jitter * np.eye(n)
+        cal = getattr(self, "calibration", None)
+        if cal is not None and not cal.is_identity:
+            cov = np.stack([cal.covariance(c, p) for c, p in zip(cov, q)]) if cov.shape[0] else cov
+        self.n_queries += q.shape[0] * n
+        return cov.reshape(*lead, n, n)
+
     def predict_mean(self, xy: ArrayLike) -> NDArray[np.float64]:
         """Posterior mean only (m): O(S) per query instead of O(S²)."""
         return self.predict_latent(xy, want_var=False)[0]

@@ -67,6 +67,9 @@ class RasterPredictor(QueryCounters):
         else:
             raise ValueError("RasterPredictor source must be an SVGPMap or a CompiledPredictor")
         self.extent = comp.extent
+        # The compiled map it was built from answers the joint covariance queries of the
+        # correlated likelihood (a raster read back from arrays has none until attached).
+        self.covariance_source: CompiledPredictor | None = comp
         x0, x1, y0, y1 = self.extent
         nx = int(math.ceil((x1 - x0 + 2 * margin) / res - 1e-9)) + 1
         ny = int(math.ceil((y1 - y0 + 2 * margin) / res - 1e-9)) + 1
@@ -92,6 +95,31 @@ class RasterPredictor(QueryCounters):
         self._m = np.ascontiguousarray(mean.reshape(-1))
         self._v = np.ascontiguousarray(var.reshape(-1))
         self.reset_counters()
+
+    def attach_covariance(self, source: SVGPParameters | CompiledPredictor) -> None:
+        """Give a raster read back from arrays the map its joint covariances come from.
+
+        ``source``: the ``SVGPMap`` the grid was built from (compiled here, float64) or its
+        ``CompiledPredictor``. Needed by :meth:`predict_covariance` (the correlated likelihood).
+        """
+        if isinstance(source, CompiledPredictor):
+            self.covariance_source = source
+        elif isinstance(source, SVGPParameters):
+            self.covariance_source = CompiledPredictor(source, dtype=np.float64)
+        else:
+            raise ValueError("attach_covariance needs an SVGPMap or a CompiledPredictor")
+
+    def predict_covariance(self, xy: ArrayLike) -> NDArray[np.float64]:
+        """Latent posterior covariance ``(..., n, n)`` (m²) between the points of ``xy`` ``(..., n, 2)``.
+
+        Exact, from the SVGP the raster was built from (``CompiledPredictor.predict_covariance``):
+        a grid of variances has no covariances. A raster without a source (``from_arrays``) is a
+        ValueError naming the fix (:meth:`attach_covariance`).
+        """
+        if self.covariance_source is None:
+            raise ValueError("this raster has no SVGP map to take covariances from (it was read back from arrays); "
+                             "call raster.attach_covariance(svgp_map) or build it with make_predictor('raster', svgp_map)")
+        return self.covariance_source.predict_covariance(xy)
 
     # Array fields of ``to_arrays`` / ``from_arrays``: grids and axes, then the scalars.
     ARRAY_FIELDS = ("x", "y", "mean_grid", "var_grid")
@@ -156,6 +184,7 @@ class RasterPredictor(QueryCounters):
                                        float(a["calibration_model_error_var_m2"]), ell if ell > 0 else None)
         r._m = np.ascontiguousarray(r.mean_grid.reshape(-1))
         r._v = np.ascontiguousarray(r.var_grid.reshape(-1))
+        r.covariance_source = None
         r.reset_counters()
         return r
 

@@ -9,7 +9,7 @@ import pytest
 
 from agents.diagnostics import FilterDiagnostics
 from agents.particle_filter import FilterConfig
-from agents.pf_agent import PFAgentConfig
+from agents.pf_agent import PROGRESSIVE_ESS, PFAgentConfig
 from auvgp_env.envs import assets, features
 from auvgp_env.envs.config import SharedConfig
 from auvgp_env.sim.sonar import SonarConfig
@@ -33,7 +33,9 @@ def test_env_agent_is_the_pre_factory_configuration():
     sonar = SonarConfig(n_beams=12, mount_xyz=(0.5, 0.0, 0.2), mount_rpy=(0.0, 0.01, 0.0))
     pred, _ = assets.get_predictor(cfg, assets.get_terrain_cached("default", 0))
     agent = features.make_pf_agent(cfg, pred, sonar)
-    old = PFAgentConfig.from_sonar(sonar, filter=FilterConfig(n_particles=17), beams_per_ping=12,
+    # Issue 12 added the progressive updates of the (correlated) baseline; the rest is unchanged.
+    old = PFAgentConfig.from_sonar(sonar, filter=FilterConfig(n_particles=17, progressive_ess=PROGRESSIVE_ESS),
+                                   beams_per_ping=12,
                                    measurement_noise_std=0.7)
     assert agent.config == old
     assert agent.predictor is pred

@@ -11,7 +11,7 @@ from _pf_fakes import FakePredictor, bumpy_terrain, quick_svgp_map, transect
 from agents.dr_agent import DeadReckoningAgent
 from agents.localize import add_cli_arguments, initial_pose_offset, run_localization, settings_from_args
 from agents.particle_filter import FilterConfig, check_filter_memory, filter_nbytes
-from agents.pf_agent import PFAgentConfig, SVGPPFAgent, make_pf_agent
+from agents.pf_agent import PROGRESSIVE_ESS, PFAgentConfig, SVGPPFAgent, make_pf_agent
 from agents.resampling import resampler_names
 from auvgp_env.cli import main
 from auvgp_env.limits import ResourceLimitError
@@ -114,7 +114,8 @@ def test_cli_settings_build_the_agent_the_cli_built_before_the_factory(world, ar
     sonar = SonarConfig(mount_xyz=(0.3, 0.0, 0.1))
     agent = make_pf_agent(FakePredictor(ter, 0.05), settings_from_args(args), sonar)
     old = PFAgentConfig.from_sonar(
-        sonar, filter=FilterConfig(n_particles=args.particles, resampler=args.resampler),
+        sonar, filter=FilterConfig(n_particles=args.particles, resampler=args.resampler,
+                                   progressive_ess=PROGRESSIVE_ESS),  # issue 12: the baseline's progressive updates
         measurement_noise_std=args.measurement_noise, beams_per_ping=args.beams,
         process_noise_std=(args.xy_noise, args.xy_noise, 0.0, 0.0, 0.0, args.yaw_noise),
         initial_std=(args.init_std, args.init_std, 0.1, 0.01, 0.01, np.radians(args.init_yaw_std_deg)),

@@ -92,7 +92,8 @@ def test_make_pf_agent_builds_the_documented_config_from_settings(world):
     agent = make_pf_agent(pred, st, m.sonar)
     # The construction Table II used before the factory existed, field by field.
     expected = PFAgentConfig.from_sonar(
-        m.sonar, filter=FilterConfig(n_particles=25, resampler="systematic"), measurement_noise_std=0.8,
+        m.sonar, filter=FilterConfig(n_particles=25, resampler="systematic", progressive_ess=PROGRESSIVE_ESS),
+        measurement_noise_std=0.8,
         beams_per_ping=9, process_noise_std=(0.2, 0.2, 0.0, 0.0, 0.0, 0.02),
         initial_std=(7.0, 7.0, 0.1, 0.01, 0.01, float(np.radians(4.0))), depth_bias_std=1.5,
     )
