@@ -6,7 +6,7 @@ from _pf_fakes import FakePredictor, bumpy_terrain, small_sonar, transect
 
 from agents.base import OBSERVATION_KEYS, Agent, observations_from_mission, swath_subsample
 from agents.particle_filter import FilterConfig
-from agents.pf_agent import PFAgentConfig, PFSettings, SVGPPFAgent, make_pf_agent
+from agents.pf_agent import PROGRESSIVE_ESS, PFAgentConfig, PFSettings, SVGPPFAgent, make_pf_agent
 from agents.resampling import resampler_names
 from maps.predictor import predictor_names
 
