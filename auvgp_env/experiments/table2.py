@@ -13,7 +13,11 @@ Rows:
 - ``DR``: dead reckoning integrated from the same offset initial estimate as the filter (what
   the vehicle believes without a map).
 - ``DR (true start)``: the mission's own DR, started at the true pose (drift only).
-- ``DI SVGP-PF`` / ``UI SVGP-PF``: the filter on the DI / UI map.
+- ``DI paper PF`` / ``UI paper PF``: the paper's filter (independent beams with the map's marginal
+  variance, one update per ping) on the DI / UI map.
+- ``DI SVGP-PF`` / ``UI SVGP-PF``: the baseline filter (``agents.correlated_measurement_model``:
+  joint Gaussian per ping with the map's error covariance, tempered along the track; progressive
+  updates) on the DI / UI map, calibrated on held-out survey lines when the maps are trained here.
 - ``PF on true seabed`` (not in the paper): the same filter on the exact seabed
   (``maps.ground_truth.GroundTruthPredictor``, zero map variance), once per filter seed: what the
   filter achieves with a perfect map, separating filter limits from map limits.
@@ -45,6 +49,7 @@ from agents.dr_agent import DeadReckoningAgent
 from agents.localize import LocalizationResult, run_localization
 from agents.pf_agent import LIKELIHOODS, PFSettings, make_pf_agent
 from agents.resampling import resampler_names
+from auvgp_env.experiments.calibrated_maps import train_calibrated_pair
 from auvgp_env.experiments.figures import trajectory_figure_from_runs
 from auvgp_env.experiments.report import format_mean_ci
 from auvgp_env.experiments.survey import (
@@ -127,12 +132,13 @@ def _row(map_seed: int, pf_seed: int, method: str, rmse_xyz: float, rmse_heading
             "_res": res}
 
 
-def _run_all(map_seeds: Sequence[int], preds: dict[tuple[int, str], MapPredictor], missions: list[Mission],
+def _run_all(map_seeds: Sequence[int], preds: dict[tuple[Any, ...], MapPredictor], missions: list[Mission],
              pf_seeds: Sequence[int], settings: PFSettings | dict[str, PFSettings], init_offset: float,
              oracle: MapPredictor | None = None) -> list[dict[str, Any]]:
     """Every (map seed, filter seed, method) run → list of row dicts (+ trajectories under ``_res``).
 
-    ``preds[(map seed, "DI" | "UI")]`` is the filter's map. ``settings``: one ``PFSettings`` (its
+    ``preds[(map seed, "DI" | "UI")]`` is the filter's map; ``preds[(map seed, kind, "calibrated")]``,
+    when present, the calibrated one the correlated likelihood uses. ``settings``: one ``PFSettings`` (its
     ``likelihood`` decides the rows) or one per likelihood (``"paper"``, ``"correlated"``).
     ``oracle``: a predictor of the true seabed; adds one "PF on true seabed" run per filter seed
     (``map_seed`` −1) with the first settings, the filter's upper bound with a perfect map.
@@ -153,7 +159,8 @@ def _run_all(map_seeds: Sequence[int], preds: dict[tuple[int, str], MapPredictor
             rows.append(_row(ms, int(r), "DR (true start)", dr.dr_rmse_xyz, dr.dr_rmse_heading,
                              float(dr.dr_position_error[-1]), 0.0, None))
             for (lik, st), kind in itertools.product(by_lik.items(), ("DI", "UI")):
-                res = run_localization(mission, make_pf_agent(preds[(ms, kind)], st, mission.sonar),
+                pred = preds.get((ms, kind, "calibrated"), preds[(ms, kind)]) if lik == "correlated" else preds[(ms, kind)]
+                res = run_localization(mission, make_pf_agent(pred, st, mission.sonar),
                                        init_offset=init_offset, seed=int(r))
                 rows.append(_row(ms, int(r), PF_METHODS[(kind, lik)], res.rmse_xyz, res.rmse_heading,
                                  float(res.position_error[-1]), res.seconds, res,
@@ -260,11 +267,21 @@ class Table2Result:
         return files
 
 
+def calibrated_filename(kind: str, yaw_noise: float, seed: int) -> str:
+    """File name of a calibrated map inside ``<out>/maps`` (next to ``map_filename``'s raw one)."""
+    return map_filename(kind, yaw_noise, seed).replace(".map", "_calibrated.map")
+
+
 def _load_or_train_maps(from_dir: str | Path | None, terrain: Terrain, survey: SurveyOptions, train_config: TrainConfig,
                         map_seeds: Sequence[int], yaw_noise: float, out: Path | None,
-                        progress: bool) -> tuple[MapPairs, list[float]]:
-    """Map pairs by seed and the centre extent: read from a table1 folder or trained here."""
+                        progress: bool, calibrate: bool = True) -> tuple[MapPairs, MapPairs, list[float]]:
+    """``(raw map pairs, calibrated map pairs, centre extent)`` by seed: read from a table1 folder
+    or trained here. Trained here with ``calibrate``: every 4th survey line held out and each map
+    calibrated on them (``auvgp_env.experiments.calibrated_maps``); read from a folder: the
+    ``*_calibrated.map`` files next to the raw ones when present. Seeds without calibrated maps
+    are absent from the second dict (their correlated rows use the raw maps)."""
     maps: MapPairs = {}
+    cal_maps: MapPairs = {}
     centre: list[float] | None = None
     if from_dir is not None:
         t1 = Table1Result.load(from_dir)
@@ -279,6 +296,9 @@ def _load_or_train_maps(from_dir: str | Path | None, terrain: Terrain, survey: S
                         f"{yaw_noise:g} rad/s and seed {s}; rerun table1 with that noise level and seed")
                 pair.append(SVGPMap.load(p))
             maps[int(s)] = (pair[0], pair[1])
+            cpaths = [Path(from_dir) / "maps" / calibrated_filename(kind, yaw_noise, s) for kind in ("di", "ui")]
+            if all(cp.exists() for cp in cpaths):
+                cal_maps[int(s)] = (SVGPMap.load(cpaths[0]), SVGPMap.load(cpaths[1]))
         if centre is None:  # a table1 folder written before the geometry was recorded
             centre = list(simulate_survey_data(terrain, yaw_noise, int(map_seeds[0]), survey).centre_extent)
     else:
@@ -286,20 +306,28 @@ def _load_or_train_maps(from_dir: str | Path | None, terrain: Terrain, survey: S
             t0 = time.perf_counter()
             data = simulate_survey_data(terrain, yaw_noise, int(s), survey)
             centre = list(data.centre_extent)
-            di, ui = train_pair(data, replace(train_config, seed=int(s)), progress=False)
+            cfg_s = replace(train_config, seed=int(s))
+            if calibrate:
+                (di, ui), cal_pair, _ = train_calibrated_pair(data, cfg_s)
+                cal_maps[int(s)] = cal_pair
+            else:
+                di, ui = train_pair(data, cfg_s, progress=False)
             if out is not None:
                 (out / "maps").mkdir(exist_ok=True)
                 di.save(out / "maps" / map_filename("di", yaw_noise, s))
                 ui.save(out / "maps" / map_filename("ui", yaw_noise, s))
+                if calibrate:
+                    cal_maps[int(s)][0].save(out / "maps" / calibrated_filename("di", yaw_noise, s))
+                    cal_maps[int(s)][1].save(out / "maps" / calibrated_filename("ui", yaw_noise, s))
             maps[int(s)] = (di, ui)
             if progress:
                 print(f"[table2] trained DI/UI maps of seed {s} in {time.perf_counter() - t0:.1f} s", flush=True)
     if centre is None:
         raise ValueError("could not determine the centre (validation) extent of the survey")
-    return maps, [float(v) for v in centre]
+    return maps, cal_maps, [float(v) for v in centre]
 
 
-def _tune(map_seeds: list[int], preds: dict[tuple[int, str], MapPredictor], transects: Callable[[], list[Mission]],
+def _tune(map_seeds: list[int], preds: dict[tuple[Any, ...], MapPredictor], transects: Callable[[], list[Mission]],
           seeds: list[int], settings: PFSettings, candidates: tuple[Sequence[float], Sequence[float], Sequence[float]],
           init_offset: float, progress: bool,
           min_coverage: float = MIN_TUNING_COVERAGE) -> tuple[PFSettings, dict[str, float], dict[str, float]]:
@@ -377,6 +405,7 @@ def table2(
     init_offset: float = 20.0,
     settings: PFSettings | None = None,
     likelihoods: Sequence[str] = ("paper", "correlated"),
+    calibrate: bool = True,
     tune_measurement_noise: Sequence[float] = (),
     tune_yaw_noise: Sequence[float] = (),
     tune_xy_noise: Sequence[float] = (),
@@ -400,7 +429,11 @@ def table2(
         init_offset: distance of the initial estimate from the true start (m; paper ~20).
         settings: filter settings; ``tune_measurement_noise`` overrides its measurement noise.
         likelihoods: the filter likelihoods with rows in the table (``agents.pf_agent.LIKELIHOODS``;
-            ``settings.likelihood`` is overridden per row), each tuned on its own.
+            ``settings.likelihood`` is overridden per row), each tuned on its own. The paper's
+            likelihood runs on the raw maps, the correlated one on the calibrated maps.
+        calibrate: when training the maps here, hold out every 4th survey line and calibrate each
+            map on them (``auvgp_env.experiments.calibrated_maps``); with ``from_dir``, calibrated
+            maps are used when the folder has them (``*_calibrated.map``).
         tune_measurement_noise: candidate sqrt(Q_z) values (m).
         tune_yaw_noise: candidate yaw process-noise stds (rad/√s).
         tune_xy_noise: candidate x/y process-noise stds (m/√s). The combination (Cartesian
@@ -423,10 +456,14 @@ def table2(
     # The folder first (its parent must exist): a bad --out fails now, not after the runs.
     out = ensure_output_dir(out_dir) if out_dir is not None else None
     cfg = train_config if train_config is not None else TrainConfig()
-    maps, centre = _load_or_train_maps(from_dir, ter, opts, cfg, ms_list, yaw_noise, out, progress)
+    maps, cal_maps, centre = _load_or_train_maps(from_dir, ter, opts, cfg, ms_list, yaw_noise, out, progress,
+                                                 calibrate=calibrate)
     t0 = time.perf_counter()
-    preds = {(s, kind): make_predictor(st.predictor, m, resolution_m=st.raster_resolution)
-             for s, pair in maps.items() for kind, m in zip(("DI", "UI"), pair)}
+    preds: dict[tuple[Any, ...], MapPredictor] = {
+        (s, kind): make_predictor(st.predictor, m, resolution_m=st.raster_resolution)
+        for s, pair in maps.items() for kind, m in zip(("DI", "UI"), pair)}
+    preds.update({(s, kind, "calibrated"): make_predictor(st.predictor, m, resolution_m=st.raster_resolution)
+                  for s, pair in cal_maps.items() for kind, m in zip(("DI", "UI"), pair)})
     if progress:
         print(f"[table2] {len(preds)} {st.predictor} predictors in {time.perf_counter() - t0:.1f} s", flush=True)
     tseeds = [TUNE_SEED_OFFSET + i for i in range(max(1, int(tune_seeds)))]
@@ -440,7 +477,9 @@ def table2(
     by_lik: dict[str, PFSettings] = {}
     tuned: dict[str, Any] = {}
     for lik in likelihoods:
-        s_lik, rm, cv = _tune(list(maps), preds, transects, tseeds, replace(st, likelihood=lik),
+        # The paper's rows are the paper's filter: its likelihood and one update per ping.
+        base_lik = replace(st, likelihood=lik, progressive=st.progressive and lik != "paper")
+        s_lik, rm, cv = _tune(list(maps), preds, transects, tseeds, base_lik,
                               (tune_measurement_noise, tune_yaw_noise, tune_xy_noise), init_offset, progress)
         by_lik[lik] = s_lik
         tuned[lik] = {"rmse_xyz": rm, "coverage95": cv}
@@ -463,6 +502,9 @@ def table2(
                      "n_pings": int(missions[0].n_pings), "seed": f"{TRANSECT_SEED_OFFSET} + filter seed"},
         "init_offset_m": float(init_offset), "centre_extent": centre, "tuning_seeds": tseeds if tuning else [],
         "likelihoods": list(by_lik), "tuning_by_likelihood": tuned, "min_tuning_coverage": MIN_TUNING_COVERAGE,
+        "calibrated_map_seeds": sorted(cal_maps),
+        "calibration": {str(s): {k: m.metadata.get("calibration", {}) for k, m in zip(("di", "ui"), pair)}
+                        for s, pair in cal_maps.items()},
     }
     res = Table2Result(runs, st, tuning, config, time.perf_counter() - t_start, settings_by_likelihood=by_lik)
     if out is not None:
@@ -497,6 +539,8 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--init-std", type=float, default=d.init_std, help="initial particle spread in x and y (m)")
     parser.add_argument("--depth-bias-std", type=float, default=d.depth_bias_std,
                         help="std of a per-ping depth offset integrated out of the likelihood (m; 0 = the paper's)")
+    parser.add_argument("--no-calibrate", action="store_true",
+                        help="train the maps on every training line (no held-out lines, no calibration)")
     parser.add_argument("--likelihoods", nargs="+", choices=LIKELIHOODS, default=list(LIKELIHOODS),
                         help="filter likelihoods with rows in the table: correlated (the baseline) and/or paper")
     parser.add_argument("--model-error-std", type=float, default=None, metavar="M",
@@ -529,6 +573,7 @@ def cli_main(args: argparse.Namespace) -> int:
         from_dir=args.from_dir, survey=survey_from_args(args), train_config=train_config_from_args(args),
         map_seeds=args.seeds, pf_seeds=args.pf_seeds, yaw_noise=args.yaw_noise, length_m=args.length,
         init_offset=args.init_offset, settings=st, likelihoods=tuple(args.likelihoods),
+        calibrate=not args.no_calibrate,
         tune_measurement_noise=args.measurement_noise if len(args.measurement_noise) > 1 else (),
         tune_yaw_noise=args.yaw_process_noise if len(args.yaw_process_noise) > 1 else (),
         tune_xy_noise=args.xy_noise if len(args.xy_noise) > 1 else (),
