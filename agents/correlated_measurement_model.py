@@ -376,7 +376,7 @@ def _safe_cholesky(C: NDArray[np.float64]) -> NDArray[np.float64]:
     n = C.shape[0]
     for jit in (0.0, 1e-10, 1e-8, 1e-6, 1e-4):
         try:
-            return np.linalg.cholesky(C + jit * np.eye(n))
+            return np.asarray(np.linalg.cholesky(C + jit * np.eye(n)), dtype=np.float64)
         except np.linalg.LinAlgError:
             continue
     return np.eye(n)  # cannot happen for Σ with Q_z > 0 on the diagonal; independent beams as the last resort

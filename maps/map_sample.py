@@ -84,8 +84,8 @@ class MapSample:
         if not (math.isfinite(r) and r > 0):
             raise ValueError(f"resolution_m must be a positive number of metres, got {resolution_m}")
         x0, x1, y0, y1 = self.extent
-        x = x0 + r * np.arange(int(math.floor((x1 - x0) / r + 1e-9)) + 1)
-        y = y0 + r * np.arange(int(math.floor((y1 - y0) / r + 1e-9)) + 1)
+        x = np.asarray(x0 + r * np.arange(int(math.floor((x1 - x0) / r + 1e-9)) + 1), dtype=np.float64)
+        y = np.asarray(y0 + r * np.arange(int(math.floor((y1 - y0) / r + 1e-9)) + 1), dtype=np.float64)
         gx, gy = np.meshgrid(x, y)
         z = self.height(np.stack([gx, gy], axis=-1))
         return z, x, y

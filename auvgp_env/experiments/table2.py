@@ -226,11 +226,12 @@ class Table2Result:
                          f"| {cons[0]} | {cons[1]} |")
         lines += ["", "95 % coverage: fraction of pings whose true x, y lie inside the filter's 95 % covariance "
                       "ellipse (consistent: 0.95); NEES: mean normalised x, y error squared (consistent: 2).", ""]
-        for a, b, label in (("UI SVGP-PF", "DI SVGP-PF", "UI − DI (SVGP-PF)"), ("DI SVGP-PF", "DR", "DI SVGP-PF − DR"),
+        for first, second, label in (("UI SVGP-PF", "DI SVGP-PF", "UI − DI (SVGP-PF)"), ("DI SVGP-PF", "DR", "DI SVGP-PF − DR"),
                             ("UI SVGP-PF", "DR", "UI SVGP-PF − DR"), ("UI paper PF", "DI paper PF", "UI − DI (paper PF)"),
                             ("DI SVGP-PF", "DI paper PF", "DI SVGP-PF − DI paper PF"),
                             ("UI SVGP-PF", "UI paper PF", "UI SVGP-PF − UI paper PF")):
-            dx, dh = self.paired_difference("rmse_xyz", a, b), self.paired_difference("rmse_heading", a, b)
+            dx = self.paired_difference("rmse_xyz", first, second)
+            dh = self.paired_difference("rmse_heading", first, second)
             if math.isfinite(dx[0]):
                 lines.append(f"Paired {label}: RMSE_xyz {format_mean_ci(*dx, 3)} m, RMSE_θ {format_mean_ci(*dh, 4)} rad "
                              "(negative = the first better).")
