@@ -204,16 +204,20 @@ CHI2_2DOF_95 = 5.991464547107979  # 95 % quantile of a chi-square with 2 degrees
 def consistency(estimates: ArrayLike, covariances: ArrayLike, truth: ArrayLike) -> tuple[float, float]:
     """``(coverage95, mean NEES)`` of x, y estimates ``(T, ≥2)`` with covariances ``(T, ≥2, ≥2)``
     (m, m²) against ``truth`` ``(T, ≥2)``: the fraction of steps whose truth lies in the 95 %
-    ellipse, and the mean ``eᵀ C⁻¹ e`` (≈ 2 when consistent). ``(nan, nan)`` when any x, y
-    covariance is not positive definite (an agent without a covariance, e.g. dead reckoning).
+    ellipse, and the mean ``eᵀ C⁻¹ e`` (≈ 2 when consistent). A step whose covariance is not
+    positive definite (a collapsed particle cloud) covers nothing: NEES inf unless the error is 0.
+    ``(nan, nan)`` when no step has a covariance (an agent without one, e.g. dead reckoning).
     """
     e = np.asarray(estimates, dtype=np.float64)[:, :2] - np.asarray(truth, dtype=np.float64)[:, :2]
     C = np.asarray(covariances, dtype=np.float64)[:, :2, :2]
     det = C[:, 0, 0] * C[:, 1, 1] - C[:, 0, 1] * C[:, 1, 0]
-    if e.shape[0] == 0 or not np.all(np.isfinite(det)) or np.any(det <= 0) or np.any(C[:, 0, 0] <= 0):
+    pd = np.isfinite(det) & (det > 0) & (C[:, 0, 0] > 0)
+    if e.shape[0] == 0 or not pd.any():
         return float("nan"), float("nan")
     # 2 x 2 inverse in closed form: no per-step Python loop, no LinAlgError.
-    q = (C[:, 1, 1] * e[:, 0] ** 2 - (C[:, 0, 1] + C[:, 1, 0]) * e[:, 0] * e[:, 1] + C[:, 0, 0] * e[:, 1] ** 2) / det
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = (C[:, 1, 1] * e[:, 0] ** 2 - (C[:, 0, 1] + C[:, 1, 0]) * e[:, 0] * e[:, 1] + C[:, 0, 0] * e[:, 1] ** 2) / det
+    q = np.where(pd, q, np.where(np.all(e == 0.0, axis=1), 0.0, np.inf))
     return float(np.mean(q <= CHI2_2DOF_95)), float(np.mean(q))
 
 
