@@ -215,17 +215,21 @@ class Table2Result:
         lines = [
             f"Table II: PF localisation and DR errors against GT; mean ± 95 % CI over {n_maps} map(s) × "
             f"{n_pf} filter seed(s).", "",
-            "| AUV localization | RMSE_xyz (m) | RMSE_θ (rad) | final position error (m) | 95 % coverage | NEES (x, y) |",
+            "| AUV localization | RMSE_xyz (m) | RMSE_θ (rad) | final position error (m) | 95 % coverage | NEES (x, y), median |",
             "|---|---:|---:|---:|---:|---:|",
         ]
         for m in self.methods():
             a, b, c = self.stats(m, "rmse_xyz"), self.stats(m, "rmse_heading"), self.stats(m, "final_error")
-            cv, ne = self.stats(m, "coverage95"), self.stats(m, "nees")
-            cons = ("n/a", "n/a") if not math.isfinite(cv[0]) else (format_mean_ci(*cv, 2), format_mean_ci(*ne, 1))
+            cv = self.stats(m, "coverage95")
+            nees = [float(r.get("nees", float("nan"))) for r in self.runs if r["method"] == m]
+            nees = [v for v in nees if not math.isnan(v)]  # inf stays: a collapsed cloud
+            cons = ("n/a", "n/a") if not math.isfinite(cv[0]) or not nees else (
+                format_mean_ci(*cv, 2), f"{float(np.median(nees)):.1f}")
             lines.append(f"| {m} | {format_mean_ci(*a, 3)} | {format_mean_ci(*b, 4)} | {format_mean_ci(*c, 3)} "
                          f"| {cons[0]} | {cons[1]} |")
         lines += ["", "95 % coverage: fraction of pings whose true x, y lie inside the filter's 95 % covariance "
-                      "ellipse (consistent: 0.95); NEES: mean normalised x, y error squared (consistent: 2).", ""]
+                      "ellipse (consistent: 0.95); NEES: the median over the runs of the mean normalised x, y error "
+                      "squared (consistent: 2).", ""]
         for first, second, label in (("UI SVGP-PF", "DI SVGP-PF", "UI − DI (SVGP-PF)"), ("DI SVGP-PF", "DR", "DI SVGP-PF − DR"),
                             ("UI SVGP-PF", "DR", "UI SVGP-PF − DR"), ("UI paper PF", "DI paper PF", "UI − DI (paper PF)"),
                             ("DI SVGP-PF", "DI paper PF", "DI SVGP-PF − DI paper PF"),
