@@ -473,3 +473,95 @@ def test_raster_cache_two_processes_build_the_same_raster(tmp_path, maps_by_nu, 
     assert r is not None
     fresh = RasterPredictor(maps_by_nu[1.5], 2.0)
     assert np.array_equal(r.mean_grid, fresh.mean_grid) and np.array_equal(r.var_grid, fresh.var_grid)
+
+
+# ----------------------------------------------------------------------------- joint covariance (issue 12)
+def _cov_points(seed: int = 5, n: int = 24) -> np.ndarray:
+    """A swath-like set of points inside the ν = 0.5 map (0..150 m): close pairs and far ones."""
+    rng = np.random.default_rng(seed)
+    return np.concatenate([rng.uniform(20.0, 130.0, (n - 4, 2)), [[70.0, 70.0], [70.5, 70.0], [71.0, 70.2], [5.0, 140.0]]])
+
+
+@pytest.mark.parametrize("nu", [0.5, 2.5])
+def test_compiled_covariance_diagonal_symmetry_psd(maps_by_nu, nu) -> None:
+    comp = maps_by_nu[nu].compiled()
+    xy = _cov_points()
+    C = comp.predict_covariance(xy)
+    assert C.shape == (xy.shape[0], xy.shape[0])
+    # The diagonal is predict_latent's variance: the same formula, dense middle term instead of the
+    # LDL form; the two forms agree to ldl_check_rel (≈1e-12 relative) on variances of O(1) m².
+    np.testing.assert_allclose(np.diag(C), comp.predict_latent(xy)[1], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(C, C.T)  # symmetrised explicitly for the Cholesky downstream
+    # A covariance: PSD up to round-off (the diagonal is O(1) m², so -1e-9 is ~1e9 x eps below).
+    assert np.linalg.eigvalsh(C).min() >= -1e-9
+    # Any leading shape: a (2, n, 2) batch gives (2, n, n), each the set's own covariance.
+    batch = comp.predict_covariance(np.stack([xy, xy[::-1]]))
+    np.testing.assert_allclose(batch[0], C, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(batch[1], C[::-1, ::-1], rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match=r"\(\.\.\., n, 2\)"):
+        comp.predict_covariance(np.zeros((4, 3)))
+
+
+@pytest.mark.parametrize("nu", [0.5, 1.5])
+def test_compiled_covariance_matches_gpytorch_posterior(maps_by_nu, nu) -> None:
+    """The joint covariance equals GPyTorch's own posterior covariance of the latent f (eval mode)."""
+    m = maps_by_nu[nu]
+    xy = _cov_points(seed=7)
+    m.model.eval()
+    try:
+        with torch.no_grad(), gpytorch.settings.fast_pred_var(False):
+            ref = m.model(torch.as_tensor(xy, dtype=torch.float64)).covariance_matrix.double().numpy()
+    finally:
+        m.model.train()
+    C = m.compiled().predict_covariance(xy)
+    # Same jitter and Cholesky as GPyTorch (module docstring of maps.compiled), float64: the gap is
+    # round-off (observed ≲1e-12); 1e-8 m² absolute leaves room for BLAS order on O(1) m² entries.
+    np.testing.assert_allclose(C, ref, rtol=0, atol=1e-8)
+
+
+def test_compiled_covariance_applies_the_calibration(maps_by_nu) -> None:
+    """s = 2, τ² = 0.3 m², ℓ = 20 m: C_cal = 2 C + 0.3 exp(−d / 20) (maps.calibration), diagonal = predict's."""
+    m = maps_by_nu[0.5]
+    cal = {"variance_scale": 2.0, "model_error_var_m2": 0.3, "error_correlation_m": 20.0}
+    mc = SVGPMap(m.model, m.likelihood, {**m.metadata, "calibration": cal})
+    xy = _cov_points()
+    C0 = m.compiled().predict_covariance(xy)
+    comp = mc.compiled()
+    C1 = comp.predict_covariance(xy)
+    d = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
+    np.testing.assert_allclose(C1, 2.0 * C0 + 0.3 * np.exp(-d / 20.0), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.diag(C1), comp.predict(xy)[1], rtol=0, atol=1e-9)
+    # Scale only (no model error): exactly twice the latent covariance.
+    m2 = SVGPMap(m.model, m.likelihood, {**m.metadata, "calibration": {"variance_scale": 2.0}})
+    np.testing.assert_allclose(m2.compiled().predict_covariance(xy), 2.0 * C0, rtol=1e-14, atol=0)
+
+
+def test_raster_covariance_delegates_and_attach(maps_by_nu) -> None:
+    m = maps_by_nu[0.5]
+    xy = _cov_points()
+    r = RasterPredictor(m, resolution_m=5.0)
+    want = m.compiled().predict_covariance(xy)
+    np.testing.assert_allclose(r.predict_covariance(xy), want, rtol=0, atol=1e-12)  # the same float64 maths
+    back = RasterPredictor.from_arrays(r.to_arrays())
+    assert back.covariance_source is None
+    with pytest.raises(ValueError, match="attach_covariance"):
+        back.predict_covariance(xy)
+    back.attach_covariance(m)  # an SVGPMap: compiled here
+    np.testing.assert_allclose(back.predict_covariance(xy), want, rtol=0, atol=1e-12)
+    comp = m.compiled()
+    back.attach_covariance(comp)  # a CompiledPredictor: used as is
+    assert back.covariance_source is comp
+    with pytest.raises(ValueError, match="SVGPMap or a CompiledPredictor"):
+        back.attach_covariance(object())  # type: ignore[arg-type]
+
+
+def test_ground_truth_covariance_is_diagonal() -> None:
+    gt = GroundTruthPredictor(_terrain(), variance=0.04, noise=0.01)
+    xy = np.array([[10.0, 10.0], [10.5, 10.0], [500.0, 5.0]])  # the last outside the terrain
+    C = gt.predict_covariance(xy)
+    np.testing.assert_array_equal(C, np.diag([0.04, 0.04, gt.prior_variance]))
+    assert gt.predict_covariance(np.stack([xy, xy])).shape == (2, 3, 3)
+    assert gt.n_queries == 0  # covariance queries are not counted as depth queries
+    np.testing.assert_array_equal(GroundTruthPredictor(_terrain()).predict_covariance(xy[:2]), np.zeros((2, 2)))
+    with pytest.raises(ValueError, match=r"\(\.\.\., n, 2\)"):
+        gt.predict_covariance(np.zeros(2))
