@@ -6,11 +6,12 @@ from _pf_fakes import FakePredictor, bumpy_terrain, flat_terrain, transect
 from hypothesis import given
 from hypothesis import strategies as st
 
-from agents.measurement_model import GPMeasurementModel, MeasurementModel
+from agents.measurement_model import GPMeasurementModel, MeasurementModel, PingLikelihood
 from agents.motion_model import MotionModel, OdometryMotionModel
 from agents.particle_filter import (
     FilterConfig,
     ParticleFilter,
+    _largest_fraction,
     weighted_covariance,
     weighted_mean_pose,
 )
@@ -433,3 +434,117 @@ def test_failure_handling_config_is_validated():
                     (dict(lost_after=-1), "lost_after")):
         with pytest.raises(ValueError, match=msg):
             FilterConfig(**kw)
+
+
+# ----------------------------------------------------------------------------- progressive updates (issue 12)
+def test_progressive_config_is_validated():
+    for kw, msg in ((dict(progressive_ess=-0.1), "progressive_ess"), (dict(progressive_ess=1.0), "progressive_ess"),
+                    (dict(progressive_ess=np.nan), "progressive_ess"),
+                    (dict(progressive_max_stages=0), "progressive_max_stages")):
+        with pytest.raises(ValueError, match=msg):
+            FilterConfig(**kw)
+    assert FilterConfig().progressive_ess == 0.0  # off by default: the paper's single update
+    assert FilterConfig(progressive_ess=0.3, progressive_max_stages=3.0).progressive_max_stages == 3
+
+
+def _ess(logw):
+    w = np.exp(logw - np.max(logw))
+    w = w / w.sum()
+    return 1.0 / np.sum(w * w)
+
+
+def test_largest_fraction_hits_the_ess_target():
+    rng = np.random.default_rng(0)
+    J = 200
+    logw = np.full(J, -np.log(J))
+    ll = -0.5 * rng.uniform(0.0, 40.0, J) ** 2  # a likelihood far narrower than the cloud
+    target = 0.3 * J
+    assert _ess(logw + ll) < target
+    beta = _largest_fraction(logw, ll, 1.0, target)
+    assert 0.0 < beta < 1.0
+    # 30 bisections of (0, 1]: β is within 2^-30 of the crossing, on its feasible side.
+    assert _ess(logw + beta * ll) >= target
+    assert _ess(logw + (beta + 2.0 ** -29) * ll) < target
+    assert _ess(logw + beta * ll) == pytest.approx(target, rel=1e-4)
+    # Enough ESS for everything that is left: all of it.
+    assert _largest_fraction(logw, 1e-3 * ll / np.abs(ll).max(), 0.7, target) == 0.7
+    # A target no fraction can reach (the prior weights are already below it): the minimal step,
+    # so that the stages still progress.
+    skewed = np.log(np.r_[1.0, np.full(J - 1, 1e-9)])
+    assert _largest_fraction(skewed, ll, 0.5, target) == pytest.approx(0.5e-3)
+
+
+class _GaussianField:
+    """A ping likelihood ``N(xy; c, sd² I)`` of the particles' position (a conjugate test updater)."""
+
+    def __init__(self, centre, sd):
+        self.c, self.sd, self.calls = np.asarray(centre, dtype=np.float64), float(sd), 0
+
+    def log_likelihood(self, particles, beams, valid=None, noise_inflation=1.0):
+        self.calls += 1
+        p = np.asarray(particles, dtype=np.float64)
+        r = (p[:, :2] - self.c) / self.sd
+        J = p.shape[0]
+        return PingLikelihood(-0.5 * np.einsum("ij,ij->i", r, r), r[:, :1], np.zeros((J, 1)), np.ones((J, 1)),
+                              np.arange(1), True, np.zeros(J))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_progressive_update_applies_the_whole_ping_once(seed):
+    """Prior N(0, 15² I), likelihood N(c, 1² I): the stages' fractions must add up to one whole ping, so
+    the cloud ends at the conjugate posterior N(c · 225/226, 225/226 I), not at a half or a double update."""
+    J, pe = 2000, 0.3
+    field = _GaussianField([3.0, -2.0], 1.0)
+    pf = ParticleFilter(OdometryMotionModel(), field,
+                        FilterConfig(n_particles=J, progressive_ess=pe, progressive_max_stages=20, gate_sigma=np.inf,
+                                     ess_threshold=0.01), seed=seed)
+    pf.reset(np.zeros(6), np.array([15.0, 15.0, 0.1, 0.01, 0.01, 0.05]))
+    assert pf.update(np.zeros((1, 3)))
+    d = pf.diagnostics
+    stages = d.n_progressive_stages
+    assert 1 <= stages < 19 and field.calls == stages + 1 and d.n_resamples == stages  # one evaluation per stage
+    post_var = 1.0 / (1.0 / 225.0 + 1.0)
+    # The mean: MC error ≈ sqrt(post_var / ESS) ≈ 0.02 m with ESS ≳ 0.3 J; 0.2 m leaves room for the
+    # resampling noise of the stages.
+    np.testing.assert_allclose(pf.estimate[:2], np.array([3.0, -2.0]) * 225.0 / 226.0, atol=0.2)
+    # The variance: each stage's regularised jitter (h² ≈ 0.11 of the cloud's covariance at J = 2000)
+    # inflates it by ~10 % (measured 1.07-1.16 m² against 0.996); half the ping would give ≈ 2 m²,
+    # a double one ≈ 0.5 m², so [0.9, 1.35] × the posterior separates them.
+    v = np.diag(pf.covariance)[:2]
+    assert np.all((v > 0.9 * post_var) & (v < 1.35 * post_var)), v
+    # The last stage kept the ESS at or above the target (it was not forced by the stage cap).
+    assert d.last_ess >= pe * J
+
+
+def _first_pings(pe, seed, ter, m, n_pings):
+    pf = ParticleFilter(OdometryMotionModel(), GPMeasurementModel(FakePredictor(ter, 1e-6), 0.3),
+                        FilterConfig(n_particles=60, progressive_ess=pe), seed=seed)
+    pf.reset(m.poses_gt[0], np.array([15.0, 15.0, 0.1, 0.01, 0.01, 0.05]))
+    pf.update(m.beams[0], m.valid[0])
+    ess0, stages0 = pf.diagnostics.last_ess, pf.diagnostics.n_progressive_stages
+    for k in range(1, n_pings):
+        pf.step(m.odometry[k], m.t[k] - m.t[k - 1], m.beams[k], m.valid[k], m.depth_attitude[k])
+    return float(np.linalg.norm(pf.estimate[:2] - m.poses_gt[n_pings - 1, :2])), ess0, stages0
+
+
+def test_progressive_updates_do_not_collapse_on_the_nearest_particle():
+    """An exact map (variance 1e-6 m²), 60 particles in a 15 m cloud: one update collapses the cloud on
+    the particle nearest the truth (ESS 2-5 of 60 after the first ping) and, with nothing near the
+    truth left, often stays on a wrong pose; progressive stages keep ESS ≥ 0.3 J and move the cloud.
+
+    Measured (8 filter seeds, error after 40 pings, missions of seeds 1/2/3): single update mean
+    5.1/1.7/2.1 m (2/1/1 of 8 runs > 2 m away), progressive 0.33/0.37/0.42 m (all < 2 m). After the
+    first ping alone the two are alike (mean 5.6-7.4 m against 7.3-7.8 m): one swath leaves the
+    along-track position ambiguous, so the gain is in not collapsing, which shows over the next pings.
+    The bound, half the single update's mean error, holds with a factor 2.5-8 to spare.
+    """
+    ter = bumpy_terrain(0)
+    m = transect(ter, n_steps=41, seed=1)
+    single = [_first_pings(0.0, s, ter, m, 40) for s in range(8)]
+    prog = [_first_pings(0.3, s, ter, m, 40) for s in range(8)]
+    e1, e2 = np.array([r[0] for r in single]), np.array([r[0] for r in prog])
+    print(f"error after 40 pings: single {np.round(e1, 2)}, progressive {np.round(e2, 2)}")
+    assert max(r[1] for r in single) < 0.3 * 60  # the single update collapses
+    assert all(r[2] >= 1 for r in prog) and all(r[2] == 0 for r in single)  # stages counted, none when off
+    assert min(r[1] for r in prog) >= 0.3 * 60 * (1 - 1e-9)  # ESS target kept (the 6-stage cap not hit)
+    assert e2.mean() < 0.5 * e1.mean() and e2.max() < 2.0
