@@ -66,6 +66,7 @@ def test_outputs_never_replace_their_inputs(files, capsys, tmp_path):
         ["localize", "--map", MAP, "--mission", str(m), "--out", str(m), "--force"],
         ["train-map", str(c), "--out", str(c), "--force", "--quiet"],
         ["import-map", str(ck), "--out", str(ck), "--force"],
+        ["calibrate-map", MAP, str(c), "--out", str(c), "--force"],
     ]
     for argv in cases:
         assert main(argv) == 2, argv
@@ -107,6 +108,8 @@ def test_special_targets_and_missing_folders(files, capsys, tmp_path):
         "train-map": ["train-map", c, "--quiet", "--steps", "2"],
         "import-map": ["import-map", ck],
         "localize": ["localize", "--map", MAP, "--mission", m],
+        # The cloud stands in for held-out soundings; the output is checked before the map is read.
+        "calibrate-map": ["calibrate-map", MAP, c],
     }
     targets = [(str(missing / "x.npz"), "create it first"), (f"{tmp_path}/", "names a folder"),
                (str(tmp_path), "directory")]

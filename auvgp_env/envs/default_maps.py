@@ -10,12 +10,20 @@ small scale:
    noise 1e-3 rad/s, a reduced swath of ``n_beams`` beams so the files stay small),
 2. ``propagate_mission`` over the whole mission (the EKF needs the uninterrupted odometry),
 3. the beams of the outer (training) loops only: DR-georeferenced points for DI, the sigma-point
-   means and ``Sigma_xy`` for UI, evenly thinned to ``max_points``,
+   means and ``Sigma_xy`` for UI. Every ``holdout_every``-th straight survey line of that section
+   is held out (``maps.survey_lines``, the split of ``train-map --holdout-lines``); the rest is
+   evenly thinned to ``max_points``,
 4. ``maps.train.train_map`` with ``num_inducing`` inducing points (S = 400, k-means initialised,
    natural-gradient variational updates, 400 steps, float32, one torch thread), same seed for both,
-5. ``SVGPMap.save``.
+5. calibration on the held-out lines (``maps.calibrate.calibrate_map``, as ``auvgp calibrate-map``
+   does: a variance scale and, when it lowers the AIC, a correlated model-error variance), stored
+   in ``metadata["calibration"]`` so that every predictor of the map applies it,
+6. ``SVGPMap.save``.
 
 The unseen centre of the survey is therefore where the maps are most uncertain, as in the paper.
+The calibration scores held-out soundings against the map's own learned noise (calibrate-map's
+default): the correlated filter adds that noise back as white noise plus model error, so a fit
+against the sonar's noise would count it twice.
 """
 
 from __future__ import annotations
@@ -33,11 +41,15 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from auvgp_env.sim.mission import Mission
 from auvgp_env.sim.simulate import simulate_survey
 from auvgp_env.sim.sonar import SonarConfig
 from auvgp_env.sim.terrain_gen import make_terrain
 from auvgp_env.uncertainty.inputs import UncertainInputs
 from auvgp_env.uncertainty.propagate import propagate_mission
+from maps.calibrate import calibrate_map, calibrated_copy
+from maps.survey_lines import holdout_line_ids, holdout_record, mission_lines, pings_of_lines
+from maps.svgp_map import SVGPMap
 from maps.train import TrainConfig, train_map
 
 __all__ = [
@@ -84,6 +96,10 @@ class DefaultMapsConfig:
         ngd_lr: NGD step size.
         inducing_init: ``"kmeans"`` (spreads S over the data) or ``"random"`` (paper).
         use_stopping: stop early on the ExpMA criterion (False: exactly ``max_steps``).
+        holdout_every: hold out every K-th straight survey line of the training section and
+            calibrate the maps on them (``train-map --holdout-lines K``); 0 = train on all, no calibration.
+        model_error: ``calibrate-map --model-error``: ``"auto"`` (model-error term when the AIC
+            prefers it), ``"none"`` (variance scale only), ``"white"`` or ``"correlated"``.
     """
 
     terrain_seed: int = 0
@@ -100,6 +116,8 @@ class DefaultMapsConfig:
     ngd_lr: float = 0.1
     inducing_init: str = "kmeans"
     use_stopping: bool = False
+    holdout_every: int = 4
+    model_error: str = "auto"
 
 
 def build_default_maps(
@@ -123,30 +141,60 @@ def build_default_maps(
         sonar=SonarConfig(n_beams=config.n_beams), progress=progress,
     )
     ui = propagate_mission(mission)
-    train_pings, _ = mission.split()
-    rows = np.flatnonzero(train_pings[ui.ping_index])
-    if rows.size > config.max_points:
-        rows = rows[np.round(np.linspace(0, rows.size - 1, config.max_points)).astype(np.int64)]
+    rows, held_rows, holdout = _split_rows(mission, ui, config)
     paths: dict[str, Path] = {}
     provenance: dict[str, Any] = {
         "default_maps_config": asdict(config),
         "terrain": {"name": "default", "seed": config.terrain_seed, "extent": list(terrain.extent)},
         "mission_pings": mission.n_pings,
         "n_training_beams": int(rows.size),
+        "n_heldout_beams": int(held_rows.size),
     }
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the same floating-point results on any machine, and fair to shared CPUs
     try:
         for kind in kinds:
-            paths[kind] = _train_one(kind, ui, rows, config, out, provenance, terrain.extent, progress)
+            paths[kind] = _train_one(kind, ui, rows, held_rows, holdout, config, out, provenance, terrain.extent,
+                                     progress)
     finally:
         torch.set_num_threads(threads)
     return paths
 
 
-def _train_one(kind: str, ui: UncertainInputs, rows: NDArray[np.int64], config: DefaultMapsConfig, out: Path,
+def _split_rows(mission: Mission, ui: UncertainInputs, config: DefaultMapsConfig
+                ) -> tuple[NDArray[np.int64], NDArray[np.int64], dict[str, Any] | None]:
+    """UI rows (beams) to train on (thinned to ``max_points``), held-out rows, and the holdout record.
+
+    The training section's beams, minus those of every ``holdout_every``-th straight line
+    (``maps.survey_lines``, as ``train-map --holdout-lines``). The held-out rows are all kept:
+    the calibration costs one prediction per sounding, and its fit is better with more lines' worth.
+    """
+    train_pings, _ = mission.split()
+    held_ping = np.zeros(mission.n_pings, dtype=bool)
+    holdout: dict[str, Any] | None = None
+    lines = held_ids = None
+    if config.holdout_every:
+        lines = mission_lines(mission)
+        held_ids = holdout_line_ids(lines, mission.section, config.holdout_every)
+        held_ping = pings_of_lines(lines, held_ids)
+    rows = np.flatnonzero(train_pings[ui.ping_index] & ~held_ping[ui.ping_index])
+    held_rows = np.flatnonzero(train_pings[ui.ping_index] & held_ping[ui.ping_index])
+    if rows.size > config.max_points:
+        rows = rows[np.round(np.linspace(0, rows.size - 1, config.max_points)).astype(np.int64)]
+    if lines is not None and held_ids is not None:
+        holdout = holdout_record(mission, "", lines, held_ids, config.holdout_every, int(rows.size),
+                                 int(held_rows.size))
+        # The survey is simulated in memory: no file to name (an absolute path would also make the
+        # bundled files depend on the working directory); the command that writes the same mission.
+        holdout["mission"] = (f"in memory; the same as auvgp simulate --beams {config.n_beams} --seed "
+                              f"{config.survey_seed} --yaw-noise {config.yaw_rate_std:g}")
+    return rows, held_rows, holdout
+
+
+def _train_one(kind: str, ui: UncertainInputs, rows: NDArray[np.int64], held_rows: NDArray[np.int64],
+               holdout: dict[str, Any] | None, config: DefaultMapsConfig, out: Path,
                provenance: dict[str, Any], extent: Sequence[float], progress: bool) -> Path:
-    """Train and save one default map."""
+    """Train, calibrate on the held-out lines (if any) and save one default map."""
     mode: Literal["di", "ui"] = "di" if kind == "di" else "ui"
     tc = TrainConfig(
         mode=mode, num_inducing=config.num_inducing, batch_size=config.batch_size,
@@ -154,18 +202,33 @@ def _train_one(kind: str, ui: UncertainInputs, rows: NDArray[np.int64], config: 
         optimizer=config.optimizer, ngd_lr=config.ngd_lr, inducing_init=config.inducing_init,  # type: ignore[arg-type]
         use_stopping=config.use_stopping,
     )
-    if kind == "di":
-        pts = ui.dr_points[rows]
-        m = train_map(pts[:, :2], pts[:, 2], None, tc, progress=progress)
-    else:
-        m = train_map(ui.mean[rows, :2], ui.mean[rows, 2], ui.cov_xy[rows], tc, progress=progress)
+    # DI: the DR-georeferenced beams; UI: the sigma-point means (what each map is trained on).
+    pts = ui.dr_points if kind == "di" else ui.mean
+    cov = None if kind == "di" else ui.cov_xy[rows]
+    m = train_map(pts[rows, :2], pts[rows, 2], cov, tc, progress=progress)
     # Keep the map's extent the whole surveyed square: the environments use it as "the map".
     m.metadata["extent"] = [float(v) for v in extent]
     m.metadata["default_map"] = provenance
     m.metadata.pop("elbo_trace", None)  # keeps the shipped files small
+    m.metadata.pop("wall_s", None)  # the only field that differs between two runs of the same config
+    if holdout is not None and held_rows.size:
+        m.metadata["holdout"] = holdout
+        lines = _line_of_rows(ui, held_rows, holdout)
+        cal, report = calibrate_map(m, pts[held_rows, :2], pts[held_rows, 2], lines,
+                                    model_error=config.model_error)  # type: ignore[arg-type]
+        m = calibrated_copy(m, cal, report)
     p = out / f"default_{kind}.map"
     m.save(p)
     return p
+
+
+def _line_of_rows(ui: UncertainInputs, rows: NDArray[np.int64], holdout: dict[str, Any]) -> NDArray[np.int64]:
+    """Survey-line id of each held-out UI row (from the record's ping ranges; a handful of lines)."""
+    ping = ui.ping_index[rows]
+    lid = np.full(rows.size, -1, dtype=np.int64)
+    for i, (first, last) in zip(holdout["line_ids"], holdout["ping_ranges"]):
+        lid[(ping >= first) & (ping <= last)] = int(i)
+    return lid
 
 
 # ---------------------------------------------------------------------- CLI
@@ -182,18 +245,33 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--beams", type=int, default=d.n_beams, help="MBES beams per ping of the survey (count)")
     parser.add_argument("--yaw-noise", type=float, default=d.yaw_rate_std, help="DR iid yaw-rate noise std (rad/s)")
     parser.add_argument("--seed", type=int, default=d.seed, help="training seed (survey and terrain seeds stay 0)")
+    parser.add_argument("--holdout-lines", type=int, default=d.holdout_every, metavar="K",
+                        help="hold out every K-th straight survey line and calibrate the maps on them "
+                             "(as train-map --holdout-lines K + calibrate-map); 0: train on all, no calibration")
     parser.add_argument("--progress", action="store_true", help="show progress bars")
+
+
+def _calibration_line(path: Path) -> str:
+    """``"; held-out lines: within 1σ 0.31 → 0.65, ..."`` for a calibrated map file, else ``""``."""
+    cal = SVGPMap.load(path).metadata.get("calibration")
+    if not cal:
+        return ""
+    r = cal["report"]
+    b, a = r["before"], r["after"]
+    return (f"; held-out lines: within 1σ {b['within_1sigma']:.3f} → {a['within_1sigma']:.3f}, "
+            f"2σ {b['within_2sigma']:.3f} → {a['within_2sigma']:.3f} (s = {cal['variance_scale']:.3g}, "
+            f"τ² = {cal['model_error_var_m2']:.3g} m²)")
 
 
 def cli_main(args: argparse.Namespace) -> int:
     """Run ``auvgp default-maps``."""
     cfg = DefaultMapsConfig(
         n_beams=args.beams, max_points=args.max_points, num_inducing=args.num_inducing,
-        max_steps=args.max_steps, yaw_rate_std=args.yaw_noise, seed=args.seed,
+        max_steps=args.max_steps, yaw_rate_std=args.yaw_noise, seed=args.seed, holdout_every=args.holdout_lines,
     )
     t0 = time.perf_counter()
     paths = build_default_maps(args.out_dir, cfg, tuple(args.kinds), progress=args.progress)
     for kind, p in paths.items():
-        print(f"wrote {kind.upper()} map {p} ({p.stat().st_size / 1024:.0f} KiB)")
+        print(f"wrote {kind.upper()} map {p} ({p.stat().st_size / 1024:.0f} KiB){_calibration_line(p)}")
     print(f"done in {time.perf_counter() - t0:.1f} s")
     return 0
