@@ -9,7 +9,14 @@ import pytest
 from _pf_fakes import FakePredictor, bumpy_terrain, quick_svgp_map, transect
 
 from agents.dr_agent import DeadReckoningAgent
-from agents.localize import add_cli_arguments, initial_pose_offset, run_localization, settings_from_args
+from agents.localize import (
+    CHI2_2DOF_95,
+    add_cli_arguments,
+    consistency,
+    initial_pose_offset,
+    run_localization,
+    settings_from_args,
+)
 from agents.particle_filter import FilterConfig, check_filter_memory, filter_nbytes
 from agents.pf_agent import PROGRESSIVE_ESS, PFAgentConfig, SVGPPFAgent, make_pf_agent
 from agents.resampling import resampler_names
@@ -246,3 +253,48 @@ def test_result_save_follows_the_output_rule(world, tmp_path):
     out, js = res.save(tmp_path / "run.npz", force=True)
     assert json.loads(js.read_text())["n_pings"] == res.t.size
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_consistency_on_known_numbers():
+    """coverage95 / NEES of agents.localize.consistency on errors placed exactly on the 95 % ellipse."""
+    from scipy.stats import chi2
+
+    assert CHI2_2DOF_95 == pytest.approx(chi2.ppf(0.95, 2), rel=1e-12)
+    C = np.array([[4.0, 1.2], [1.2, 1.0]])  # correlated x, y covariance (m²)
+    L = np.linalg.cholesky(C)
+    u = np.array([np.cos(0.3), np.sin(0.3)])
+    # e = L u r gives eᵀ C⁻¹ e = r²: on the boundary (r² = χ²₂(0.95)), just inside, just outside, far.
+    r2 = np.array([CHI2_2DOF_95, CHI2_2DOF_95 * (1 - 1e-9), CHI2_2DOF_95 * (1 + 1e-6), 100.0, 0.0])
+    err = (L @ u)[None, :] * np.sqrt(r2)[:, None]
+    truth = np.zeros((5, 6))
+    est = truth.copy()
+    est[:, :2] = err
+    cov = np.zeros((5, 6, 6))
+    cov[:, :2, :2] = C
+    cov[:, 5, 5] = 0.01  # only x, y count
+    cov95, nees = consistency(est, cov, truth)
+    assert cov95 == pytest.approx(3 / 5)  # the boundary is inside (q ≤ χ²), then inside, out, out, the centre
+    assert nees == pytest.approx(np.mean(r2), rel=1e-9)
+    # No step with a covariance (dead reckoning has none): NaN, not a number that looks real.
+    assert all(np.isnan(v) for v in consistency(est, np.zeros((5, 6, 6)), truth))
+    # A step whose covariance is not positive definite (a collapsed cloud) covers nothing: the boundary
+    # step 0 drops out of the coverage and its NEES is inf; the zero-error step 4 still counts as covered.
+    bad = cov.copy()
+    bad[0, :2, :2] = [[1.0, 2.0], [2.0, 1.0]]  # indefinite
+    bad[4, :2, :2] = 0.0  # collapsed, but on the truth
+    cov95, nees = consistency(est, bad, truth)
+    assert cov95 == pytest.approx(2 / 5) and nees == np.inf
+    assert all(np.isnan(v) for v in consistency(np.zeros((0, 6)), np.zeros((0, 6, 6)), np.zeros((0, 6))))
+
+
+def test_localization_result_reports_coverage_and_nees(world):
+    ter, m = world
+    res = run_localization(m, DeadReckoningAgent(), init_offset=20.0, seed=1)
+    assert np.isnan(res.coverage95) and np.isnan(res.nees)  # DR has no covariance
+    agent = SVGPPFAgent(FakePredictor(ter, 0.05), PFAgentConfig(filter=FilterConfig(n_particles=100),
+                                                                measurement_noise_std=0.3))
+    res = run_localization(m, agent, init_offset=20.0, seed=3)
+    want = consistency(res.estimates, res.covariances, m.poses_gt)
+    assert (res.coverage95, res.nees) == want and 0.0 <= res.coverage95 <= 1.0 and res.nees > 0
+    summ = res.summary()
+    assert summ["coverage95"] == res.coverage95 and summ["nees"] == res.nees
