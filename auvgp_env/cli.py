@@ -38,6 +38,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "table2": ("auvgp_env.experiments.table2", "regenerate the paper's Table II (PF localization on DI vs UI maps)"),
     "default-maps": ("auvgp_env.envs.default_maps", "regenerate the bundled default DI and UI maps of the embedded default terrain"),
     "demo": ("auvgp_env.experiments.demo", "the end-to-end demo on the embedded default terrain"),
+    "train-agent": ("auvgp_env.experiments.rl_train", "train an SB3 PPO/SAC policy on a held-out split's training episodes (rl-zoo3 YAML)"),
+    "evaluate-agents": ("auvgp_env.experiments.rl_evaluate", "trained policies against the baselines on the test split: paired CIs, IQM"),
 }
 
 

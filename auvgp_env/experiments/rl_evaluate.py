@@ -1,0 +1,174 @@
+"""``auvgp evaluate-agents``: trained models and the baselines on the test split, paired, as tables.
+
+Every policy (the runs of ``auvgp train-agent`` and the env's baselines,
+``auvgp_env.experiments.rl_baselines``) runs the same first ``--n-episodes`` episodes of the
+``test`` split (same terrains, same reset seeds: paired). FilterTuning's ``best_knobs`` are
+searched on training episodes first (``rl_knob_search``); its ``dr`` row is
+TerrainLocalization-v1's zero action on the same missions. Written to ``--out`` (atomically):
+
+| file | what |
+|---|---|
+| ``episodes.csv`` | one row per policy and episode: seed, terrain, return (m), mean and final position error (m), steps, left the map |
+| ``summary.csv`` | per policy: mean return ± 95 % CI, IQM of return and of final error with bootstrap 95 % CIs |
+| ``paired.csv`` | every model against every baseline: mean paired difference (model − baseline) of return and final error, 95 % CI, paired-t p |
+| ``report.md`` | the same as Markdown tables |
+
+Same runs, options and seeds → identical files (the bootstrap is seeded).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from auvgp_env.experiments.report import format_mean_ci, markdown_table
+from auvgp_env.experiments.rl_baselines import ConstantPolicy, GreedyGradientPolicy, LawnmowerPolicy, RandomPolicy
+from auvgp_env.experiments.rl_envs import SplitEnv, run_episodes
+from auvgp_env.experiments.rl_knob_search import DEFAULT_GRID, search_constant_knobs
+from auvgp_env.experiments.rl_stats import iqm_bootstrap_ci, paired_difference
+from auvgp_env.experiments.rl_train import _json_kwargs, load_run
+from auvgp_env.experiments.splits import MAP_SETTINGS
+from auvgp_env.fileio import ensure_output_dir, read_text, write_text
+from maps.metrics import mean_ci95
+
+__all__ = ["baselines_for", "evaluate_agents", "add_cli_arguments", "cli_main"]
+
+_FIELDS = ["policy", "episode_seed", "terrain", "terrain_seed", "return_m", "mean_error_m", "final_error_m",
+           "steps", "terminated"]
+
+
+def baselines_for(env_id: str, maps: str, env_kwargs: dict[str, Any], knob_episodes: int = 6,
+                  knob_grid: tuple[tuple[float, ...], ...] = DEFAULT_GRID) -> list[tuple[str, Any, str]]:
+    """``(name, policy, env id it runs on)`` of every baseline of ``env_id`` (the -v1 ids)."""
+    if "FilterTuning" in env_id:
+        best, _ = search_constant_knobs(env_id, maps, env_kwargs, knob_episodes, knob_grid)
+        out = [("paper_pf", ConstantPolicy(np.zeros(4)), env_id),
+               ("best_knobs " + json.dumps([round(float(v), 2) for v in best]), ConstantPolicy(best), env_id)]
+        if env_id.endswith("-v1"):  # the same mission and initial estimate as TerrainLocalization-v1
+            out.append(("dr", ConstantPolicy(np.zeros(3)), env_id.replace("FilterTuning", "TerrainLocalization")))
+        return out
+    if "TerrainLocalization" in env_id:
+        return [("dr", ConstantPolicy(np.zeros(3)), env_id)]
+    if "ActiveLocalization" in env_id:
+        if env_kwargs.get("control_speed"):
+            raise ValueError("the ActiveLocalization baselines steer only: evaluate with control_speed=False")
+        return [("straight", ConstantPolicy([0.0]), env_id), ("circling", ConstantPolicy([1.0]), env_id),
+                ("lawnmower", LawnmowerPolicy(), env_id), ("random", RandomPolicy(1, seed=0), env_id),
+                ("greedy", GreedyGradientPolicy(), env_id)]
+    raise ValueError(f"no baselines for {env_id!r}; use an auvgp_env id")
+
+
+def _csv(rows: list[dict[str, Any]], fields: list[str]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items() if k in fields})
+    return buf.getvalue()
+
+
+def evaluate_agents(runs: list[str], out_dir: str, *, n_episodes: int = 20, which: str = "best",
+                    env_id: str | None = None, maps: str = "oracle", env_kwargs: dict[str, Any] | None = None,
+                    knob_episodes: int = 6, knob_grid: tuple[tuple[float, ...], ...] = DEFAULT_GRID,
+                    n_boot: int = 2000) -> Path:
+    """Evaluate ``runs`` (train-agent folders) and the baselines on the test split; returns the output folder.
+
+    Without runs, ``env_id`` / ``maps`` / ``env_kwargs`` name the setting (baselines only). With
+    runs, every run must share one env id, map setting and env kwargs (a paired comparison).
+    """
+    policies: list[tuple[str, Any, str]] = []
+    settings = set()
+    for i, run in enumerate(runs):
+        pol = load_run(run, which)  # FileNotFoundError / ValueError with the reason
+        man = json.loads(read_text(Path(run) / "manifest.json", what="run manifest"))
+        settings.add((man["env_id"], man["maps"], json.dumps(man["env_kwargs"], sort_keys=True)))
+        policies.append((f"{man['algo']}_seed{man['seed']}" + (f"_{i}" if len(runs) > 1 else ""), pol, man["env_id"]))
+    if len(settings) > 1:
+        raise ValueError(f"the runs were trained on different settings {sorted(settings)}; evaluate them separately")
+    if settings:
+        env_id, maps, kw_text = next(iter(settings))
+        env_kwargs = json.loads(kw_text)
+    if env_id is None:
+        raise ValueError("pass --run (a train-agent folder) or --env for a baselines-only table")
+    kw = dict(env_kwargs or {})
+    out = ensure_output_dir(out_dir)
+    n_models = len(policies)
+    policies += baselines_for(env_id, maps, kw, knob_episodes, knob_grid)
+    records: dict[str, list[dict[str, Any]]] = {}
+    for name, pol, eid in policies:
+        env = SplitEnv(eid, "test", maps, kw, n_episodes=n_episodes)
+        records[name] = [{"policy": name, **r} for r in run_episodes(pol, env, n_episodes)]
+        env.close()
+    names = [p[0] for p in policies]
+    summary = []
+    for name in names:
+        ret = [r["return_m"] for r in records[name]]
+        fin = [r["final_error_m"] for r in records[name]]
+        m, h = mean_ci95(ret)
+        iq, lo, hi = iqm_bootstrap_ci(ret, n_boot, seed=0)
+        fq, flo, fhi = iqm_bootstrap_ci(fin, n_boot, seed=0)
+        summary.append({"policy": name, "n": len(ret), "mean_return_m": m, "ci95_return_m": h, "iqm_return_m": iq,
+                        "iqm_return_lo": lo, "iqm_return_hi": hi, "mean_final_error_m": float(np.mean(fin)),
+                        "iqm_final_error_m": fq, "iqm_final_error_lo": flo, "iqm_final_error_hi": fhi,
+                        "left_map": sum(r["terminated"] for r in records[name])})
+    paired = []
+    for model in names[:n_models]:
+        for base in names[n_models:]:
+            for metric in ("return_m", "final_error_m"):
+                d = paired_difference([r[metric] for r in records[model]], [r[metric] for r in records[base]])
+                paired.append({"model": model, "baseline": base, "metric": metric, "mean_diff": d["mean"],
+                               "ci95": d["half_width"], "p": d["p"], "n": int(d["n"])})
+    all_rows = [r for name in names for r in records[name]]
+    write_text(out / "episodes.csv", _csv(all_rows, _FIELDS), force=True, what="episodes table")
+    write_text(out / "summary.csv", _csv(summary, list(summary[0])), force=True, what="summary table")
+    write_text(out / "paired.csv", _csv(paired, ["model", "baseline", "metric", "mean_diff", "ci95", "p", "n"]),
+               force=True, what="paired table")
+    write_text(out / "report.md", _markdown(env_id, maps, kw, n_episodes, summary, paired), force=True, what="report")
+    return out
+
+
+def _markdown(env_id: str, maps: str, kw: dict[str, Any], n: int, summary: list[dict[str, Any]],
+              paired: list[dict[str, Any]]) -> str:
+    head = (f"# {env_id} on the test split\n\nMap setting `{maps}`, env kwargs `{json.dumps(kw, sort_keys=True)}`, "
+            f"{n} paired test episodes (same terrains and seeds for every policy). Return = sum of per-step "
+            "rewards in metres (higher is better); final error = position error at the last step (m).\n\n")
+    rows = [[s["policy"], format_mean_ci(s["mean_return_m"], s["ci95_return_m"], 1),
+             f"{s['iqm_return_m']:.1f} [{s['iqm_return_lo']:.1f}, {s['iqm_return_hi']:.1f}]",
+             f"{s['mean_final_error_m']:.2f}",
+             f"{s['iqm_final_error_m']:.2f} [{s['iqm_final_error_lo']:.2f}, {s['iqm_final_error_hi']:.2f}]",
+             str(s["left_map"])] for s in summary]
+    text = head + markdown_table(["policy", "mean return ± 95 % CI (m)", "IQM return [95 % bootstrap CI]",
+                                  "mean final error (m)", "IQM final error [95 % CI] (m)", "left map"], rows)
+    if paired:
+        prow = [[p["model"], p["baseline"], p["metric"], format_mean_ci(p["mean_diff"], p["ci95"], 2),
+                 f"{p['p']:.3g}"] for p in paired]
+        text += ("\n\n## Paired differences (model − baseline)\n\nPositive return differences and negative "
+                 "final-error differences favour the model.\n\n")
+        text += markdown_table(["model", "baseline", "metric", "mean difference ± 95 % CI", "paired-t p"], prow)
+    return text + "\n"
+
+
+def add_cli_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``auvgp evaluate-agents``."""
+    p.add_argument("--run", action="append", default=[], help="a train-agent --out folder (repeatable)")
+    p.add_argument("--out", required=True, help="output folder (created; its tables are replaced)")
+    p.add_argument("--n-episodes", type=int, default=20, help="paired test episodes per policy")
+    p.add_argument("--which", choices=("best", "final"), default="best", help="validation-selected or final model")
+    p.add_argument("--env", default=None, help="env id for a baselines-only table (without --run)")
+    p.add_argument("--maps", choices=MAP_SETTINGS, default="oracle", help="split setting (without --run)")
+    p.add_argument("--env-kwargs", type=_json_kwargs, default={}, help="gym.make arguments as JSON (without --run)")
+    p.add_argument("--knob-episodes", type=int, default=6, help="training episodes per grid action (FilterTuning)")
+
+
+def cli_main(args: argparse.Namespace) -> int:
+    """Run ``auvgp evaluate-agents``."""
+    out = evaluate_agents(args.run, args.out, n_episodes=args.n_episodes, which=args.which, env_id=args.env,
+                          maps=args.maps, env_kwargs=args.env_kwargs, knob_episodes=args.knob_episodes)
+    print(f"wrote {out / 'report.md'}")
+    return 0

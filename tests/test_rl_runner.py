@@ -1,0 +1,105 @@
+"""The RL runner end to end: YAML, train-agent, load, evaluate-agents (paired tables), bad files."""
+
+from __future__ import annotations
+
+import csv
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from auvgp_env.cli import main
+from auvgp_env.experiments.rl_config import load_hyperparams, parse_policy_kwargs
+from auvgp_env.experiments.rl_train import load_run
+
+ENV = "auvgp_env/FilterTuning-v1"
+KW = '{"n_particles": 10, "beams_per_ping": 8, "episode_steps": 15}'
+TINY = f"""{ENV}:
+  n_timesteps: 64
+  policy: 'MlpPolicy'
+  normalize: true
+  n_envs: 1
+  n_steps: 32
+  batch_size: 16
+  n_epochs: 2
+  policy_kwargs: "dict(log_std_init=-1.0, net_arch=[8])"
+"""
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("rl")
+    (d / "tiny.yml").write_text(TINY)
+    rc = main(["train-agent", "--env", ENV, "--conf", str(d / "tiny.yml"), "--out", str(d / "run"), "--env-kwargs", KW,
+               "--eval-freq", "32", "--n-eval-episodes", "2", "--checkpoint-freq", "32"])
+    assert rc == 0
+    return d / "run"
+
+
+def test_train_writes_the_run_folder(run_dir: Path):
+    for name in ("manifest.json", "model.zip", "best_model.zip", "vecnormalize.npz", "learning_curve.csv"):
+        assert (run_dir / name).is_file(), name
+    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["step_32.zip", "step_64.zip"]
+    rows = list(csv.DictReader((run_dir / "learning_curve.csv").open()))
+    val = [r for r in rows if r["kind"] == "validation"]
+    assert [int(r["timesteps"]) for r in val] == [32, 64] and all(r["episodes"] == "2" for r in val)
+    # 64 training steps of 15-step episodes: 4 finished training episodes recorded by Monitor
+    assert sum(r["kind"] == "train_env0" for r in rows) == 4
+
+
+def test_evaluate_is_paired_and_reproducible(run_dir: Path, tmp_path: Path):
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"eval{k}"
+        assert main(["evaluate-agents", "--run", str(run_dir), "--out", str(out), "--n-episodes", "3",
+                     "--knob-episodes", "1"]) == 0
+        outs.append(out)
+    for name in ("episodes.csv", "summary.csv", "paired.csv", "report.md"):
+        assert (outs[0] / name).read_text() == (outs[1] / name).read_text(), name
+    eps = list(csv.DictReader((outs[0] / "episodes.csv").open()))
+    by = {}
+    for r in eps:
+        by.setdefault(r["policy"], []).append((r["episode_seed"], r["terrain"], r["terrain_seed"]))
+    assert set(by) >= {"ppo_seed0", "paper_pf", "dr"} and any(n.startswith("best_knobs") for n in by)
+    assert len({tuple(v) for v in by.values()}) == 1  # every policy ran the same test episodes
+    assert by["dr"][0][0] == "2000000"  # the test split's first seed
+    paired = list(csv.DictReader((outs[0] / "paired.csv").open()))
+    assert {p["baseline"] for p in paired} == set(by) - {"ppo_seed0"}
+    assert "Paired differences" in (outs[0] / "report.md").read_text()
+
+
+def test_yaml_unknown_keys_and_bad_policy_kwargs(tmp_path: Path):
+    p = tmp_path / "h.yml"
+    p.write_text(TINY.replace("n_epochs: 2", "n_epoch: 2"))
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['n_epoch'\] for ppo; valid keys: .*n_epochs"):
+        load_hyperparams(p, ENV, "ppo")
+    p.write_text(TINY + "  frame_stack: 4\n")
+    with pytest.raises(ValueError, match="frame_stack.*not supported"):
+        load_hyperparams(p, ENV, "ppo")
+    with pytest.raises(ValueError, match="no hyperparameters for 'auvgp_env/Nope-v1'"):
+        load_hyperparams(p, "auvgp_env/Nope-v1", "ppo")
+    with pytest.raises(ValueError, match="not allowed"):
+        parse_policy_kwargs("dict(net_arch=__import__('os').getcwd())")
+    import torch.nn as nn
+
+    assert parse_policy_kwargs("dict(activation_fn=nn.Tanh, net_arch=dict(pi=[64], vf=[-1]))") == \
+        {"activation_fn": nn.Tanh, "net_arch": {"pi": [64], "vf": [-1]}}
+    assert load_hyperparams("hyperparams/sac.yml", ENV, "sac").algo_kwargs["learning_starts"] == 1000
+
+
+def test_missing_or_corrupt_model_is_one_clear_line(run_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]):
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    with pytest.raises(FileNotFoundError, match="no manifest.json"):
+        load_run(bad)
+    (bad / "manifest.json").write_text((run_dir / "manifest.json").read_text())
+    with pytest.raises(FileNotFoundError, match="model file not found"):
+        load_run(bad)
+    (bad / "model.zip").write_bytes(b"not a zip")
+    assert main(["evaluate-agents", "--run", str(bad), "--out", str(tmp_path / "o"), "--n-episodes", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "damaged or not an SB3 ppo model" in err[0]
+    with zipfile.ZipFile(bad / "model.zip", "w") as z:  # a zip without the policy's weights
+        z.writestr("data", "{}")
+    with pytest.raises(ValueError, match="damaged"):
+        load_run(bad)
