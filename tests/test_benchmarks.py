@@ -20,6 +20,8 @@ EXTRA = {"bench_propagate.py": ["--no-se3"], "bench_env.py": ["--no-profile"]}
 
 def test_every_benchmark_is_collected():
     assert len(BENCH) >= 7, [b.name for b in BENCH]
+    # Issue 12's map-sample consistency benchmark (its --quick run trains the demo's tiny map: ~15 s).
+    assert "bench_consistency.py" in {b.name for b in BENCH}
 
 
 @pytest.mark.parametrize("script", BENCH, ids=[b.stem for b in BENCH])
