@@ -6,7 +6,9 @@ steps; ``--quick``: the ``tiny`` preset), or loaded with ``--map PATH``. Then
 ``auvgp_env.experiments.consistency.map_sample_test``: each of ``--samples`` posterior samples of
 the map is the true seabed of one straight transect, DR starts 20 m off, and the PF runs on the
 map with the correlated and the paper likelihood. The goals (issue 12) for the correlated PF:
-below offset-start DR in >= 90 % of runs, mean 95 % coverage in [0.8, 0.99].
+below offset-start DR in >= 90 % of runs, mean 95 % coverage in [0.8, 0.99]. Also measured: how
+far the shared covariance (one per ping, at the estimate) moves the normalised weights from the
+exact per-particle one, on a transect over one more posterior sample.
 
 Prints a table and, as its last line, one JSON object with the figures and the goals.
 
@@ -30,11 +32,17 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from agents.correlated_measurement_model import CorrelatedGPMeasurementModel  # noqa: E402
 from auvgp_env.experiments.consistency import COVERAGE_GOAL, map_sample_test  # noqa: E402
 from auvgp_env.experiments.demo_config import DemoConfig, preset  # noqa: E402
-from auvgp_env.experiments.survey import build_terrain, simulate_survey_data  # noqa: E402
+from auvgp_env.experiments.survey import build_terrain, simulate_survey_data, survey_sonar  # noqa: E402
+from auvgp_env.sim.simulate import simulate_transect  # noqa: E402
+from auvgp_env.sim.terrain import Terrain  # noqa: E402
+from maps.map_sample import sample_map  # noqa: E402
+from maps.predictor import make_predictor  # noqa: E402
 from maps.svgp_map import SVGPMap  # noqa: E402
 from maps.train import train_map  # noqa: E402
 
@@ -50,6 +58,47 @@ def demo_di_map(cfg: DemoConfig, seed: int) -> SVGPMap:
     return train_map(pts[:, :2], pts[:, 2], None, replace(cfg.train_config(seed), mode="di"), progress=False)
 
 
+def shared_vs_per_particle(svgp: SVGPMap, cfg: DemoConfig, seed: int, length_m: float) -> dict[str, Any]:
+    """Normalised-weight difference of the shared and the exact per-particle covariance (one ping).
+
+    A posterior sample of the map is the seabed of one transect through the centre; at every 12th
+    ping, 60 particles around the truth (x, y std 5 or 15 m, yaw 0.02 rad) are weighted by both
+    forms of the correlated likelihood (tempering off, reference = the truth). Returns, per cloud
+    std, the median and max total-variation distance ½ Σ abs(w_shared − w_exact) and shift of the
+    weighted mean (m).
+    """
+    pred = make_predictor("raster", svgp, resolution_m=cfg.raster_resolution_m)
+    z, x, y = sample_map(svgp, seed=seed + 1000).grid(cfg.raster_resolution_m)
+    x0, x1, y0, y1 = svgp.extent
+    start = np.array([(x0 + x1) / 2 - length_m / 2, (y0 + y1) / 2])
+    m = simulate_transect(Terrain(z, x, y, name="map sample"), start, 0.3, length_m, seed=seed,
+                          sonar=survey_sonar(cfg.survey()), altitude=20.0, speed=1.5)
+    out: dict[str, Any] = {}
+    for spread in (5.0, 15.0):
+        tv, shift = [], []
+        for k in range(0, m.poses_gt.shape[0], 12):
+            g = np.random.default_rng(k)
+            P = np.repeat(m.poses_gt[k][None], 60, axis=0)
+            P[:, :2] += g.normal(0.0, spread, (60, 2))
+            P[:, 5] += g.normal(0.0, 0.02, 60)
+            w = []
+            for form in ("shared", "per_particle"):
+                lik = CorrelatedGPMeasurementModel(pred, cfg.measurement_noise[0], beams_per_ping=cfg.pf_beams,
+                                                   form=form, track_tempering=False)
+                lik.set_reference_pose(m.poses_gt[k])
+                ll = lik.log_likelihood(P, m.beams[k], m.valid[k]).loglik
+                e = np.exp(ll - ll.max())
+                w.append(e / e.sum())
+            d = w[0] - w[1]
+            tv.append(0.5 * float(np.abs(d).sum()))
+            shift.append(float(np.linalg.norm(d @ P[:, :2])))
+        out[f"std_{spread:g}m"] = {"n_pings": len(tv), "tv_median": float(np.median(tv)), "tv_max": max(tv),
+                                   "mean_shift_median_m": float(np.median(shift)), "mean_shift_max_m": max(shift)}
+    out["model_error_std_m"] = float(np.sqrt(lik.model_error_var))
+    out["error_correlation_m"] = float(lik.error_correlation_m)
+    return out
+
+
 def experiment(quick: bool, map_path: str | None, n_samples: int, seed: int) -> dict[str, Any]:
     """Train (or load) the map, run the map-sample test, return the figures."""
     torch.set_num_threads(1)
@@ -60,10 +109,12 @@ def experiment(quick: bool, map_path: str | None, n_samples: int, seed: int) -> 
     res = map_sample_test(svgp, n_samples=n_samples, settings=cfg.pf_settings(), likelihoods=LIKELIHOODS,
                           survey=cfg.survey(), length_m=100.0 if quick else 300.0, mean_seabed=False, seed=seed)
     summ = res.summary()
+    spp = shared_vs_per_particle(svgp, cfg, seed, 100.0 if quick else 200.0)
     out: dict[str, Any] = {"preset": cfg.size, "map": map_path or f"demo DI ({cfg.size}, seed {seed})",
                            "n_samples": n_samples, "sample_rms_m": float(sum(res.sample_rms_m) / len(res.sample_rms_m)),
                            "map_seconds": t_map, "test_seconds": time.perf_counter() - t0 - t_map,
-                           "dr_rmse_xyz_mean": summ["DR"]["rmse_xyz_mean"], "table": res.to_markdown()}
+                           "dr_rmse_xyz_mean": summ["DR"]["rmse_xyz_mean"], "shared_vs_per_particle": spp,
+                           "table": res.to_markdown()}
     for lik in LIKELIHOODS:
         s = summ[f"PF ({lik})"]
         out[lik] = {"rmse_xyz_mean": s["rmse_xyz_mean"], "rmse_xyz_ci95": s["rmse_xyz_ci95"],
@@ -94,6 +145,10 @@ def main() -> None:
         print(f"{lik:<12} {e['rmse_xyz_mean']:>9.2f} {100 * e['fraction_below_dr']:>8.0f}% "
               f"{e['coverage95_mean']:>11.2f}   {e['goals']}")
     print(f"DR (offset start) RMSE {r['dr_rmse_xyz_mean']:.2f} m")
+    for key, v in r["shared_vs_per_particle"].items():
+        if isinstance(v, dict):
+            print(f"shared vs per-particle weights, cloud {key}: TV median {v['tv_median']:.3f} (max {v['tv_max']:.3f}), "
+                  f"weighted-mean shift median {v['mean_shift_median_m']:.2f} m (max {v['mean_shift_max_m']:.2f} m)")
     print(json.dumps(r))
 
 
