@@ -143,8 +143,9 @@ def test_model_error_defaults_from_the_map(world):
 # Measured on this fixture (60 particles, 5 seeds each; also on a 200 m, S = 100 map: 0.09-0.11 and
 # 0.11-0.13 total variation, weighted-mean shift 0.6-0.9 m and 1.4-2.1 m): the shared covariance
 # moves the weights by a total-variation distance of about 0.1, i.e. the weighted mean by a small
-# fraction of the cloud's spread. The bounds below are twice the largest measured value.
-SHARED_TV_BOUND = {5.0: 0.25, 15.0: 0.3}
+# fraction of the cloud's spread. The bounds are twice the largest value measured on either map
+# (TV 0.105 / 0.134; shift 0.17 / 0.14 × the cloud std), rounded.
+SHARED_TV_BOUND = {5.0: 0.2, 15.0: 0.27}
 
 
 @pytest.mark.parametrize("spread", [5.0, 15.0])
