@@ -154,6 +154,18 @@ def _markdown(env_id: str, maps: str, kw: dict[str, Any], n: int, summary: list[
     return text + "\n"
 
 
+def _grid(text: str) -> tuple[tuple[float, ...], ...]:
+    """``--knob-grid``: JSON ``[[a0 values], [a1 values], ...]`` in [-1, 1]."""
+    try:
+        v = json.loads(text)
+        grid = tuple(tuple(float(x) for x in axis) for axis in v)
+    except (json.JSONDecodeError, TypeError, ValueError):
+        raise ValueError(f"--knob-grid must be a JSON list of value lists, e.g. '[[-1, 0], [0], [0], [0]]'; got {text!r}") from None
+    if not grid or any(not axis or any(abs(x) > 1 for x in axis) for axis in grid):
+        raise ValueError(f"--knob-grid needs at least one value in [-1, 1] per action component; got {text!r}")
+    return grid
+
+
 def add_cli_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``auvgp evaluate-agents``."""
     p.add_argument("--run", action="append", default=[], help="a train-agent --out folder (repeatable)")
@@ -164,11 +176,14 @@ def add_cli_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--maps", choices=MAP_SETTINGS, default="oracle", help="split setting (without --run)")
     p.add_argument("--env-kwargs", type=_json_kwargs, default={}, help="gym.make arguments as JSON (without --run)")
     p.add_argument("--knob-episodes", type=int, default=6, help="training episodes per grid action (FilterTuning)")
+    p.add_argument("--knob-grid", type=_grid, default=DEFAULT_GRID,
+                   help="FilterTuning's constant-knob grid: a JSON list of value lists, one per action component")
 
 
 def cli_main(args: argparse.Namespace) -> int:
     """Run ``auvgp evaluate-agents``."""
     out = evaluate_agents(args.run, args.out, n_episodes=args.n_episodes, which=args.which, env_id=args.env,
-                          maps=args.maps, env_kwargs=args.env_kwargs, knob_episodes=args.knob_episodes)
+                          maps=args.maps, env_kwargs=args.env_kwargs, knob_episodes=args.knob_episodes,
+                          knob_grid=args.knob_grid)
     print(f"wrote {out / 'report.md'}")
     return 0
