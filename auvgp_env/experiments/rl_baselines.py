@@ -158,7 +158,7 @@ class GreedyGradientPolicy:
                              f"{_N_DIAG} + 2 P² + 4 layout")
         dz = x[:, _N_DIAG:_N_DIAG + P * P].reshape(n, P, P)
         var = 10.0 ** x[:, _N_DIAG + P * P:_N_DIAG + 2 * P * P].reshape(n, P, P)
-        g_fwd, g_port = np.gradient(dz, axis=(1, 2))
+        g_fwd, g_port = np.gradient(dz, axis=(1, 2))  # type: ignore[misc]  # two axes: two arrays
         score = (g_fwd ** 2 + g_port ** 2) / (var + self.noise_var)
         c = (P - 1) // 2
         ahead = score[:, c:, :]  # rows forward of the vehicle (row c is abeam)

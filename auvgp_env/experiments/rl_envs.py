@@ -23,7 +23,7 @@ __all__ = ["SplitEnv", "SPLIT_KEYS"]
 SPLIT_KEYS = ("terrain", "terrain_seed", "map_path", "map_kind")
 
 
-class SplitEnv(gym.Env):  # type: ignore[type-arg]
+class SplitEnv(gym.Env):
     """Episodes ``start, start + stride, ...`` of ``split`` (cycling after ``n_episodes`` if given).
 
     Args:
@@ -47,7 +47,7 @@ class SplitEnv(gym.Env):  # type: ignore[type-arg]
             raise ValueError(f"need start >= 0, stride >= 1, n_episodes >= 1 or None; got {start}, {stride}, {n_episodes}")
         self.env_id, self.split, self.maps, self.kwargs = env_id, split, maps, kw
         self.start, self.stride, self.n_episodes = int(start), int(stride), n_episodes
-        self._envs: dict[tuple[str, int], gym.Env] = {}  # type: ignore[type-arg]
+        self._envs: dict[tuple[str, int], gym.Env] = {}
         self._count = 0
         self.episode: Episode = split_episode(split, self.start, maps)  # validates split and maps
         first = self._env_for(self.episode)
@@ -55,7 +55,7 @@ class SplitEnv(gym.Env):  # type: ignore[type-arg]
         self.action_space = first.action_space
         self._current = first
 
-    def _env_for(self, ep: Episode) -> gym.Env:  # type: ignore[type-arg]
+    def _env_for(self, ep: Episode) -> gym.Env:
         key = (ep.terrain, ep.terrain_seed)
         if key not in self._envs:
             self._envs[key] = gym.make(self.env_id, **self.kwargs, **ep.env_kwargs())

@@ -59,7 +59,7 @@ def _save_normalizer(venv: Any, path: Path) -> None:
         arrays[f"var/{k}"] = np.asarray(r.var)
 
     def write(f: Any) -> None:
-        np.savez(f, **arrays)
+        np.savez(f, **arrays)  # type: ignore[arg-type]  # numpy stubs type **kwds as allow_pickle
 
     atomic_write(path, write, force=True, what="normaliser file")
 
