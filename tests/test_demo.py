@@ -52,8 +52,11 @@ def test_tiny_demo_writes_report_with_finite_tables(tiny_run, capsys):
     # Table II: every method of auvgp_env.experiments.table2, RMSE_xyz / RMSE_θ / final error finite and non-negative.
     for method in METHODS:
         (row,) = _table_rows(md, method)
-        vals = [v for c in row[1:] for v in _numbers(c)]
+        vals = [v for c in row[1:4] for v in _numbers(c)]
         assert len(vals) == 3 and all(math.isfinite(v) and v >= 0 for v in vals), row
+        # Consistency: the 95 % coverage is a fraction (n/a for DR), the NEES non-negative.
+        cons = [v for c in row[4:6] for v in _numbers(c)]
+        assert (row[4] == "n/a" and "DR" in method) or (len(cons) == 2 and 0.0 <= cons[0] <= 1.0 and cons[1] >= 0), row
     # The DR started 20 m off cannot have an RMSE below ~the offset minus the short transect's drift.
     (dr,) = _table_rows(md, "DR")
     assert _numbers(dr[1])[0] > 10.0
