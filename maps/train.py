@@ -34,6 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from auvgp_env.fileio import add_force_argument, check_output
 from auvgp_env.limits import check_count, check_memory, parse_size
+from auvgp_env.sim.crs import describe_crs
 from maps.compiled import DEVICE_CHOICES, resolve_device
 from maps.inducing import INDUCING_INITS
 from maps.points_io import PointSet, load_points
@@ -446,6 +447,8 @@ def cli_main(args: argparse.Namespace) -> int:
     if "z_convention" in points.metadata:  # point clouds: say how the columns were read (lon/lat, depth sign)
         print(f"{args.input}: x/y {'lon/lat projected to local metres' if points.metadata['lonlat'] else 'metres'}; "
               f"{points.metadata['z_convention']}", file=sys.stderr)
+        # Which CRS the map frame is in (stored in metadata["data_source"]["projection"]; auvgp predict uses it).
+        print(f"{args.input}: map frame CRS: {describe_crs(points.metadata.get('projection'))}", file=sys.stderr)
     print(
         f"wrote {args.out}: {md['input_mode'].upper()} map, N={md['n_train']} (dropped {md['n_dropped_nonfinite']}), "
         f"S={md['num_inducing']}, {md['steps']} steps ({md['stopped_by']}), ELBO/datum {md['final_elbo']:.4f}, "

@@ -209,3 +209,25 @@ def test_sigkill_during_simulate_keeps_a_valid_mission(tmp_path):
         data = out.read_bytes()
         m = Mission.load(out)  # raises if damaged
         assert data == old or m.metadata["seed"] == 7
+
+
+def test_train_map_names_the_map_frame_crs(tmp_path, capsys):
+    """issue 15: train-map's stderr says which CRS the map frame is in (lon/lat → local TM, --crs, plain metres)."""
+    pytest.importorskip("pyproj")
+    rng = np.random.default_rng(0)
+    lonlat = tmp_path / "ll.csv"
+    lon, lat = 11.5 + rng.uniform(0, 0.01, 200), 58.2 + rng.uniform(0, 0.01, 200)
+    np.savetxt(lonlat, np.column_stack([lon, lat, -30 + 10 * (lon - 11.5)]), delimiter=",", header="lon,lat,z",
+               comments="")
+    utm = tmp_path / "utm.xyz"
+    np.savetxt(utm, np.column_stack([500_000 + rng.uniform(0, 500, 200), 6_500_000 + rng.uniform(0, 500, 200),
+                                     np.full(200, -30.0)]))
+    plain = tmp_path / "c.xyz"
+    np.savetxt(plain, np.column_stack([rng.uniform(0, 100, (200, 2)), np.full(200, -30.0)]))
+    cases = [([str(lonlat)], "map frame CRS: local transverse Mercator (pyproj) about 11.50"),
+             ([str(utm), "--crs", "EPSG:32633"], "map frame CRS: projected EPSG:32633 (WGS 84 / UTM zone 33N)"),
+             ([str(plain)], "map frame CRS: plain metres (no CRS)")]
+    for i, (argv, words) in enumerate(cases):
+        rc = main(["train-map", *argv, "--quiet", "--steps", "2", "--inducing", "8", "--out", str(tmp_path / f"{i}.map")])
+        assert rc == 0
+        assert words in capsys.readouterr().err

@@ -95,3 +95,39 @@ def test_fallback_error_figure_matches_pyproj(lat0, limit_km):
         rel = np.max(np.abs(np.hypot(x[a] - x[b], y[a] - y[b]) / d - 1))
         assert (rel > 1e-3) == over, (side, rel)
         assert (C.equirectangular_error(lat, lat0) > 1e-3) == over
+
+
+def test_projected_with_an_explicit_origin_names_the_data_centre():
+    # A projected terrain grid stays in its CRS's metres (origin 0, 0); lon/lat name the data's
+    # centre, not the CRS's false origin (UTM 33N's (0, 0) is near 10.5°E, 0°N).
+    x = np.array([500_000.0, 504_000.0])
+    y = np.array([6_500_000.0, 6_503_000.0])
+    crs = C.crs_for_projected("EPSG:32633", x, y, origin=(0.0, 0.0))
+    assert crs["origin"] == [0.0, 0.0] and crs["epsg"] == 32633 and "UTM zone 33N" in crs["name"]
+    ref = pyproj.Transformer.from_crs("EPSG:32633", "EPSG:4326", always_xy=True).transform(502_000.0, 6_501_500.0)
+    assert (crs["origin_lon_deg"], crs["origin_lat_deg"]) == pytest.approx(ref, abs=1e-9)
+    np.testing.assert_allclose(C.to_map(x, y, crs, "EPSG:32633"), np.column_stack([x, y]), atol=1e-6)
+    # a WKT input (what a GeoTIFF gives) is labelled by its EPSG code
+    wkt = pyproj.CRS.from_epsg(32633).to_wkt()
+    assert C.crs_for_projected(wkt, x, y, origin=(0.0, 0.0))["input"] == "EPSG:32633"
+    with pytest.raises(ValueError, match="only metres"):
+        C.crs_for_projected("EPSG:2263", x, y)  # NY State Plane, US survey feet
+    with pytest.raises(ValueError, match="finite"):
+        C.crs_for_projected("EPSG:32633", x, y, origin=(np.nan, 0.0))
+
+
+def test_crs_kind_and_description():
+    assert C.crs_kind("EPSG:4326") == ("geographic", "EPSG:4326")
+    assert C.crs_kind(pyproj.CRS.from_epsg(32633).to_wkt()) == ("projected", "EPSG:32633")
+    with pytest.raises(ValueError, match="does not know"):
+        C.crs_kind("EPSG:999999")
+    lon, lat = _square(-70.25, -33.5, 2_000.0)
+    tm = C.crs_for_lonlat(lon, lat)
+    assert C.describe_crs(tm) == "local transverse Mercator (pyproj) about 70.2500°W 33.5000°S"
+    pr = C.crs_for_projected("EPSG:32633", [500_000.0], [6_500_000.0])
+    d = C.describe_crs(pr)
+    assert d.startswith("projected EPSG:32633 (WGS 84 / UTM zone 33N)") and "origin (500000, 6500000) m" in d
+    assert C.describe_crs(None) == "plain metres (no CRS)"
+    eq = {"type": C.EQUIRECT, "wkt": None, "proj": None, "origin": [0.0, 0.0], "origin_lon_deg": 1.0,
+          "origin_lat_deg": 2.0}
+    assert C.describe_crs(eq).startswith("local equirectangular fallback (no pyproj")

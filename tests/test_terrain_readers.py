@@ -153,3 +153,104 @@ def test_lonlat_tables_project_or_raise_on_a_mismatch(tmp_path):
     metres.write_text("lon,lat,z\n" + "".join(f"{a * 1e4:.3f},{b * 1e4:.3f},{c:.3f}\n" for a, b, c in zip(lon, lat, z)))
     with pytest.raises(ValueError, match="names its coordinates as longitude/latitude but their values are outside"):
         load_terrain(metres, resolution_m=500.0)
+
+
+# ---------------------------------------------------------------------------- CRS of projected grids
+_X = 500_000.0 + 5.0 * np.arange(30)  # UTM 33N metres, 5 m cells near 15°E, 58.6°N
+_Y = 6_500_000.0 + 5.0 * np.arange(20)
+
+
+def _write_netcdf(path, grid_mapping_attrs, coord_names=("x", "y")):
+    netCDF4 = pytest.importorskip("netCDF4", reason="NetCDF needs the geo extra (netCDF4)")
+    xn, yn = coord_names
+    with netCDF4.Dataset(path, "w") as ds:
+        ds.createDimension(yn, _Y.size)
+        ds.createDimension(xn, _X.size)
+        ds.createVariable(yn, "f8", (yn,))[:] = _Y
+        ds.createVariable(xn, "f8", (xn,))[:] = _X
+        z = ds.createVariable("elevation", "f8", (yn, xn))
+        z[:] = -40.0 + 0.01 * (_X[None, :] - _X[0]) + 0.0 * _Y[:, None]
+        if grid_mapping_attrs is not None:
+            gm = ds.createVariable("crs", "i4")
+            for k, v in grid_mapping_attrs.items():
+                setattr(gm, k, v)
+            z.grid_mapping = "crs"
+
+
+def _check_projected(info, u, v):
+    pyproj = pytest.importorskip("pyproj")
+    from auvgp_env.sim.crs import map_to_lonlat
+
+    crs = info["projection"]
+    assert crs["type"] == "projected" and crs["epsg"] == 32633 and crs["origin"] == [0.0, 0.0]
+    assert info["crs"] == "EPSG:32633"
+    # the grid stays in the CRS's metres, and the dict gives every cell back in lon/lat exactly
+    xs, ys = (a.ravel() for a in np.meshgrid(u, v))
+    ref = pyproj.Transformer.from_crs("EPSG:32633", "EPSG:4326", always_xy=True).transform(xs, ys)
+    lon, lat = map_to_lonlat(np.column_stack([xs, ys]), crs)
+    np.testing.assert_allclose(lon, ref[0], atol=1e-9)  # 1e-9 deg ~ 0.1 mm
+    np.testing.assert_allclose(lat, ref[1], atol=1e-9)
+    assert 14.9 < crs["origin_lon_deg"] < 15.1 and 58.5 < crs["origin_lat_deg"] < 58.7  # the grid's centre
+
+
+def test_projected_geotiff_carries_its_crs_into_terrain_and_missions(tmp_path):
+    rasterio = pytest.importorskip("rasterio", reason="GeoTIFF needs the geo extra (rasterio)")
+    pytest.importorskip("pyproj")
+    from rasterio.transform import from_origin
+
+    from auvgp_env.sim.simulate import simulate_transect
+    from auvgp_env.sim.terrain_io import load_terrain
+
+    z = -40.0 + np.zeros((20, 30))
+    f = tmp_path / "utm.tif"
+    with rasterio.open(f, "w", driver="GTiff", height=20, width=30, count=1, dtype="float64", crs="EPSG:32633",
+                       transform=from_origin(500_000.0, 6_500_100.0, 5.0, 5.0)) as ds:
+        ds.write(z, 1)
+    raw = R.terrain_reader(f)(f)
+    _check_projected(raw.info, raw.u, raw.v)
+    t = load_terrain(f)
+    assert t.x[0] == pytest.approx(500_002.5) and t.metadata["projection"]["epsg"] == 32633
+    m = simulate_transect(t, (500_030.0, 6_500_050.0), 0.0, 20.0, seed=0)
+    assert m.metadata["terrain"]["params"]["projection"]["wkt"] == t.metadata["projection"]["wkt"]
+    # a projected CRS in feet is refused, naming the unit
+    g = tmp_path / "feet.tif"
+    with rasterio.open(g, "w", driver="GTiff", height=20, width=30, count=1, dtype="float64", crs="EPSG:2263",
+                       transform=from_origin(1_000_000.0, 200_000.0, 5.0, 5.0)) as ds:
+        ds.write(z, 1)
+    with pytest.raises(ValueError, match="feet.tif.*only metres"):
+        R.terrain_reader(g)(g)
+
+
+@pytest.mark.parametrize("attrs", [{"crs_wkt": "WKT"}, {"spatial_ref": "WKT"}, {"epsg_code": "EPSG:32633"},
+                                   {"EPSG": 32633}])
+def test_projected_netcdf_grid_mapping_is_read(tmp_path, attrs):
+    pyproj = pytest.importorskip("pyproj")
+    wkt = pyproj.CRS.from_epsg(32633).to_wkt()
+    f = tmp_path / "utm.nc"
+    _write_netcdf(f, {k: (wkt if v == "WKT" else v) for k, v in attrs.items()})
+    raw = R.terrain_reader(f)(f)
+    assert raw.info["grid_mapping"] == "crs" and not raw.geo_hint
+    _check_projected(raw.info, raw.u, raw.v)
+
+
+def test_netcdf_grid_mapping_geographic_and_mismatches(tmp_path):
+    pytest.importorskip("pyproj")
+    # a geographic grid mapping marks lon/lat even with neutral coordinate names
+    f = tmp_path / "geo.nc"
+    _write_netcdf(f, {"epsg_code": "4326"})
+    raw = R.terrain_reader(f)(f)
+    assert raw.geo_hint and raw.info["crs"] == "EPSG:4326" and "projection" not in raw.info
+    # projected mapping over lon/lat-named coordinates: the file contradicts itself
+    g = tmp_path / "bad.nc"
+    _write_netcdf(g, {"epsg_code": "32633"}, coord_names=("lon", "lat"))
+    with pytest.raises(ValueError, match="projected CRS but the coordinates 'lon', 'lat' look like lon/lat"):
+        R.terrain_reader(g)(g)
+    h = tmp_path / "unknown.nc"
+    _write_netcdf(h, {"epsg_code": "999999"})
+    with pytest.raises(ValueError, match="unknown.nc: grid mapping 'crs'.*does not know"):
+        R.terrain_reader(h)(h)
+    # no grid mapping: as before (metres, no CRS)
+    k = tmp_path / "plain.nc"
+    _write_netcdf(k, None)
+    raw = R.terrain_reader(k)(k)
+    assert "projection" not in raw.info and "crs" not in raw.info and not raw.geo_hint

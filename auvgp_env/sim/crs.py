@@ -14,7 +14,9 @@ output can be given back in lon/lat (:func:`map_to_lonlat`):
   Users who want UTM give projected input with ``crs="EPSG:326xx"``.
 - **projected input** (``crs="EPSG:xxxx"`` or any pyproj CRS string, ``type: "projected"``): used
   as is; the map frame is that CRS's metres less a stored ``origin`` (the data's centre rounded
-  to 1 km, keeping coordinates small for float32 training). The dict holds the CRS's WKT.
+  to 1 km, keeping coordinates small for float32 training). The dict holds the CRS's WKT. A
+  projected GeoTIFF or NetCDF terrain keeps its grid in the CRS's own metres (``origin`` 0, 0;
+  :func:`crs_for_projected` with ``origin=``).
 - **lon/lat input, no pyproj** (``type: "local_equirectangular_wgs84"``): the fallback, the
   home-made :func:`auvgp_env.sim.terrain_io.project_lonlat`. Its distances err by about
   ``tan|lat0| h / R + (h / R)² / 2`` for a north-south half-extent ``h``: 0.1 % is exceeded above
@@ -37,7 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "have_pyproj", "crs_for_lonlat", "crs_for_projected", "lonlat_to_map", "map_to_lonlat", "to_map",
-    "equirectangular_error", "raster_crs", "EQUIRECT_MAX_ERROR", "EQUIRECT", "LOCAL_TM", "PROJECTED",
+    "equirectangular_error", "raster_crs", "describe_crs", "crs_kind", "EQUIRECT_MAX_ERROR", "EQUIRECT", "LOCAL_TM", "PROJECTED",
 ]
 
 _R = 6_371_000.0
@@ -97,8 +99,15 @@ def crs_for_lonlat(lon: ArrayLike, lat: ArrayLike, origin: tuple[float, float] |
     return {"type": LOCAL_TM, "wkt": wkt, "proj": proj, **base}
 
 
-def crs_for_projected(crs: str, x: ArrayLike, y: ArrayLike) -> dict[str, Any]:
-    """The CRS dict for data in the projected CRS ``crs`` (``"EPSG:32633"``); origin: the data's centre to 1 km."""
+def crs_for_projected(crs: Any, x: ArrayLike, y: ArrayLike, *,
+                      origin: tuple[float, float] | None = None) -> dict[str, Any]:
+    """The CRS dict for data in the projected CRS ``crs`` (``"EPSG:32633"``, a WKT or a pyproj CRS).
+
+    ``origin`` ``(x0, y0)`` (m, in that CRS) is subtracted to give the map frame; None: the data's
+    centre rounded to 1 km. ``origin_lon_deg`` / ``origin_lat_deg`` are the lon/lat of that
+    rounded centre, or, with an explicit ``origin``, of the data's centre (an origin such as 0, 0
+    of a UTM zone is no place to name).
+    """
     if not have_pyproj():
         raise ValueError(f"crs={crs!r} needs pyproj: pip install 'auvgp-env[geo]' (or give lon/lat or local metres)")
     pyproj = _pyproj()
@@ -111,15 +120,64 @@ def crs_for_projected(crs: str, x: ArrayLike, y: ArrayLike) -> dict[str, Any]:
                          "--crs is for projected input in metres")
     if not c.is_projected:
         raise ValueError(f"crs={crs!r} is not a projected CRS: give a projected one such as 'EPSG:32633'")
+    units = {(a.unit_name or "").lower() for a in c.axis_info[:2]}
+    if not units <= {"metre", "meter", "m"}:
+        raise ValueError(f"crs={crs!r} has axis units {sorted(units)}; only metres are supported "
+                         "(reproject to a metric CRS first, e.g. with gdalwarp -t_srs EPSG:326xx)")
     xa = np.asarray(x, dtype=np.float64)
     ya = np.asarray(y, dtype=np.float64)
     ok = np.isfinite(xa) & np.isfinite(ya)
-    x0 = float(np.round(0.5 * (xa[ok].min() + xa[ok].max()), -3)) if ok.any() else 0.0
-    y0 = float(np.round(0.5 * (ya[ok].min() + ya[ok].max()), -3)) if ok.any() else 0.0
+    xc = 0.5 * (xa[ok].min() + xa[ok].max()) if ok.any() else 0.0
+    yc = 0.5 * (ya[ok].min() + ya[ok].max()) if ok.any() else 0.0
+    if origin is None:
+        x0, y0 = float(np.round(xc, -3)), float(np.round(yc, -3))
+        named = (x0, y0)
+    else:
+        x0, y0 = float(origin[0]), float(origin[1])
+        if not (np.isfinite(x0) and np.isfinite(y0)):
+            raise ValueError(f"origin must be finite metres, got {origin!r}")
+        named = (float(xc), float(yc))
     t = pyproj.Transformer.from_crs(c, "EPSG:4326", always_xy=True)
-    lon0, lat0 = t.transform(x0, y0)
-    return {"type": PROJECTED, "wkt": c.to_wkt(), "proj": None, "input": str(crs), "origin": [x0, y0],
-            "origin_lon_deg": float(lon0), "origin_lat_deg": float(lat0)}
+    lon0, lat0 = t.transform(*named)
+    epsg = c.to_epsg()
+    # "input": what the user typed (EPSG:32633); a WKT (from a file) is named by its EPSG code or name.
+    typed = isinstance(crs, str) and not crs.lstrip().upper().startswith(("PROJCS", "PROJCRS"))
+    label = crs if typed else (f"EPSG:{epsg}" if epsg is not None else str(c.name))
+    return {"type": PROJECTED, "wkt": c.to_wkt(), "proj": None, "input": label, "name": str(c.name), "epsg": epsg,
+            "origin": [x0, y0], "origin_lon_deg": float(lon0), "origin_lat_deg": float(lat0)}
+
+
+def crs_kind(crs: str) -> tuple[str | None, str]:
+    """``(kind, label)`` of a CRS string from a file (EPSG code or WKT): kind ``"geographic"``,
+    ``"projected"`` or None (neither, or no pyproj to ask); label ``"EPSG:32633"`` or the CRS's name."""
+    if not have_pyproj():
+        return None, crs if len(crs) < 40 else "unknown CRS (pyproj not installed)"
+    pyproj = _pyproj()
+    try:
+        c = pyproj.CRS.from_user_input(crs)
+    except pyproj.exceptions.CRSError as e:
+        raise ValueError(f"a CRS pyproj does not know ({e})") from None
+    epsg = c.to_epsg()
+    label = f"EPSG:{epsg}" if epsg is not None else str(c.name)
+    return ("geographic" if c.is_geographic else "projected" if c.is_projected else None), label
+
+
+def describe_crs(crs: dict[str, Any] | None) -> str:
+    """One line naming a CRS dict's type for messages: ``"local transverse Mercator (pyproj) about 11.5000°E 58.2000°N"``."""
+    if crs is None:
+        return "plain metres (no CRS)"
+    if not isinstance(crs, dict) or "origin_lon_deg" not in crs:
+        return f"unrecognised CRS record {crs!r}"  # a message, never an error after the work is done
+    lon0, lat0 = float(crs["origin_lon_deg"]), float(crs["origin_lat_deg"])
+    where = f"{abs(lon0):.4f}°{'E' if lon0 >= 0 else 'W'} {abs(lat0):.4f}°{'N' if lat0 >= 0 else 'S'}"
+    if crs["type"] == LOCAL_TM:
+        return f"local transverse Mercator (pyproj) about {where}"
+    if crs.get("type", EQUIRECT) == EQUIRECT:  # maps from before the CRS support: the fallback's origin only
+        return f"local equirectangular fallback (no pyproj; see auvgp_env.sim.crs) about {where}"
+    name = crs.get("input") or crs.get("name") or "projected CRS"
+    label = f"{name} ({crs['name']})" if crs.get("name") and crs.get("name") != name else str(name)
+    x0, y0 = crs["origin"]
+    return f"projected {label}, map frame = its metres less origin ({x0:.0f}, {y0:.0f}) m; data centre {where}"
 
 
 def _check(crs: dict[str, Any]) -> None:

@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from auvgp_env.fileio import COMPRESSIONS, load_npy, open_npz, read_text, split_compression
 from auvgp_env.limits import real_array
+from auvgp_env.sim.crs import crs_for_projected, crs_kind, have_pyproj
 
 __all__ = ["RawTerrain", "TerrainReader", "SUPPORTED_EXTENSIONS", "MAX_CELLS", "GEO_HINT_NAMES", "terrain_reader", "column_key"]
 
@@ -245,9 +246,54 @@ def _read_geotiff(path: Path) -> RawTerrain:
         crs = ds.crs
         geo_hint = bool(crs is not None and crs.is_geographic)
         info: dict[str, Any] = {"format": "geotiff", "crs": crs.to_string() if crs is not None else None}
-        if crs is not None and crs.is_projected and (crs.linear_units or "").lower() not in ("metre", "meter", "m"):
-            raise ValueError(f"{path}: projected CRS with units {crs.linear_units!r}; only metres are supported")
+        if crs is not None and crs.is_projected:
+            if (crs.linear_units or "").lower() not in ("metre", "meter", "m"):
+                raise ValueError(f"{path}: projected CRS with units {crs.linear_units!r}; only metres are supported "
+                                 "(reproject it first, e.g. gdalwarp -t_srs EPSG:326xx)")
+            _add_projection(info, crs.to_wkt(), u, v, path)
     return RawTerrain(z=z, u=u, v=v, geo_hint=geo_hint, info=info)
+
+
+def _add_projection(info: dict[str, Any], wkt: str, u: NDArray[np.float64], v: NDArray[np.float64],
+                    path: Path) -> None:
+    """``info["projection"]``: the CRS dict of a projected grid kept in the CRS's own metres (origin 0, 0).
+
+    ``load_terrain`` copies ``info`` into the terrain's metadata, and missions copy that, so the
+    grid's CRS travels as a lon/lat one does (:mod:`auvgp_env.sim.crs`). Without pyproj only the
+    CRS string is kept (``info["crs"]``): the grid is read the same.
+    """
+    if not have_pyproj():
+        return
+    try:
+        # The axes' end points: their centre names the grid in lon/lat (u and v differ in length).
+        crs = crs_for_projected(wkt, np.array([u.min(), u.max()]), np.array([v.min(), v.max()]), origin=(0.0, 0.0))
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
+    info["projection"] = {"method": crs["type"], "lon0": crs["origin_lon_deg"], "lat0": crs["origin_lat_deg"], **crs}
+    info["crs"] = crs["input"]
+
+
+def _netcdf_crs(ds: Any, var: Any) -> tuple[str | None, str | None]:
+    """``(WKT or EPSG string, grid-mapping variable name)`` of a CF ``grid_mapping``, or ``(None, None)``.
+
+    CF-1.7 ``crs_wkt``, GDAL's ``spatial_ref`` and the common ``epsg_code`` / ``EPSG`` attributes
+    are read; a grid mapping with none of them (CF parameters only) is left to the coordinate names.
+    """
+    gm = getattr(var, "grid_mapping", None)
+    if not gm or str(gm).split(":")[0].strip() not in ds.variables:
+        return None, None
+    name = str(gm).split(":")[0].strip()
+    g = ds.variables[name]
+    for attr in ("crs_wkt", "spatial_ref"):
+        val = getattr(g, attr, None)
+        if isinstance(val, str) and val.strip():
+            return val, name
+    for attr in ("epsg_code", "EPSG", "epsg"):
+        val = getattr(g, attr, None)
+        if val is not None and str(val).strip():
+            code = str(val).strip()
+            return code if code.upper().startswith("EPSG:") else f"EPSG:{code}", name
+    return None, name
 
 
 def _read_netcdf(path: Path) -> RawTerrain:
@@ -286,8 +332,24 @@ def _read_netcdf(path: Path) -> RawTerrain:
         positive = str(getattr(var, "positive", "up")).lower()
         if positive == "down":
             z = -z  # depth positive down → height z up
-        info = {"format": "netcdf", "variable": zname, "positive": positive}
+        info: dict[str, Any] = {"format": "netcdf", "variable": zname, "positive": positive}
+        crs_text, gm_name = _netcdf_crs(ds, var)
+    if gm_name is not None:
+        info["grid_mapping"] = gm_name
+    if crs_text is not None:
+        try:
+            kind, info["crs"] = crs_kind(crs_text)
+        except ValueError as e:
+            raise ValueError(f"{path}: grid mapping {gm_name!r}: {e}") from None
+        if kind == "geographic":
+            geo_hint = True
+        elif kind == "projected":
+            if geo_hint:
+                raise ValueError(f"{path}: grid mapping {gm_name!r} is a projected CRS but the coordinates "
+                                 f"{uname!r}, {vname!r} look like lon/lat degrees: fix the file's grid_mapping")
+            _add_projection(info, crs_text, u, v, path)
     return RawTerrain(z=z, u=u, v=v, geo_hint=geo_hint, info=info)
+
 
 
 # The registry: extension (lower case, with the dot) -> reader. The one place to add a format.
