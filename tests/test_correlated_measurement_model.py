@@ -298,6 +298,22 @@ def test_tempering_after_a_long_gap_is_close_to_one(world):
     assert a > 0.8  # (1 − ρ) / (1 + ρ) ≥ 0.82 for ρ < 0.1
 
 
+@pytest.mark.xfail(strict=True, reason="issue 12 defect: _temper carries the *total* residual correlation as "
+                   "rho_probe ** (ds / probe), which is 1 at ds = 0, so a ping from where the last one was taken gets "
+                   "alpha = 0 and is ignored, although its sonar noise is new; the module docstring's model (the "
+                   "correlated share times exp(-ds / ell)) gives rho = share < 1 there")
+def test_a_ping_from_the_same_place_still_counts_its_white_noise(world):
+    _, comp, beams, valid = world
+    tau, ell = 0.3, 20.0
+    m = CorrelatedGPMeasurementModel(comp, Q_STD, model_error_std=tau, error_correlation_m=ell, refresh_m=0.0)
+    for k in range(3):
+        _ping_at(m, _along(1.5 * k), beams, valid)
+    a = _ping_at(m, _along(3.0), beams, valid)  # the vehicle did not move (ds = 0)
+    rho = _rho_between(comp, _along(3.0), _along(3.0), beams, valid, tau * tau, ell)  # = the correlated share
+    assert rho < 0.95
+    assert a == pytest.approx((1 - rho) / (1 + rho), rel=0.05)
+
+
 # ------------------------------------------------------------------- bad input
 def test_bad_settings_raise(world):
     ter, comp, _, _ = world
