@@ -64,6 +64,7 @@ def test_regeneration_is_reproducible(tmp_path):
     # The calibration on the held-out lines too (wall_s, the one timing field, is not stored).
     assert ma.metadata["calibration"] == mb.metadata["calibration"] and ma.metadata == mb.metadata
     assert np.array_equal(ma.predict(q)[1], mb.predict(q)[1])
+    assert a["ui"].read_bytes() == b["ui"].read_bytes()  # byte for byte: nothing machine- or time-dependent
 
 
 def test_held_out_lines_are_not_trained_on(tmp_path):
