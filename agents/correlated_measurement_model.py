@@ -181,6 +181,7 @@ class CorrelatedGPMeasurementModel(GPMeasurementModel):
         self._chol_key: tuple[object, ...] | None = None
         self._chol_C: NDArray[np.float64] | None = None
         self._rho_probe: float = 0.0
+        self._corr_share: float = 0.0
         self._probe_m: float = 1.0
         self.last_temper = 1.0
 
@@ -224,6 +225,7 @@ class CorrelatedGPMeasurementModel(GPMeasurementModel):
         sd_back = np.sqrt(np.diag(big[n:, n:]) + white)
         rho_b = np.diag(big[:n, n:]) / np.maximum(sd * sd_back, 1e-300)
         self._rho_probe = float(np.clip(np.mean(rho_b), 0.0, 1.0 - 1e-12))
+        self._corr_share = float(np.clip(np.mean(1.0 - white / np.maximum(sd * sd, 1e-300)), 0.0, 1.0))
         self._sd_ref = sd
         self._half_logdet_D = float(np.log(sd).sum())
         C = cov / np.outer(sd, sd)
@@ -238,18 +240,26 @@ class CorrelatedGPMeasurementModel(GPMeasurementModel):
     def _temper(self, ref: NDArray[np.float64]) -> float:
         """``α = (1 − ρ) / (1 + ρ)`` for the distance Δs the reference moved since the last update.
 
-        ``ρ = ρ_probe^(Δs / probe)``: the mean per-beam correlation of the total residual error
-        between the swath at the reference and the same swath ``probe`` metres back (exact, from
-        the map's covariance and the model error), carried to Δs as an exponential decay.
+        ``ρ = c · (ρ_probe / c)^(Δs / probe)``: ``ρ_probe`` is the mean per-beam correlation of the
+        total residual error between the swath at the reference and the same swath ``probe``
+        metres back (exact, from the map's covariance and the model error), ``c`` the correlated
+        share of the residual variance (all but the sonar's white noise, which is new every
+        ping); the correlated part is carried to Δs as an exponential decay.
         """
         xy = ref[:2].copy()
         last, self._last_xy = self._last_xy, xy
         if not self.track_tempering or last is None:
             return 1.0
         ds = float(np.hypot(*(xy - last)))
+        share = self._corr_share
+        if share > 0 and self._rho_probe > 0:
+            # Only the correlated share decays with distance; the sonar's white noise is new every ping.
+            rho_c = min(self._rho_probe / share, 1.0)
+            rho = share * rho_c ** (ds / self._probe_m)
+        else:
+            rho = 0.0
         if ds > 0.0:
             self._probe_m = min(max(ds, 0.1), self.error_correlation_m)  # the next build probes this step
-        rho = self._rho_probe ** (ds / self._probe_m) if self._rho_probe > 0 else 0.0
         return (1.0 - rho) / (1.0 + rho)
 
     def log_likelihood(

@@ -220,8 +220,9 @@ def add_likelihood_arguments(parser: argparse.ArgumentParser) -> None:
                         "tempered along the track; the default baseline) or paper (independent beams, the map's "
                         "marginal variance, the paper's Algorithm 1)")
     parser.add_argument("--model-error-std", type=float, default=None, metavar="M",
-                        help="correlated likelihood: std of the map's correlated model error (m); default: from the "
-                        "map (its calibration by `auvgp calibrate-map`, else its learned noise)")
+                        help="correlated likelihood: std of the map's correlated model error (m); default: the map's "
+                        "learned noise minus the sonar's Q_z (a map calibrated by `auvgp calibrate-map` adds its own "
+                        "fitted model error to its variance)")
     parser.add_argument("--error-correlation", type=float, default=None, metavar="M",
                         help="correlated likelihood: correlation length of the map error (m); default: from the map "
                         "(calibration, else its inducing-point spacing)")

@@ -268,9 +268,6 @@ def test_tempering_follows_the_exact_consecutive_ping_correlation(world):
     assert _ping_at(m, _along(100.0), beams, valid) == 1.0  # a new track starts untempered
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 bug: CorrelatedGPMeasurementModel._temper updates _probe_m to the "
-                   "new spacing before using it, so rho = rho_probe ** (ds / ds) = rho_probe whatever ds: the second "
-                   "ping of a track (and any ping after a gap) gets the alpha of the last probed spacing")
 def test_tempering_of_the_second_ping_depends_on_its_spacing(world):
     _, comp, beams, valid = world
     tau, ell = 0.3, 20.0
@@ -283,9 +280,6 @@ def test_tempering_of_the_second_ping_depends_on_its_spacing(world):
     assert alphas[0] < alphas[1] - 0.01
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 bug: after a gap much longer than the correlation length the ping "
-                   "is still tempered with the correlation of the last spacing carried as rho_probe ** (ds / ell) "
-                   "instead of the probed ds (see test_tempering_of_the_second_ping_depends_on_its_spacing)")
 def test_tempering_after_a_long_gap_is_close_to_one(world):
     _, comp, beams, valid = world
     tau, ell = 0.3, 20.0
@@ -298,10 +292,6 @@ def test_tempering_after_a_long_gap_is_close_to_one(world):
     assert a > 0.8  # (1 − ρ) / (1 + ρ) ≥ 0.82 for ρ < 0.1
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12 defect: _temper carries the *total* residual correlation as "
-                   "rho_probe ** (ds / probe), which is 1 at ds = 0, so a ping from where the last one was taken gets "
-                   "alpha = 0 and is ignored, although its sonar noise is new; the module docstring's model (the "
-                   "correlated share times exp(-ds / ell)) gives rho = share < 1 there")
 def test_a_ping_from_the_same_place_still_counts_its_white_noise(world):
     _, comp, beams, valid = world
     tau, ell = 0.3, 20.0
