@@ -218,12 +218,15 @@ class CorrelatedGPMeasurementModel(GPMeasurementModel):
         probe = self._probe_m
         back = ref.copy()
         back[:2] -= probe * np.array([math.cos(ref[5]), math.sin(ref[5])])
-        pts = self._georeference(np.stack([ref, back]), b[idx])[..., :2].reshape(2 * n, 2)
-        big = self._error_covariance(pts[None], 0.0)[0]
+        # Every 4th beam is enough for the mean correlation and keeps the build at ~1.25 n points.
+        sub = np.arange(0, n, 4)
+        here = self._georeference(ref[None], b[idx])[0, :, :2]
+        there = self._georeference(back[None], b[idx[sub]])[0, :, :2]
+        big = self._error_covariance(np.concatenate([here, there])[None], 0.0)[0]
         cov = big[:n, :n] + white * np.eye(n)
         sd = np.sqrt(np.diag(cov))
         sd_back = np.sqrt(np.diag(big[n:, n:]) + white)
-        rho_b = np.diag(big[:n, n:]) / np.maximum(sd * sd_back, 1e-300)
+        rho_b = big[sub, n + np.arange(sub.size)] / np.maximum(sd[sub] * sd_back, 1e-300)
         self._rho_probe = float(np.clip(np.mean(rho_b), 0.0, 1.0 - 1e-12))
         self._corr_share = float(np.clip(np.mean(1.0 - white / np.maximum(sd * sd, 1e-300)), 0.0, 1.0))
         self._sd_ref = sd

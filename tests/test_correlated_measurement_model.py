@@ -230,14 +230,15 @@ def _ping_at(m: CorrelatedGPMeasurementModel, pose: np.ndarray, beams, valid) ->
     return m.last_temper
 
 
-def _rho_between(pred, a: np.ndarray, b: np.ndarray, beams, valid, tau2: float, ell: float) -> float:
-    """Mean per-beam correlation of the total residual error between the swaths at poses a and b."""
+def _rho_between(pred, a: np.ndarray, b: np.ndarray, beams, valid, tau2: float, ell: float, every: int = 1) -> float:
+    """Mean per-beam correlation of the total residual error between the swaths at poses a and b
+    (over every ``every``-th beam: the filter probes every 4th)."""
     xa, _ = _footprints(a, beams, valid)
     xb, _ = _footprints(b, beams, valid)
     n = xa.shape[0]
     big = _sigma(pred, np.concatenate([xa, xb]), tau2, ell, q2=0.0)
     va, vb = np.diag(big)[:n] + Q_STD ** 2, np.diag(big)[n:] + Q_STD ** 2
-    return float(np.mean(np.diag(big[:n, n:]) / np.sqrt(va * vb)))
+    return float(np.mean((np.diag(big[:n, n:]) / np.sqrt(va * vb))[::every]))
 
 
 def test_tempering_is_one_on_the_first_ping_and_on_a_white_map(world):
@@ -259,7 +260,7 @@ def test_tempering_follows_the_exact_consecutive_ping_correlation(world):
         m = CorrelatedGPMeasurementModel(comp, Q_STD, model_error_std=tau, error_correlation_m=ell, refresh_m=0.0)
         for k in range(4):
             a = _ping_at(m, _along(k * ds), beams, valid)
-        rho = _rho_between(comp, _along(2 * ds), _along(ds), beams, valid, tau * tau, ell)
+        rho = _rho_between(comp, _along(2 * ds), _along(ds), beams, valid, tau * tau, ell, every=4)  # as it probes
         # The filter's ρ is the same mean correlation, at the previous reference and one spacing back.
         assert a == pytest.approx((1 - rho) / (1 + rho), rel=1e-9)
         alphas[ds] = a
