@@ -52,7 +52,7 @@ def test_evaluate_is_paired_and_reproducible(run_dir: Path, tmp_path: Path):
     for k in range(2):
         out = tmp_path / f"eval{k}"
         assert main(["evaluate-agents", "--run", str(run_dir), "--out", str(out), "--n-episodes", "3",
-                     "--knob-episodes", "1"]) == 0
+                     "--knob-episodes", "1", "--knob-grid", "[[-1, 0], [0], [0], [0]]"]) == 0
         outs.append(out)
     for name in ("episodes.csv", "summary.csv", "paired.csv", "report.md"):
         assert (outs[0] / name).read_text() == (outs[1] / name).read_text(), name
@@ -103,3 +103,13 @@ def test_missing_or_corrupt_model_is_one_clear_line(run_dir: Path, tmp_path: Pat
         z.writestr("data", "{}")
     with pytest.raises(ValueError, match="damaged"):
         load_run(bad)
+
+
+def test_same_seed_trains_the_same_model(run_dir: Path, tmp_path: Path):
+    (tmp_path / "tiny.yml").write_text(TINY)
+    assert main(["train-agent", "--env", ENV, "--conf", str(tmp_path / "tiny.yml"), "--out", str(tmp_path / "again"),
+                 "--env-kwargs", KW, "--eval-freq", "32", "--n-eval-episodes", "2"]) == 0
+    for name in ("model.zip", "best_model.zip"):
+        with zipfile.ZipFile(run_dir / name) as a, zipfile.ZipFile(tmp_path / "again" / name) as b:
+            assert a.read("policy.pth") == b.read("policy.pth"), name
+    assert (run_dir / "learning_curve.csv").read_text() == (tmp_path / "again" / "learning_curve.csv").read_text()
