@@ -10,7 +10,7 @@ import pytest
 
 from auvgp_env.cli import main
 from auvgp_env.experiments.rl_config import load_hyperparams, parse_policy_kwargs
-from auvgp_env.experiments.rl_train import load_run
+from auvgp_env.experiments.rl_train import load_run, train_agent
 
 ENV = "auvgp_env/FilterTuning-v1"
 KW = '{"n_particles": 10, "beams_per_ping": 8, "episode_steps": 15}'
@@ -85,6 +85,8 @@ def test_yaml_unknown_keys_and_bad_policy_kwargs(tmp_path: Path):
     assert parse_policy_kwargs("dict(activation_fn=nn.Tanh, net_arch=dict(pi=[64], vf=[-1]))") == \
         {"activation_fn": nn.Tanh, "net_arch": {"pi": [64], "vf": [-1]}}
     assert load_hyperparams("hyperparams/sac.yml", ENV, "sac").algo_kwargs["learning_starts"] == 1000
+    with pytest.raises(ValueError, match="eval_freq must be an integer >= 1"):
+        train_agent("ppo", ENV, p, tmp_path / "x", eval_freq=0)
 
 
 def test_missing_or_corrupt_model_is_one_clear_line(run_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]):

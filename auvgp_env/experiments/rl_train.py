@@ -152,6 +152,10 @@ def train_agent(algo: str, env_id: str, conf: str | os.PathLike[str], out_dir: s
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
+    for name, v, lo in (("n_timesteps", 1 if n_timesteps is None else n_timesteps, 1), ("eval_freq", eval_freq, 1),
+                        ("checkpoint_freq", checkpoint_freq, 0)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
     hp: Hyperparams = load_hyperparams(conf, env_id, algo)
     steps = int(n_timesteps or hp.n_timesteps)
     if maps not in MAP_SETTINGS:
