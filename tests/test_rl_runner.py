@@ -115,3 +115,18 @@ def test_same_seed_trains_the_same_model(run_dir: Path, tmp_path: Path):
         with zipfile.ZipFile(run_dir / name) as a, zipfile.ZipFile(tmp_path / "again" / name) as b:
             assert a.read("policy.pth") == b.read("policy.pth"), name
     assert (run_dir / "learning_curve.csv").read_text() == (tmp_path / "again" / "learning_curve.csv").read_text()
+
+
+def test_dict_observations_train_normalise_and_evaluate(tmp_path: Path):
+    """TerrainLocalization's Dict observation: MultiInputPolicy, per-key normaliser saved and applied."""
+    from auvgp_env.experiments.rl_envs import SplitEnv, run_episodes
+
+    tl = "auvgp_env/TerrainLocalization-v1"
+    conf = tmp_path / "tl.yml"
+    conf.write_text(TINY.replace(ENV, tl).replace("'MlpPolicy'", "'MultiInputPolicy'"))
+    kw = {"n_particles": 10, "beams_per_ping": 8, "episode_steps": 15}
+    train_agent("ppo", tl, conf, tmp_path / "run", env_kwargs=kw, eval_freq=32, n_eval_episodes=1)
+    pol = load_run(tmp_path / "run")
+    assert pol.norm is not None and set(pol.norm["mean"]) == {"odometry", "dt", "beams", "valid", "depth_attitude", "dr_pose"}
+    recs = run_episodes(pol, SplitEnv(tl, "test", "oracle", kw, n_episodes=1), 1)
+    assert recs[0]["steps"] == 15 and recs[0]["episode_seed"] == 2_000_000
