@@ -544,10 +544,13 @@ class CompiledPredictor(QueryCounters):
         qs = (q - self.origin) / self.lengthscale  # (m, n, 2) scaled, centred
         d = self._dense64
         zp = np.stack([d["z0"][0], d["z1"][0]], axis=-1)  # (S, 2) pivot order, as d["M"]
-        dz = qs[:, :, None, :] - zp[None, None, :, :]
-        k = _matern(np.sqrt(np.einsum("mnsk,mnsk->mns", dz, dz)), self.nu)  # (m, n, S)
-        dq = qs[:, :, None, :] - qs[:, None, :, :]
-        kxx = _matern(np.sqrt(np.einsum("mijk,mijk->mij", dq, dq)), self.nu)  # (m, n, n)
+        # Squared distances per axis (no (m, n, S, 2) temporary: this runs once per ping in the filter).
+        k = np.square(qs[:, :, None, 0] - zp[None, None, :, 0])
+        k += np.square(qs[:, :, None, 1] - zp[None, None, :, 1])
+        k = _matern(np.sqrt(k, out=k), self.nu, out=k)  # (m, n, S)
+        kxx = np.square(qs[:, :, None, 0] - qs[:, None, :, 0])
+        kxx += np.square(qs[:, :, None, 1] - qs[:, None, :, 1])
+        kxx = _matern(np.sqrt(kxx, out=kxx), self.nu, out=kxx)  # (m, n, n)
         cov = self.outputscale * kxx + np.matmul(k @ d["M"], k.transpose(0, 2, 1))
         cov = 0.5 * (cov + cov.transpose(0, 2, 1))  # exact symmetry for the Cholesky downstream
         cov += self.jitter * np.eye(n)
