@@ -88,7 +88,9 @@ def test_baseline_localizes_on_the_oracle_map(env):
     assert len(out) == 201 and out[-1][3] is True
     errs = [x[4]["position_error"] for x in out[1:]]
     # From a 20 m offset with 100 particles on the true terrain: metre level by the end.
-    assert errs[0] > 5.0 and np.mean(errs[-50:]) < 3.0
+    # The first ping's progressive update already takes the 20 m start to a few metres (4.4 m
+    # measured with the correlated baseline; the single update of v0's filter left > 5 m).
+    assert errs[0] > 2.0 and np.mean(errs[-50:]) < 3.0
 
 
 def test_bad_actions(env):
