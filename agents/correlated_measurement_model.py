@@ -56,7 +56,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import solve_triangular
 
-from agents.measurement_model import GPMeasurementModel, PingLikelihood, select_beams
+from agents.measurement_model import GPMeasurementModel, PingLikelihood
 from maps.predictor import MapPredictor
 
 __all__ = ["CORRELATED_FORMS", "CorrelatedGPMeasurementModel", "default_error_correlation_m"]
@@ -279,21 +279,7 @@ class CorrelatedGPMeasurementModel(GPMeasurementModel):
         every update); without it every call is a new ping at the particles' mean.
         ``last_temper`` holds the update's α.
         """
-        p = np.asarray(particles, dtype=np.float64)
-        b = np.asarray(beams, dtype=np.float64)
-        if p.ndim != 2 or p.shape[1] != 6:
-            raise ValueError(f"particles must have shape (J, 6), got {p.shape}")
-        if b.ndim != 2 or b.shape[1] != 3:
-            raise ValueError(f"beams must have shape (B, 3) in the sensor frame, got {b.shape}")
-        finite = np.all(np.isfinite(b), axis=1)
-        if valid is None:
-            ok = finite
-        else:
-            v = np.asarray(valid).reshape(-1)
-            if v.shape != (b.shape[0],):
-                raise ValueError(f"valid must have shape ({b.shape[0]},) matching beams, got {v.shape}")
-            ok = (v > 0.5) & finite if v.dtype != bool else v & finite
-        idx = select_beams(ok, self.beams_per_ping)
+        p, b, idx = self._checked_ping(particles, beams, valid)
         J, n = p.shape[0], idx.size
         if n == 0:
             e = np.empty((J, 0))

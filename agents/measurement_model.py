@@ -240,21 +240,7 @@ class GPMeasurementModel:
             valid: ``(B,)`` mask (bool or 0/1); None means every finite beam.
             noise_inflation: multiplies ``Q_z`` (the filter's measurement-noise knob).
         """
-        p = np.asarray(particles, dtype=np.float64)
-        b = np.asarray(beams, dtype=np.float64)
-        if p.ndim != 2 or p.shape[1] != 6:
-            raise ValueError(f"particles must have shape (J, 6), got {p.shape}")
-        if b.ndim != 2 or b.shape[1] != 3:
-            raise ValueError(f"beams must have shape (B, 3) in the sensor frame, got {b.shape}")
-        finite = np.all(np.isfinite(b), axis=1)
-        if valid is None:
-            ok = finite
-        else:
-            v = np.asarray(valid).reshape(-1)
-            if v.shape != (b.shape[0],):
-                raise ValueError(f"valid must have shape ({b.shape[0]},) matching beams, got {v.shape}")
-            ok = (v > 0.5) & finite if v.dtype != bool else v & finite
-        idx = select_beams(ok, self.beams_per_ping)
+        p, b, idx = self._checked_ping(particles, beams, valid)
         J, n = p.shape[0], idx.size
         if n == 0:
             e = np.empty((J, 0))
@@ -293,6 +279,26 @@ class GPMeasurementModel:
             corr = self._bias_correction(np.where(bad, 0.0, r), np.where(bad, np.inf, s2))
             total = np.where(good > 0, total + corr, total)
         return PingLikelihood(total, r, var, s2, idx, False, nsq, offmap)
+
+    def _checked_ping(self, particles: ArrayLike, beams: ArrayLike,
+                      valid: ArrayLike | None) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
+        """``(particles (J, 6), beams (B, 3), used beam indices)`` after the shape checks (ValueError
+        naming the input); the used beams are the valid, finite ones, subsampled to ``beams_per_ping``."""
+        p = np.asarray(particles, dtype=np.float64)
+        b = np.asarray(beams, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 6:
+            raise ValueError(f"particles must have shape (J, 6), got {p.shape}")
+        if b.ndim != 2 or b.shape[1] != 3:
+            raise ValueError(f"beams must have shape (B, 3) in the sensor frame, got {b.shape}")
+        finite = np.all(np.isfinite(b), axis=1)
+        if valid is None:
+            ok = finite
+        else:
+            v = np.asarray(valid).reshape(-1)
+            if v.shape != (b.shape[0],):
+                raise ValueError(f"valid must have shape ({b.shape[0]},) matching beams, got {v.shape}")
+            ok = (v > 0.5) & finite if v.dtype != bool else v & finite
+        return p, b, select_beams(ok, self.beams_per_ping)
 
     def _offmap_fraction(self, pts: NDArray[np.float64], mu: NDArray[np.float64]) -> NDArray[np.float64]:
         """``(J,)`` fraction of each particle's beam points outside ``extent`` or without a finite mean."""
