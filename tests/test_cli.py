@@ -152,9 +152,13 @@ def _python(code: str) -> subprocess.Popen[str]:
 def test_signal_during_startup_is_one_line(tmp_path, sig, code):
     """issue 16 defect 9: SIGINT (or SIGTERM) while the subcommand's modules (torch) are imported prints
     "interrupted" and exits 130 (143), without a traceback."""
-    # "ready" is printed from inside main() (its first call), so the signal cannot land before it.
-    p = _python("import sys\nimport auvgp_env.cli as cli\nfind = cli._available\n"
+    # "ready" is printed from inside main() (its first call), so the signal cannot land before it;
+    # the subcommand's import is made slow (a 20 s sleep before it), so that on a loaded machine the
+    # signal cannot land after the command has already finished either.
+    p = _python("import sys, time, importlib\nimport auvgp_env.cli as cli\nfind = cli._available\n"
                 "cli._available = lambda: (print('ready', flush=True), find())[1]\n"
+                "_imp = importlib.import_module\n"
+                "importlib.import_module = lambda *a, **k: (time.sleep(20), _imp(*a, **k))[1]\n"
                 f"sys.exit(cli.main(['train-map', 'x.xyz', '--out', {str(tmp_path / 'm.map')!r}]))")
     assert p.stdout is not None and p.stdout.readline().strip() == "ready"
     p.send_signal(sig)  # main() is running: parsing and importing maps.train (torch) take seconds
