@@ -153,12 +153,20 @@ def test_signal_during_startup_is_one_line(tmp_path, sig, code):
     """issue 16 defect 9: SIGINT (or SIGTERM) while the subcommand's modules (torch) are imported prints
     "interrupted" and exits 130 (143), without a traceback."""
     # "ready" is printed from inside main() (its first call), so the signal cannot land before it;
-    # the subcommand's import is made slow (a 20 s sleep before it), so that on a loaded machine the
-    # signal cannot land after the command has already finished either.
-    p = _python("import sys, time, importlib\nimport auvgp_env.cli as cli\nfind = cli._available\n"
+    # the first module import after it is made slow (a 20 s sleep), so that on a loaded machine the
+    # signal cannot land after the command has already finished either. SIGINT is reset to Python's
+    # default first: a child of a shell's background job inherits it ignored.
+    p = _python("import sys, time, importlib, signal\n"
+                "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+                "import auvgp_env.cli as cli\nfind = cli._available\n"
                 "cli._available = lambda: (print('ready', flush=True), find())[1]\n"
-                "_imp = importlib.import_module\n"
-                "importlib.import_module = lambda *a, **k: (time.sleep(20), _imp(*a, **k))[1]\n"
+                "_imp, _slow = importlib.import_module, [True]\n"
+                "def _import(*a, **k):\n"
+                "    if _slow:\n"
+                "        _slow.clear()\n"
+                "        time.sleep(20)\n"
+                "    return _imp(*a, **k)\n"
+                "importlib.import_module = _import\n"
                 f"sys.exit(cli.main(['train-map', 'x.xyz', '--out', {str(tmp_path / 'm.map')!r}]))")
     assert p.stdout is not None and p.stdout.readline().strip() == "ready"
     p.send_signal(sig)  # main() is running: parsing and importing maps.train (torch) take seconds
