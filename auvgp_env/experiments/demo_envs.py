@@ -25,7 +25,7 @@ __all__ = ["ENV_SPECS", "save_terrain_npz", "run_envs"]
 # (environment id, baseline agent named in the report, whether it takes the demo's mission length)
 ENV_SPECS: tuple[tuple[str, str, bool], ...] = (
     ("auvgp_env/TerrainLocalization-v0", "SVGP-PF via EstimateToAction", True),
-    ("auvgp_env/FilterTuning-v0", "baseline_action() (the paper's filter)", True),
+    ("auvgp_env/FilterTuning-v0", "baseline_action() (the baseline SVGP-PF)", True),
     ("auvgp_env/ActiveLocalization-v0", "straight_action() (straight line)", False),
 )
 
