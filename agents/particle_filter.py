@@ -206,8 +206,7 @@ class ParticleFilter:
     @property
     def ess(self) -> float:
         """Effective sample size of the current weights (particles)."""
-        w = np.exp(self._logw)
-        return float(1.0 / np.dot(w, w))
+        return _ess(self._logw)
 
     def _moments(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         if self._cache is None:
@@ -295,7 +294,7 @@ class ParticleFilter:
         d = self.diagnostics
         hook = getattr(self.measurement_model, "set_reference_pose", None)
         if hook is not None:  # an updater that linearises at the estimate (the correlated likelihood)
-            hook(self.estimate)
+            hook(weighted_mean_pose(self._particles, np.exp(self._logw)))  # the mean alone, no covariance
         lik = self.measurement_model.log_likelihood(
             self._particles, beams, valid, noise_inflation=self._measurement_noise_inflation
         )
@@ -310,10 +309,13 @@ class ParticleFilter:
             self._fail(failure)
             return False
         logw = lw - lse
-        pe = self.config.progressive_ess
-        if pe > 0 and 1.0 / float(np.sum(np.exp(2.0 * logw))) < pe * self.n_particles:
+        w = np.exp(logw)
+        ess = float(1.0 / np.dot(w, w))
+        if self.config.progressive_ess > 0 and ess < self.config.progressive_ess * self.n_particles:
             # One update would collapse the cloud: apply the ping in stages instead.
             logw = self._progressive(np.where(finite, lik.loglik, -np.inf), beams, valid)
+            w = np.exp(logw)
+            ess = float(1.0 / np.dot(w, w))
         d.n_updates += 1
         d.consecutive_failures = 0
         d.failures_since_success = 0
@@ -322,10 +324,8 @@ class ParticleFilter:
         d.last_failure = 0
         d.last_log_likelihood = lse
         d.total_log_likelihood += lse
-        w = np.exp(logw)
         self._beam_stats(lik, w, finite)
         self._set(self._particles, logw)
-        ess = float(1.0 / np.dot(w, w))
         d.last_ess = ess
         if ess < self._ess_threshold * self.n_particles:
             self.resample()
@@ -535,13 +535,18 @@ class ParticleFilter:
         return self.update(beams, valid)
 
 
+def _ess(logw: NDArray[np.float64]) -> float:
+    """Effective sample size ``1 / Σ w²`` (particles) of normalised log-weights ``logw`` ``(J,)``."""
+    w = np.exp(logw)
+    return float(1.0 / np.dot(w, w))
+
+
 def _largest_fraction(logw: NDArray[np.float64], ll: NDArray[np.float64], upper: float, target: float) -> float:
     """The largest β in (0, ``upper``] whose weights ``logw + β ll`` keep an ESS ≥ ``target`` (bisection;
     at least a small positive step, so that the stages always progress)."""
     def ess(beta: float) -> float:
         a = logw + beta * ll
-        a = a - _logsumexp(a)
-        return float(1.0 / np.sum(np.exp(2.0 * a)))
+        return _ess(a - _logsumexp(a))
 
     if ess(upper) >= target:
         return upper
