@@ -57,6 +57,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import solve_triangular
 
 from agents.measurement_model import GPMeasurementModel, PingLikelihood
+from agents.particle_filter import weighted_mean_pose
 from maps.predictor import MapPredictor
 
 __all__ = ["CORRELATED_FORMS", "CorrelatedGPMeasurementModel", "default_error_correlation_m"]
@@ -287,7 +288,7 @@ class CorrelatedGPMeasurementModel(GPMeasurementModel):
         if self._reference is not None and self._ping_alpha is not None:  # the filter started this ping
             ref, alpha = self._reference, self._ping_alpha
         else:  # called on its own: every call is a new ping at the particles' mean
-            ref = _mean_pose(p)
+            ref = weighted_mean_pose(p, np.ones(J))
             alpha = self._temper(ref)
         white = (self.measurement_noise_std ** 2) * float(noise_inflation)
         pts = self._georeference(p, b[idx])  # (J, n, 3)
@@ -363,15 +364,13 @@ class CorrelatedGPMeasurementModel(GPMeasurementModel):
             - 0.5 * m * _LOG_2PI
 
 
-def _mean_pose(p: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Unweighted mean pose ``(6,)`` of ``(J, 6)`` particles (circular for the angles)."""
-    m = p.mean(axis=0)
-    m[3:6] = np.arctan2(np.sin(p[:, 3:6]).mean(axis=0), np.cos(p[:, 3:6]).mean(axis=0))
-    return m
-
-
 def _safe_cholesky(C: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Cholesky of a correlation matrix, with growing jitter if round-off made it indefinite."""
+    """Cholesky of a correlation matrix, with growing jitter if round-off made it indefinite.
+
+    Not ``auvgp_env.uncertainty.cholesky.robust_cholesky``: its eigenvalue check costs ~15× the
+    factorisation (117 against 8 µs at 32 beams), once per covariance build on the filter's path,
+    and this matrix is positive definite by construction (Q_z > 0 on its diagonal).
+    """
     n = C.shape[0]
     for jit in (0.0, 1e-10, 1e-8, 1e-6, 1e-4):
         try:

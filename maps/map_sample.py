@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
+from auvgp_env.uncertainty.cholesky import robust_cholesky
 from maps.compiled import CompiledPredictor, _matern
 from maps.predictor import as_queries
 from maps.svgp_model import SVGPParameters
@@ -112,14 +113,8 @@ def sample_map(svgp_map: SVGPParameters, seed: int = 0, compiled: CompiledPredic
     with torch.no_grad():
         Sq = strategy._variational_distribution().covariance_matrix.detach().double().numpy()
     S = Sq.shape[0]
-    for jit in (0.0, 1e-10, 1e-8, 1e-6):  # round-off can make the variational covariance indefinite
-        try:
-            R = np.linalg.cholesky(Sq + jit * np.eye(S))
-            break
-        except np.linalg.LinAlgError:
-            continue
-    else:
-        raise ValueError("the map's variational covariance is not positive definite; retrain the map")
+    # Round-off can leave the variational covariance slightly indefinite: repaired (or refused) there.
+    R = robust_cholesky(Sq, "the map's variational covariance (retrain the map)")[0]
     rng = np.random.default_rng(int(seed))
     F = int(n_features)
     # The Matérn-ν spectral density in scaled coordinates is a bivariate Student-t with 2ν dof.
