@@ -93,26 +93,28 @@ class MapCalibration:
         return self.variance_scale * v + self.model_error_var_m2
 
     def covariance(self, cov: ArrayLike, xy: ArrayLike) -> NDArray[np.float64]:
-        """``s · cov + τ² K`` for a latent covariance ``cov`` ``(n, n)`` (m²) at ``xy`` ``(n, 2)`` (m, map frame).
+        """``s · cov + τ² K`` for a latent covariance ``cov`` ``(..., n, n)`` (m²) at ``xy`` ``(..., n, 2)``
+        (m, map frame); a stack of point sets is one call.
 
         ``K = exp(−|x_i − x_j| / ℓ)`` (``I`` when ``error_correlation_m`` is None): positive
         semi-definite, so a PSD ``cov`` stays PSD. Its diagonal equals :meth:`variance` of the diagonal.
         """
         c = np.asarray(cov, dtype=np.float64)
         p = np.asarray(xy, dtype=np.float64)
-        if c.ndim != 2 or c.shape[0] != c.shape[1]:
+        if c.ndim < 2 or c.shape[-1] != c.shape[-2]:
             raise ValueError(f"covariance must be a square (n, n) matrix (m²), got shape {c.shape}")
-        if p.shape != (c.shape[0], 2):
-            raise ValueError(f"xy must have shape ({c.shape[0]}, 2) (map-frame x, y in m) to match the covariance, "
+        if p.shape != (*c.shape[:-1], 2):
+            raise ValueError(f"xy must have shape {(*c.shape[:-1], 2)} (map-frame x, y in m) to match the covariance, "
                              f"got {p.shape}")
         if self.is_identity:
             return c
         out = self.variance_scale * c
         if self.model_error_var_m2 > 0:
             if self.error_correlation_m is None:
-                out[np.diag_indices_from(out)] += self.model_error_var_m2
+                n = c.shape[-1]
+                out[..., np.arange(n), np.arange(n)] += self.model_error_var_m2
             else:
-                d = np.sqrt(((p[:, None, :] - p[None, :, :]) ** 2).sum(-1))
+                d = np.sqrt(((p[..., :, None, :] - p[..., None, :, :]) ** 2).sum(-1))
                 out += self.model_error_var_m2 * np.exp(-d / self.error_correlation_m)
         return out
 

@@ -556,7 +556,7 @@ class CompiledPredictor(QueryCounters):
         cov += self.jitter * np.eye(n)
         cal = getattr(self, "calibration", None)
         if cal is not None and not cal.is_identity:
-            cov = np.stack([cal.covariance(c, p) for c, p in zip(cov, q)]) if cov.shape[0] else cov
+            cov = cal.covariance(cov, q)
         self.n_queries += q.shape[0] * n
         return cov.reshape(*lead, n, n)
 

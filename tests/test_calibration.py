@@ -79,6 +79,13 @@ def test_covariance_white_and_correlated():
         MapCalibration(1.0, 0.5).covariance(cov, xy[:2])
     with pytest.raises(ValueError, match="square"):
         MapCalibration(1.0, 0.5).covariance(np.ones((2, 3)), xy[:2])
+    # A stack of point sets is one call, equal to one call per set (exactly: the same arithmetic).
+    cal = MapCalibration(1.5, 0.5, 50.0)
+    stack = cal.covariance(np.stack([cov, 2.0 * cov]), np.stack([xy, xy[::-1]]))
+    np.testing.assert_array_equal(stack[0], cal.covariance(cov, xy))
+    np.testing.assert_array_equal(stack[1], cal.covariance(2.0 * cov, xy[::-1]))
+    white = MapCalibration(2.0, 0.5).covariance(np.stack([cov, cov]), np.stack([xy, xy]))
+    np.testing.assert_allclose(white, np.stack([np.diag([2.5, 4.5, 6.5])] * 2))
 
 
 @settings(max_examples=40, deadline=None)
