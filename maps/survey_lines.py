@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 from auvgp_env.sim.mission import SECTION_OUTER, Mission
 from auvgp_env.uncertainty.inputs import UncertainInputs
 
-__all__ = ["segment_lines", "mission_lines", "holdout_line_ids", "point_ping_index", "holdout_record",
+__all__ = ["segment_lines", "mission_lines", "holdout_line_ids", "heldout_pings", "point_ping_index", "holdout_record",
            "pings_of_lines", "TURN_RATE_RAD_S", "MIN_LINE_LENGTH_M"]
 
 TURN_RATE_RAD_S = 0.02
@@ -95,6 +95,14 @@ def holdout_line_ids(line_of_ping: ArrayLike, section: ArrayLike, every: int) ->
 def pings_of_lines(line_of_ping: ArrayLike, line_ids: ArrayLike) -> NDArray[np.bool_]:
     """``(T,)`` mask of the pings on any of ``line_ids``."""
     return np.isin(np.asarray(line_of_ping).reshape(-1), np.asarray(line_ids, dtype=np.int64))
+
+
+def heldout_pings(mission: Mission, every: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
+    """``(line id of every ping (T,), held-out line ids, held-out ping mask (T,))`` of ``mission``:
+    every ``every``-th straight line of its training section (:func:`holdout_line_ids`)."""
+    lines = mission_lines(mission)
+    held_ids = holdout_line_ids(lines, mission.section, every)
+    return lines, held_ids, pings_of_lines(lines, held_ids)
 
 
 def point_ping_index(points_metadata: dict[str, Any], n_points: int) -> tuple[NDArray[np.int64], Mission]:

@@ -38,7 +38,7 @@ from auvgp_env.sim.crs import describe_crs
 from maps.compiled import DEVICE_CHOICES, resolve_device
 from maps.inducing import INDUCING_INITS
 from maps.points_io import PointSet, load_points
-from maps.survey_lines import holdout_line_ids, holdout_record, mission_lines, pings_of_lines, point_ping_index
+from maps.survey_lines import heldout_pings, holdout_record, point_ping_index
 from maps.svgp_map import SVGPMap
 from maps.train_data import Minibatches, setup_data
 from maps.train_loop import LoopSettings, NumericalBreakdown, full_elbo, run_loop
@@ -305,9 +305,8 @@ def split_holdout_lines(points: PointSet, every: int) -> tuple[PointSet, NDArray
     ``mission=``. → ``(training points, held-out mask (N,), metadata["holdout"] record)``.
     """
     ping, mission = point_ping_index(points.metadata, len(points))
-    lines = mission_lines(mission)
-    held_ids = holdout_line_ids(lines, mission.section, every)
-    held = pings_of_lines(lines, held_ids)[ping]
+    lines, held_ids, held_ping = heldout_pings(mission, every)
+    held = held_ping[ping]
     if held.all():
         raise ValueError("every training point lies on a held-out line: use a larger --holdout-lines")
     keep = ~held

@@ -48,7 +48,7 @@ from auvgp_env.sim.terrain_gen import make_terrain
 from auvgp_env.uncertainty.inputs import UncertainInputs
 from auvgp_env.uncertainty.propagate import propagate_mission
 from maps.calibrate import calibrate_map, calibrated_copy
-from maps.survey_lines import holdout_line_ids, holdout_record, mission_lines, pings_of_lines
+from maps.survey_lines import heldout_pings, holdout_record
 from maps.svgp_map import SVGPMap
 from maps.train import TrainConfig, train_map
 
@@ -174,9 +174,7 @@ def _split_rows(mission: Mission, ui: UncertainInputs, config: DefaultMapsConfig
     holdout: dict[str, Any] | None = None
     lines = held_ids = None
     if config.holdout_every:
-        lines = mission_lines(mission)
-        held_ids = holdout_line_ids(lines, mission.section, config.holdout_every)
-        held_ping = pings_of_lines(lines, held_ids)
+        lines, held_ids, held_ping = heldout_pings(mission, config.holdout_every)
     rows = np.flatnonzero(train_pings[ui.ping_index] & ~held_ping[ui.ping_index])
     held_rows = np.flatnonzero(train_pings[ui.ping_index] & held_ping[ui.ping_index])
     if rows.size > config.max_points:

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from auvgp_env.experiments.survey import SurveyData
 from maps.calibrate import calibrate_map, calibrated_copy
-from maps.survey_lines import holdout_line_ids, mission_lines, pings_of_lines
+from maps.survey_lines import heldout_pings
 from maps.svgp_map import SVGPMap
 from maps.train import TrainConfig, train_map
 
@@ -34,9 +34,7 @@ def heldout_beams(data: SurveyData, every: int = DEFAULT_HOLDOUT_EVERY) -> tuple
     ``N`` is the number of uncertain-input beams (``data.ui``); held beams are a subset of
     ``data.train``. ValueError (naming the fix) when the survey has too few lines.
     """
-    lines = mission_lines(data.mission)
-    ids = holdout_line_ids(lines, data.mission.section, every)
-    held_ping = pings_of_lines(lines, ids)
+    lines, _, held_ping = heldout_pings(data.mission, every)
     ping = data.ui.ping_index
     held = held_ping[ping] & data.train
     return held, lines[ping]
