@@ -16,6 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = [
     "Resampler",
     "RESAMPLERS",
+    "resample_rows",
     "resampler_names",
     "get_resampler",
     "effective_sample_size",
@@ -123,3 +124,79 @@ def get_resampler(name_or_fn: str | Resampler) -> Resampler:
         return RESAMPLERS[str(name_or_fn)]
     except KeyError:
         raise ValueError(f"unknown resampler {name_or_fn!r}; choose one of {list(resampler_names())}") from None
+
+
+# ---------------------------------------------------------------------------- row-wise (batched filters)
+def _row_cumsum(w: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``_cumsum`` of every row of ``(R, N)`` normalised weights (same arithmetic, row by row)."""
+    c = np.cumsum(w, axis=1)
+    c /= c[:, -1:]
+    c[:, -1] = 1.0
+    return c
+
+
+def _row_search(c: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.intp]:
+    """``_search`` per row: for ``c`` ``(R, N)`` and ``u`` ``(R, M)``, the count of ``c <= u`` (exactly
+    ``searchsorted(side="right")``, which numpy has only for 1-D arrays)."""
+    u = np.minimum(u, _BELOW_ONE)
+    return np.count_nonzero(c[:, None, :] <= u[:, :, None], axis=2).astype(np.intp)
+
+
+def _rows_from_counts(counts: NDArray[np.intp]) -> NDArray[np.intp]:
+    """Sorted ancestor indices ``(R, N)`` from per-row copy counts ``(R, N)`` that each add up to N."""
+    R, N = counts.shape
+    flat = np.repeat(np.tile(np.arange(N, dtype=np.intp), R), counts.reshape(-1))
+    return flat.reshape(R, N)
+
+
+def resample_rows(resampler: Resampler, weights: ArrayLike, rngs: list[np.random.Generator]) -> NDArray[np.intp]:
+    """Ancestor indices ``(R, N)`` for ``R`` independent particle sets at once.
+
+    Row ``k`` is exactly ``resampler(weights[k], rngs[k])`` for the four named schemes (the same
+    draws from ``rngs[k]``, in the same order, and the same indices), computed for all rows in one
+    pass; each row draws only from its own generator, so the rows stay independent filters. A
+    user's own callable is applied row by row.
+    """
+    W = np.asarray(weights, dtype=np.float64)
+    if W.ndim != 2 or W.shape[0] != len(rngs):
+        raise ValueError(f"weights must be (R, N) with one generator per row, got {W.shape} and {len(rngs)} generators")
+    R, N = W.shape
+    if R == 0:
+        return np.empty((0, N), dtype=np.intp)
+    if resampler not in RESAMPLERS.values():
+        return np.stack([np.asarray(resampler(W[k], rngs[k]), dtype=np.intp) for k in range(R)])
+    if not np.all(np.isfinite(W)) or np.any(W < 0):
+        raise ValueError("weights must be finite and >= 0 (normalise log-weights with log-sum-exp first)")
+    s = W.sum(axis=1)
+    if not np.all(s > 0):
+        raise ValueError("weights sum to 0 in some row; at least one particle per row needs positive weight")
+    W = W / s[:, None]
+    ar = np.arange(N)
+    if resampler is systematic_resample:
+        u = (ar[None, :] + np.array([g.random() for g in rngs])[:, None]) / N
+        return _row_search(_row_cumsum(W), u)
+    if resampler is stratified_resample:
+        u = (ar[None, :] + np.stack([g.random(N) for g in rngs])) / N
+        return _row_search(_row_cumsum(W), u)
+    if resampler is multinomial_resample:
+        u = np.sort(np.stack([g.random(N) for g in rngs]), axis=1)
+        return _row_search(_row_cumsum(W), u)
+    # residual: floor(N w) copies, the rest multinomially from the residuals (a different count per row)
+    nw = N * W
+    counts = np.floor(nw).astype(np.intp)
+    r = N - counts.sum(axis=1)
+    res = nw - counts
+    need = r > 0
+    if need.any():
+        rows = np.flatnonzero(need)
+        m = int(r.max())
+        u = np.zeros((rows.size, m))
+        for i, k in enumerate(rows):
+            u[i, : r[k]] = np.sort(rngs[k].random(int(r[k])))
+        c = _row_cumsum(res[rows])
+        pad = np.arange(m)[None, :] >= r[rows][:, None]
+        extra = np.where(pad, N, _row_search(c, u))  # (rows, m); the padding goes to the dropped column N
+        add = np.zeros((rows.size, N + 1), dtype=np.intp)
+        np.add.at(add, (np.repeat(np.arange(rows.size), m), extra.reshape(-1)), 1)
+        counts[rows] += add[:, :N]
+    return _rows_from_counts(counts)
