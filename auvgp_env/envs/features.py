@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from agents.batched_particle_filter import BatchedParticleFilter
 from agents.pf_agent import PFAgentConfig, PFSettings, SVGPPFAgent
 from agents.pf_agent import make_pf_agent as make_agent_from_settings
 from auvgp_env.envs.config import SharedConfig
@@ -15,7 +16,7 @@ from auvgp_env.sim.sonar import SonarConfig
 from maps.predictor import MapPredictor
 
 __all__ = ["make_pf_agent", "pf_settings", "DIAG_NAMES", "DIAG_LOW", "DIAG_HIGH", "filter_features", "filter_info",
-           "position_error_cap"]
+           "filter_features_batch", "filter_info_batch", "position_error_cap"]
 
 
 def pf_settings(cfg: SharedConfig) -> PFSettings:
@@ -83,6 +84,50 @@ def filter_info(agent: SVGPPFAgent) -> dict[str, Any]:
     d = agent.filter.diagnostics
     return {"lost": bool(d.lost), "filter_failures": int(d.n_failed_updates),
             "offmap_updates": int(d.n_offmap_updates), "n_lost": int(d.n_lost)}
+
+
+def filter_features_batch(bpf: BatchedParticleFilter, odometry: ArrayLike, dt: ArrayLike,
+                          beams_per_ping: int) -> NDArray[np.float64]:
+    """:func:`filter_features` of every row of a batched filter: ``(E, 19)`` float64, unclipped.
+
+    ``odometry`` ``(E, 6)`` (m/s, rad/s) and ``dt`` ``(E,)`` (s) are each row's ping. Row ``k``
+    equals ``filter_features`` of an agent whose filter is ``bpf.sync(k)`` (to rounding:
+    ``np.log10`` here, ``math.log10`` there, and the batched covariance's summation order).
+    """
+    E = bpf.n_envs
+    d = bpf.diagnostics
+    cov = bpf.covariance
+    var = np.stack([cov[:, 0, 0], cov[:, 1, 1], cov[:, 5, 5]], axis=1)
+    sd = np.sqrt(np.clip(var, 0.0, None))
+    # The same floors as filter_features: the Box's lower bounds, a normal state, not a clip.
+    lsd = np.log10(np.maximum(sd, [1e-3, 1e-3, 1e-6]))
+    lmv = np.log10(np.maximum(d.mean_map_variance, 1e-6))
+    nb = np.maximum(d.last_n_beams, 1)
+    ra = max(bpf.config.respread_after, 1)  # the streak saturates at 1: a lost filter no longer re-spreads
+    ok = d.last_update_ok != 0
+    out = np.empty((E, len(DIAG_NAMES)), dtype=np.float64)
+    out[:, 0] = d.last_ess / bpf.n_particles
+    out[:, 1:4] = lsd
+    out[:, 4] = d.innovation_mean
+    out[:, 5] = d.innovation_std
+    out[:, 6] = d.normalized_innovation_rms
+    out[:, 7] = lmv
+    out[:, 8] = np.where(ok, d.last_log_likelihood / nb, 0.0)
+    out[:, 9] = ok.astype(np.float64)
+    out[:, 10] = np.minimum(d.consecutive_failures / ra, 1.0)
+    out[:, 11] = d.last_n_beams / beams_per_ping
+    out[:, 12:18] = np.asarray(odometry, dtype=np.float64).reshape(E, 6)
+    out[:, 18] = np.asarray(dt, dtype=np.float64).reshape(E)
+    return out
+
+
+def filter_info_batch(bpf: BatchedParticleFilter) -> dict[str, NDArray[Any]]:
+    """:func:`filter_info` of every row: ``lost`` ``(E,)`` bool, ``filter_failures``,
+    ``offmap_updates``, ``n_lost`` ``(E,)`` int64 (the dtypes Gymnasium's vector infos give
+    the single env's bool and int values)."""
+    d = bpf.diagnostics
+    return {"lost": d.lost != 0, "filter_failures": d.n_failed_updates.astype(np.int64),
+            "offmap_updates": d.n_offmap_updates.astype(np.int64), "n_lost": d.n_lost.astype(np.int64)}
 
 
 def position_error_cap(extent: tuple[float, float, float, float]) -> float:
