@@ -70,8 +70,10 @@ class FilterTuningVectorEnv(AUVVectorEnv):
     Row ``k`` reset with seed ``s`` gives the observations, rewards, truncations and infos of
     ``gym.make("auvgp_env/FilterTuning-v1")`` reset with ``s`` under the same actions to rounding
     (≤ 1e-9; tests/test_filter_tuning_vector.py), NaN/inf rows excepted (the single env raises there).
-    Rows whose mission has another sonar mount than row 0's filter, or another beam count, are
-    stepped apart (their own filter, or a second batched call): rare, and still the single env's.
+    Rows whose mission (``options["mission"]``) has another sonar mount than row 0's filter, or
+    fewer beams than ``beams_per_ping``, are stepped by their own filter (``sync``, the single
+    filter's step, ``load``): the batch has one beam geometry and one correlated-likelihood cache
+    size. Slower for those rows, and still the single env's.
     """
 
     single_env_cls = FilterTuningV1Env
@@ -89,13 +91,13 @@ class FilterTuningVectorEnv(AUVVectorEnv):
         self._bpp = int(e0.cfg.beams_per_ping)
         self._k = np.zeros(E, dtype=np.int64)  # index of the next ping to process
         self._n_steps = np.zeros(E, dtype=np.int64)
-        self._nb = np.zeros(E, dtype=np.int64)  # beams per ping of each row's mission (len(env._sel))
+        self._nb = np.zeros(E, dtype=np.int64)  # beams per ping of each row's mission (len(env._sel) <= bpp)
         self._own = np.zeros(E, dtype=bool)  # rows stepped by their own filter (another sonar mount)
         self._base = np.zeros((E, len(KNOB_NAMES)))  # each row's baseline knobs (KNOB_NAMES order)
         self._fault_names = tuple(FaultCounts().as_dict())
         self._faults = np.zeros((E, len(self._fault_names)), dtype=np.int64)
         self._buf: dict[str, NDArray[Any]] = {}
-        self._alloc(2, 1)
+        self._alloc(2, self._bpp)
 
     def _alloc(self, T: int, n: int) -> None:
         """(Re)allocate the ``(E, T, ...)`` mission buffers for ``T`` pings of ``n`` beams, keeping rows' data."""
@@ -168,12 +170,11 @@ class FilterTuningVectorEnv(AUVVectorEnv):
         bpf.set_knobs(rows, **knobs)
         odo, dt, da = buf["odometry"][ar, t], buf["dt"][ar, t], buf["depth_attitude"][ar, t]
         beams, valid = buf["beams"][ar, t], buf["valid"][ar, t]
-        batched = rows & ~self._own
+        own = self._own | (self._nb != self._bpp)
+        batched = rows & ~own
         bpf.predict(odo, dt, da, rows=batched)
-        for n in np.unique(self._nb[batched]):  # one beam count in practice: one call
-            grp = batched & (self._nb == n)
-            bpf.update(beams[:, :n], valid[:, :n], rows=grp)
-        for k in np.flatnonzero(rows & self._own):  # rare: another sonar mount than the batch's geometry
+        bpf.update(beams[:, :self._bpp], valid[:, :self._bpp], rows=batched)
+        for k in np.flatnonzero(rows & own):  # rare: another sonar mount or beam count than the batch's
             f = bpf.sync(int(k))
             n = int(self._nb[k])
             f.predict(odo[k], float(dt[k]), da[k])
