@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import solve_triangular
 
+from agents import batched_kernels
 from agents.correlated_measurement_model import CorrelatedGPMeasurementModel, _safe_cholesky
 from agents.diagnostics import FilterDiagnostics
 from agents.measurement_model import GPMeasurementModel, select_beams
@@ -48,6 +49,8 @@ from agents.particle_filter import ESTIMATED_DOFS, ParticleFilter
 from agents.resampling import resample_rows
 from auvgp_env.sim.dead_reckoning import propagate_poses
 from auvgp_env.sim.geometry import rotation_matrix, wrap_angle
+from auvgp_env.sim.se3 import so3_exp
+from maps.raster import RasterPredictor
 
 __all__ = ["BatchedDiagnostics", "BatchedParticleFilter", "batched_weighted_mean", "batched_weighted_covariance"]
 
@@ -154,6 +157,10 @@ class BatchedParticleFilter:
         self._paper = (type(mm) is GPMeasurementModel and mm.beam_likelihood == "gaussian"
                        and mm.depth_bias_std == 0.0)
         self._resampler = f0.resampler
+        # The compiled kernels (numba, the ``fast`` extra) where they apply; ``use_kernels=False``
+        # forces the numpy path (the same results, ~8x slower at E = 64).
+        self.use_kernels = batched_kernels.HAVE_NUMBA
+        self._raster = type(getattr(mm, "predictor", None)) is RasterPredictor
         self._cache: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         if self._correlated:
             self._init_correlated_state(E)
@@ -263,6 +270,8 @@ class BatchedParticleFilter:
 
     # ------------------------------------------------------------------ moments
     def _moments(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        if self._cache is None and self.use_kernels:
+            self._cache = batched_kernels.weighted_moments(self.particles, self.log_weights)
         if self._cache is None:
             w = np.exp(self.log_weights)
             m = batched_weighted_mean(self.particles, w)
@@ -316,14 +325,24 @@ class BatchedParticleFilter:
             return
         mo: OdometryMotionModel = self.filters[0].motion_model  # type: ignore[assignment]
         J = self.n_particles
-        out = propagate_poses(self.particles[idx], odo[:, None, :], dts[:, None])
+        if self.use_kernels:
+            out = batched_kernels.propagate(self.particles[idx], so3_exp(odo[:, 3:] * dts[:, None]),
+                                            odo[:, :3] * dts[:, None])
+        else:
+            out = propagate_poses(self.particles[idx], odo[:, None, :], dts[:, None])
         std = mo.process_noise_std[None, :] * (self.process_noise_scale[idx] * np.sqrt(dts))[:, None]  # (R, 6)
         nz = std > 0
-        noise = np.zeros_like(out)
-        for i, k in enumerate(idx):  # each row's own generator, in the single filter's order
-            if nz[i].any():
-                noise[i][:, nz[i]] = self.rngs[k].standard_normal((J, int(nz[i].sum()))) * std[i, nz[i]]
-        out += noise
+        if (nz == nz[:1]).all():  # the common case: the same noisy states in every row
+            cols = np.flatnonzero(nz[0])
+            if cols.size:
+                draws = np.stack([self.rngs[k].standard_normal((J, cols.size)) for k in idx])
+                out[:, :, cols] += draws * std[:, None, cols]
+        else:
+            noise = np.zeros_like(out)
+            for i, k in enumerate(idx):  # each row's own generator, in the single filter's order
+                if nz[i].any():
+                    noise[i][:, nz[i]] = self.rngs[k].standard_normal((J, int(nz[i].sum()))) * std[i, nz[i]]
+            out += noise
         if da is not None:
             fin = np.isfinite(da).all(axis=1)
             if fin.any():
@@ -390,36 +409,35 @@ class BatchedParticleFilter:
         c, J, n = self.config, self.n_particles, len(sel)
         P, LW = self.particles[rows], self.log_weights[rows]
         white = (mm.measurement_noise_std ** 2) * self.measurement_noise_inflation[rows]  # (R,)
-        pts = self._georeference(P, b)  # (R, J, n, 3)
-        mu, var = mm.predictor.predict(pts[..., :2], include_noise=mm.include_map_noise)
-        mu = np.asarray(mu, dtype=np.float64)
-        var = np.maximum(np.asarray(var, dtype=np.float64), 0.0)
-        offmap = ~np.isfinite(mu)
-        if mm.extent is not None:
-            x0, x1, y0, y1 = mm.extent
-            x, y = pts[..., 0], pts[..., 1]
-            offmap |= (x < x0) | (x > x1) | (y < y0) | (y > y1)
-        frac = offmap.mean(axis=2)  # (R, J)
-        r = pts[..., 2] - mu
+        alpha = np.ones(rows.size)
+        chol: tuple[NDArray[Any], ...] = ()
         if self._correlated:
             cm: CorrelatedGPMeasurementModel = mm  # type: ignore[assignment]
-            s2 = var + (cm.model_error_var + cm.depth_bias_std ** 2 + white)[:, None, None]
+            s2_add = cm.model_error_var + cm.depth_bias_std ** 2 + white
             ref = batched_weighted_mean(P, np.exp(LW))
             alpha, temper_state = self._temper(rows, ref)
             chol = self._shared_cholesky(rows, b, ref, white, sel, temper_state[1])
-            u = r / chol[0][:, None, :]
-            x = np.matmul(u, chol[1])
-            ll = -0.5 * np.einsum("rjb,rjb->rj", x, x) - chol[2][:, None] - chol[3][:, None] - 0.5 * n * _LOG_2PI
-            ll = alpha[:, None] * ll
-            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-                nsq = np.einsum("rjb,rjb->rj", r, r / s2) / n
+            sd, inv_T = chol[0], chol[1]
         else:
-            s2 = var + white[:, None, None]
-            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-                qs = (r * r / s2).sum(axis=2)
-                ll = -0.5 * (qs + np.log(s2).sum(axis=2) + n * _LOG_2PI)
-            nsq = qs / n
-        finite_all = np.isfinite(r).all(axis=(1, 2)) & np.isfinite(s2).all(axis=(1, 2)) & np.isfinite(ll).all(axis=1)
+            s2_add = white
+            sd, inv_T = np.ones((rows.size, n)), np.zeros((rows.size, n, n))
+        if self.use_kernels and self._raster:
+            body = b @ mm._R_mount_T + mm.mount_xyz  # (R, n, 3)
+            ext = np.array(mm.extent if mm.extent is not None else (-np.inf, np.inf, -np.inf, np.inf))
+            out = batched_kernels.raster_ping(P, body, mm.predictor, ext, sd, inv_T, s2_add, self._correlated,
+                                              mm.include_map_noise)
+            quad, qs, s_r, s_rr, s_var, frac = (out[..., i] for i in range(6))
+            finite_all = ~(out[..., 6] > 0).any(axis=1)
+            self._count_queries(mm.predictor, rows.size * J * n)
+        else:
+            quad, qs, s_r, s_rr, s_var, frac, finite_all = self._ping_sums_numpy(P, b, sd, inv_T, s2_add)
+        with np.errstate(invalid="ignore", over="ignore"):
+            if self._correlated:
+                ll = alpha[:, None] * (-0.5 * quad - chol[2][:, None] - chol[3][:, None] - 0.5 * n * _LOG_2PI)
+            else:
+                ll = -0.5 * (quad + n * _LOG_2PI)
+        nsq = qs / n
+        finite_all &= np.isfinite(ll).all(axis=1)
         w0 = np.exp(LW)
         f_off = np.minimum(1.0, np.einsum("rj,rj->r", w0, frac))
         gate_ok = np.ones(rows.size, dtype=bool)
@@ -450,14 +468,16 @@ class BatchedParticleFilter:
         d.last_failure[R] = 0
         d.last_log_likelihood[R] = lse[done]
         d.total_log_likelihood[R] += lse[done]
-        wd, rd = w[done], r[done]
-        mean = np.einsum("rj,rj->r", wd, rd.mean(axis=2))
-        dev = rd - mean[:, None, None]
-        vr = np.einsum("rj,rj->r", wd, np.einsum("rjb,rjb->rj", dev, dev)) / n
+        # The single filter's beam statistics from per-particle sums: the weighted mean residual m,
+        # Σ_b (r - m)² = Σ r² - 2 m Σ r + n m² (same value to rounding; no (R, J, n) pass needed).
+        wd = w[done]
+        mean = np.einsum("rj,rj->r", wd, s_r[done] / n)
+        dev2 = s_rr[done] - 2.0 * mean[:, None] * s_r[done] + n * mean[:, None] ** 2
+        vr = np.einsum("rj,rj->r", wd, dev2) / n
         nis = np.einsum("rj,rj->r", wd, nsq[done])
         d.innovation_mean[R], d.innovation_std[R] = mean, np.sqrt(np.maximum(vr, 0.0))
         d.normalized_innovation_rms[R] = np.sqrt(np.maximum(nis, 0.0))
-        d.mean_map_variance[R] = np.einsum("rj,rj->r", wd, var[done].mean(axis=2))
+        d.mean_map_variance[R] = np.einsum("rj,rj->r", wd, s_var[done] / n)
         self.log_weights[R] = logw[done]
         d.last_ess[R] = ess[done]
         self._cache = None
@@ -465,6 +485,41 @@ class BatchedParticleFilter:
         if low.any():
             self._resample(R[low])
         return done
+
+    @staticmethod
+    def _count_queries(predictor: Any, n: int) -> None:
+        """The predictor's query counter, as its own ``predict`` would have counted (the kernel read
+        the grids directly)."""
+        if hasattr(predictor, "n_queries"):
+            predictor.n_queries += n
+
+    def _ping_sums_numpy(self, P: NDArray[np.float64], b: NDArray[np.float64], sd: NDArray[np.float64],
+                         inv_T: NDArray[np.float64], s2_add: NDArray[np.float64]) -> tuple[Any, ...]:
+        """The numpy twin of :func:`agents.batched_kernels.raster_ping` for any predictor:
+        ``(quadratic form, Σ r²/s², Σ r, Σ r², Σ var, off-map fraction)`` per particle and whether
+        every row was finite."""
+        mm: GPMeasurementModel = self.filters[0].measurement_model  # type: ignore[assignment]
+        pts = self._georeference(P, b)  # (R, J, n, 3)
+        mu, var = mm.predictor.predict(pts[..., :2], include_noise=mm.include_map_noise)
+        mu = np.asarray(mu, dtype=np.float64)
+        var = np.maximum(np.asarray(var, dtype=np.float64), 0.0)
+        offmap = ~np.isfinite(mu)
+        if mm.extent is not None:
+            x0, x1, y0, y1 = mm.extent
+            x, y = pts[..., 0], pts[..., 1]
+            offmap |= (x < x0) | (x > x1) | (y < y0) | (y > y1)
+        r = pts[..., 2] - mu
+        s2 = var + s2_add[:, None, None]
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            if self._correlated:
+                x = np.matmul(r / sd[:, None, :], inv_T)
+                quad = np.einsum("rjb,rjb->rj", x, x)
+                qs = np.einsum("rjb,rjb->rj", r, r / s2)
+            else:
+                qs = (r * r / s2).sum(axis=2)
+                quad = qs + np.log(s2).sum(axis=2)
+        finite = np.isfinite(r).all(axis=(1, 2)) & np.isfinite(s2).all(axis=(1, 2))
+        return quad, qs, r.sum(axis=2), (r * r).sum(axis=2), var.sum(axis=2), offmap.mean(axis=2), finite
 
     # ------------------------------------------------------------------ correlated likelihood
     def _temper(self, rows: NDArray[np.intp], ref: NDArray[np.float64]) -> tuple[NDArray[np.float64], tuple[Any, ...]]:
