@@ -551,7 +551,11 @@ class CompiledPredictor(QueryCounters):
         kxx = np.square(qs[:, :, None, 0] - qs[:, None, :, 0])
         kxx += np.square(qs[:, :, None, 1] - qs[:, None, :, 1])
         kxx = _matern(np.sqrt(kxx, out=kxx), self.nu, out=kxx)  # (m, n, n)
-        cov = self.outputscale * kxx + np.matmul(k @ d["M"], k.transpose(0, 2, 1))
+        S = k.shape[-1]
+        # One (m·n, S) @ (S, S) product rather than m small ones: the filters of a vector env build
+        # tens of sets at once, and one large GEMM blocks better (the same products per row).
+        kM = (k.reshape(-1, S) @ d["M"]).reshape(k.shape)
+        cov = self.outputscale * kxx + np.matmul(kM, k.transpose(0, 2, 1))
         cov = 0.5 * (cov + cov.transpose(0, 2, 1))  # exact symmetry for the Cholesky downstream
         cov += self.jitter * np.eye(n)
         cal = getattr(self, "calibration", None)
