@@ -117,34 +117,18 @@ def test_pings_marcher_pings_equal_single(terrain):
         assert _same(pb.beams[k], p1.beams[0]) and _same(pb.valid[k], p1.valid[0]), k
 
 
-def test_dense_grouping_and_recast_keep_rows_exact(terrain, monkeypatch):
-    """Tiny dense groups (one ping each) and one group of all pings give the same bits; so does
-    the recast of rays whose ping sampled short of their interval end, forced for every ray."""
+def test_dense_grouping_keeps_rows_exact(terrain, monkeypatch):
+    """Groups of one ray each and one group of every ray give the single casts' bits too."""
     rng = np.random.default_rng(5)
     E = 40
-    P = _poses(terrain, E, rng, altitude=35.0, tilt=0.1)  # varied kmax per ping
+    P = _poses(terrain, E, rng, altitude=35.0, tilt=0.1)  # varied sample counts per ping
     sonar = SonarConfig(n_beams=32)
     seeds = rng.integers(0, 2**32, E)
-
-    def run():
-        return simulate_pings_batch(terrain, P, sonar, [np.random.default_rng(s) for s in seeds])
-
     ref = [simulate_pings(terrain, P[k:k + 1], sonar, np.random.default_rng(seeds[k])) for k in range(E)]
     for budget in (1, 1 << 30):
         monkeypatch.setattr(vb, "_DENSE_BATCH_BUDGET", budget)
-        pb = run()
+        pb = simulate_pings_batch(terrain, P, sonar, [np.random.default_rng(s) for s in seeds])
         assert all(_same(pb.beams[k], ref[k].beams[0]) for k in range(E))
-    # Force the recast path for every valid ray of a ping cast with more samples than its own.
-    forced = []
-
-    def every_ray(t0, span, step, valid, kown, kmax):
-        forced.append(int(np.count_nonzero(valid & (kown < kmax))))
-        return valid & (kown < kmax)
-
-    monkeypatch.setattr(vb, "_sampled_short", every_ray)
-    pb = run()
-    assert sum(forced) > 100  # the recast ran on many rays
-    assert all(_same(pb.beams[k], ref[k].beams[0]) for k in range(E))
 
 
 def test_bad_inputs_are_clear_errors(terrain):

@@ -12,9 +12,10 @@ bit** (tested in ``tests/test_vehicle_batch.py``), so a batched episode is the s
 * the E pings are cast as **one** batched ray cast (``E·B`` rays). The terrain's ray caster picks
   a path per call (a dense small-batch path for one ping, a marcher for large batches; they
   agree to < 0.1 mm, not bitwise), so :func:`simulate_pings_batch` makes the choice per ping
-  exactly as a one-ping call would and runs all the dense pings through the dense kernel
-  together (the marcher ones, pings of hundreds of beams, through the marcher together); see
-  :func:`_cast_pings`.
+  exactly as a one-ping call would, casts all the dense pings' rays together with the dense
+  path's samples, values and root (each ray sampled only over its own interval: a ragged
+  sample array, ~1.5x faster than the ``(rays, kmax)`` rectangle) and the marcher pings (pings
+  of hundreds of beams) through the marcher together; see :func:`_cast_pings`.
 
 Frames and units follow ``docs/architecture.md``: poses ``(E, 6)`` map frame (m, rad), odometry
 ``(E, 6)`` body frame (m/s, rad/s), beams ``(E, B, 3)`` sensor frame (m).
@@ -29,16 +30,16 @@ from numpy.typing import ArrayLike, NDArray
 
 from auvgp_env.sim.dead_reckoning import DRNoise, propagate_poses
 from auvgp_env.sim.geometry import rotation_matrix
-from auvgp_env.sim.raycast import _DENSE_BUDGET
+from auvgp_env.sim.raycast import _DENSE_BUDGET, clip_fast
 from auvgp_env.sim.sonar import Pings, SonarConfig, _beam_geometry
 from auvgp_env.sim.terrain import Terrain
 from auvgp_env.sim.vehicle import MIN_DEPTH
 
 __all__ = ["kinematic_step_batch", "corrupt_step_batch", "simulate_pings_batch"]
 
-# Largest (rays x samples) array one dense cast builds here (floats): pings are grouped in order
-# up to it. Measured at 32 beams: 2**16 (0.5 MB temporaries, cache-resident) casts E = 256 pings
-# in ~18 ms against ~30 ms for one 2**20 group; E = 64 costs the same at any budget.
+# Samples per dense cast here: rays are cast in groups of about this many samples, so the
+# temporaries (0.5 MB each) stay cache-resident; measured at 32 beams, one 2**20-sample group
+# cast E = 256 pings ~1.7x slower than groups of 2**16.
 _DENSE_BATCH_BUDGET = 1 << 16
 # Rays per marcher call (the ray caster's own chunk).
 _MARCH_CHUNK = 16384
@@ -160,10 +161,8 @@ def _cast_pings(
     hit is possible, and takes its dense path when ``B * (kmax + 1) <= _DENSE_BUDGET`` (``kmax``
     the ping's largest sample count), else the marcher. The same decision is made per ping here
     (the ray caster's private kernels are called directly for that; they are elementwise per
-    ray). A dense ping cast together with pings of more samples gets extra samples that repeat
-    its rays' interval end; that end differs from the ping's own last sample only when
-    ``t0 + kmax step`` rounds below ``t0 + span``, and those rare rays are recast with their
-    ping's own ``kmax``, so every range is bitwise the one-ping cast's.
+    ray). Dense pings go through :func:`_cast_dense` together, marcher pings through the marcher
+    together, so every range is bitwise the one-ping cast's.
     """
     n = o.shape[0]
     E = n // B if B else 0
@@ -180,41 +179,62 @@ def _cast_pings(
     span = np.maximum(t1 - t0, 0.0)
     step = terrain._march_step(d, span)
     nsteps = np.ceil(span / step)
-    kping = nsteps.reshape(E, B).max(axis=1).astype(np.int64)  # each ping's kmax, as its own cast finds it
-    dense_ping = B * (kping + 1) <= _DENSE_BUDGET
-    # Dense pings, grouped in order so that one group's (rays x samples) stays bounded.
-    dp = np.nonzero(dense_ping)[0]
-    start = 0
-    while start < dp.size:
-        stop, kmax = start + 1, int(kping[dp[start]])
-        while stop < dp.size and (stop + 1 - start) * B * (max(kmax, int(kping[dp[stop]])) + 1) <= _DENSE_BATCH_BUDGET:
-            kmax = max(kmax, int(kping[dp[stop]]))
-            stop += 1
-        pings = dp[start:stop]
-        idx = (pings[:, None] * B + np.arange(B)).reshape(-1)
-        out[idx] = terrain._raycast_dense(o[idx], d[idx], t0[idx], span[idx], step[idx], valid[idx], kmax)
-        # Rays whose own ping stopped sampling short of their interval end (see the docstring).
-        kown = np.repeat(kping[pings], B).astype(np.float64)
-        short = _sampled_short(t0[idx], span[idx], step[idx], valid[idx], kown, kmax)
-        for k in np.unique(kown[short]):  # rare: one recast per distinct ping kmax among them
-            sel = idx[short & (kown == k)]
-            out[sel] = terrain._raycast_dense(o[sel], d[sel], t0[sel], span[sel], step[sel], valid[sel], int(k))
-        start = stop
-    mp = np.nonzero(~dense_ping)[0]
+    kping = nsteps.reshape(E, B).max(axis=1)  # each ping's kmax, as its own cast finds it
+    dense = np.repeat(B * (kping + 1) <= _DENSE_BUDGET, B)
+    rays = np.flatnonzero(dense & valid)  # invalid rays (empty interval) miss: NaN
+    if rays.size:
+        # The one-ping dense cast samples k = 0..kmax; samples past a ray's own nsteps + 1 all
+        # repeat its interval end (t0 + k step >= t0 + span there), so they add no crossing.
+        kend = np.minimum(np.repeat(kping, B)[rays], nsteps[rays] + 1.0).astype(np.int64)
+        cum = np.cumsum(kend + 1)
+        start = 0
+        while start < rays.size:  # groups of rays of about _DENSE_BATCH_BUDGET samples (cache-sized)
+            base = cum[start - 1] if start else 0
+            stop = max(int(np.searchsorted(cum, base + _DENSE_BATCH_BUDGET, side="right")), start + 1)
+            r = rays[start:stop]
+            out[r] = _cast_dense(terrain, o[r], d[r], t0[r], span[r], step[r], kend[start:stop])
+            start = stop
+    mp = np.flatnonzero(~dense)
     if mp.size:  # pings of many beams: the marcher, which is elementwise per ray
-        idx = (mp[:, None] * B + np.arange(B)).reshape(-1)
-        for s in range(0, idx.size, _MARCH_CHUNK):
-            sel = idx[s:s + _MARCH_CHUNK]
+        for s in range(0, mp.size, _MARCH_CHUNK):
+            sel = mp[s:s + _MARCH_CHUNK]
             out[sel] = terrain._raycast_chunk(o[sel], d[sel], t0[sel].copy(), t1[sel].copy())
     return out
 
 
-
-def _sampled_short(
-    t0: NDArray[np.float64], span: NDArray[np.float64], step: NDArray[np.float64], valid: NDArray[np.bool_],
-    kown: NDArray[np.float64], kmax: int,
-) -> NDArray[np.bool_]:
-    """Rays cast with ``kmax`` samples whose own ping's last sample ``t0 + kown step`` (as the dense
-    kernel computes it) falls short of ``t0 + span``: the extra samples would add the interval end."""
-    t0v = np.where(valid, t0, 0.0)
-    return valid & (kown < kmax) & (t0v + kown * step < t0v + span)
+def _cast_dense(
+    terrain: Terrain, o: NDArray[np.float64], d: NDArray[np.float64], t0: NDArray[np.float64],
+    span: NDArray[np.float64], step: NDArray[np.float64], kend: NDArray[np.int64],
+) -> NDArray[np.float64]:
+    """The ray caster's dense path (``RayCaster._raycast_dense``) on rays with non-empty intervals,
+    each sampled only at its own ``k = 0..kend`` (a ragged, flat sample array instead of the
+    ``(N, kmax + 1)`` rectangle): the same sample parameters ``min(t0 + k step, t0 + span)``, the
+    same ``ray_z - height`` values (``RayCaster._f``), the same first sign change and the same
+    in-cell root (``RayCaster._refine_cell``), so the same ranges (m, NaN = miss) bit for bit.
+    """
+    n = o.shape[0]
+    out = np.full(n, np.nan)
+    cnt = kend + 1
+    first = np.cumsum(cnt) - cnt  # flat index of each ray's sample 0
+    S = int(cnt.sum())
+    ray = np.repeat(np.arange(n), cnt)
+    k = (np.arange(S) - first[ray]).astype(np.float64)
+    t = np.minimum(t0[ray] + k * step[ray], (t0 + span)[ray])
+    # RayCaster._f (ray_z - height, xy clamped into the grid) with per-sample columns gathered
+    # one by one: gathering (S, 3) rows of o and d cost as much as the height lookup itself.
+    gx, gy = terrain._x, terrain._y
+    px = clip_fast(o[:, 0][ray] + t * d[:, 0][ray], gx[0], gx[-1])
+    py = clip_fast(o[:, 1][ray] + t * d[:, 1][ray], gy[0], gy[-1])
+    f = (o[:, 2][ray] + t * d[:, 2][ray]) - terrain._height_inside(px, py)
+    f0 = f[first]
+    on = f0 == 0.0  # starts exactly on the seabed: hit at t0
+    out[on] = t0[on]
+    # First sample k >= 1 at or below the seabed, per ray (S where none).
+    cand = np.where((f <= 0.0) & (k >= 1.0), np.arange(S), S)
+    c = np.minimum.reduceat(cand, first)
+    hit = (f0 > 0.0) & (c < S)
+    if hit.any():
+        j = c[hit]
+        h = np.flatnonzero(hit)
+        out[h] = terrain._refine_cell(o[h], d[h], t[j - 1], t[j], f[j - 1], f[j])
+    return out
