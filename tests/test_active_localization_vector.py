@@ -11,6 +11,7 @@ float32 rounding boundary flipped, which these seeds do not hit (checked at 1e-9
 
 from __future__ import annotations
 
+import pickle
 from typing import Any
 
 import gymnasium as gym
@@ -132,6 +133,20 @@ def test_nan_action_row_gets_the_zero_action_and_leaves_other_rows_alone():
     info = runs["bad"][6][-1]  # after step 6 (the 5th action's row 1 was inf)
     assert info["n_action_nonfinite"].tolist() == [0, 2, 0]
     assert runs["bad"][3][-1]["action_nonfinite"].tolist() == [False, True, False]
+
+
+def test_pickled_mid_episode_continues_identically():
+    """The env (batched filter, generators, shared terrain and map) pickles; the copy and the
+    original then step bit for bit alike, across an autoreset."""
+    actions = np.random.default_rng(1).uniform(-1, 1, (9, 2, 1))
+    venv = ActiveLocalizationVectorEnv(num_envs=2, **SMALL)
+    venv.reset(seed=2)
+    for a in actions[:3]:
+        venv.step(a)
+    copy = pickle.loads(pickle.dumps(venv))
+    for a in actions[3:]:
+        for x, y in zip(venv.step(a)[:4], copy.step(a)[:4]):
+            np.testing.assert_array_equal(x, y)
 
 
 def test_make_vec_returns_the_native_env():
