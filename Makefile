@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q "$(TORCH_SPEC)" || echo "note: $(TORCH_SPEC) not available here; pip resolves torch>=2.2 itself"
-	$(PY) -m pip install -q -e ".[dev,geo]"
+	$(PY) -m pip install -q -e ".[dev,geo,fast]"
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -181,18 +181,25 @@ class BatchedParticleFilter:
         self._cache_ref = np.zeros((E, 6))
         self._cache_n = -1
         self._cache_idx: tuple[int, ...] = ()
-        self._L = self._inv_T = np.zeros((E, 0, 0))
+        self._L = self._inv_T = self._big = np.zeros((E, 0, 0))
         self._sd_ref = np.zeros((E, 0))
         self._hld_D = np.zeros(E)
         self._hld_C = np.zeros(E)
 
     def _ensure_cache_size(self, idx: tuple[int, ...]) -> None:
-        if idx != self._cache_idx:
-            n, E = len(idx), self.n_envs
-            self._cache_idx, self._cache_n = idx, n
-            self._L, self._inv_T = np.zeros((E, n, n)), np.zeros((E, n, n))
-            self._sd_ref = np.ones((E, n))
-            self._cache_ok[:] = False  # a cache for another beam set is no cache for this one
+        """Size the per-row caches for the fast path's beam set ``idx``. A row whose truth is its
+        model's own cache (``_cache_ok`` False) brings it in when it is for ``idx``; a row that held
+        a batch cache for another beam set loses it, as the single model would rebuild."""
+        if idx == self._cache_idx:
+            return
+        n, E, m = len(idx), self.n_envs, len(idx) + len(range(0, len(idx), 4))
+        held_by_model = ~self._cache_ok
+        self._cache_idx, self._cache_n = idx, n
+        self._L, self._inv_T = np.zeros((E, n, n)), np.zeros((E, n, n))
+        self._sd_ref, self._big = np.ones((E, n)), np.zeros((E, m, m))
+        self._cache_ok[:] = False
+        for k in np.flatnonzero(held_by_model):
+            self._load_cache(int(k), self.filters[k].measurement_model)  # type: ignore[arg-type]
 
     def load(self, k: int) -> None:
         """Copy ``filters[k]``'s state (particles, weights, knobs, counters, generator and the
@@ -214,19 +221,21 @@ class BatchedParticleFilter:
             self._last_xy[k] = mm._last_xy
         self._probe_m[k], self._rho_probe[k], self._corr_share[k] = mm._probe_m, mm._rho_probe, mm._corr_share
         self._last_temper[k], self._n_builds[k] = mm.last_temper, mm.n_covariance_builds
+        self._load_cache(k, mm)
+
+    def _load_cache(self, k: int, mm: CorrelatedGPMeasurementModel) -> None:
+        """Row ``k``'s reference correlation from its model, if that cache is for the batch's beam set
+        (else the model keeps it: ``sync`` leaves a model cache alone where ``_cache_ok`` is False)."""
         key: Any = mm._chol_key
         self._cache_ok[k] = False
-        if key is not None and mm._chol_C is not None:
-            idx, white = tuple(key[0][0]), key[0][1]
-            if self._cache_n < 0:
-                self._ensure_cache_size(idx)
-            if idx != self._cache_idx:  # another beam set: the model keeps that cache (see sync)
-                return
-            self._cache_ok[k] = True
-            self._cache_white[k] = white
-            self._cache_ref[k] = np.asarray(key[1])
-            self._L[k], self._inv_T[k], self._sd_ref[k] = mm._chol_C, mm._chol_inv_T, mm._sd_ref
-            self._hld_D[k], self._hld_C[k] = mm._half_logdet_D, mm._half_logdet_C
+        if key is None or mm._chol_C is None or mm._big is None or tuple(key[0][0]) != self._cache_idx:
+            return
+        self._cache_ok[k] = True
+        self._cache_white[k] = key[0][1]
+        self._cache_ref[k] = np.asarray(key[1])
+        self._L[k], self._inv_T[k], self._sd_ref[k] = mm._chol_C, mm._chol_inv_T, mm._sd_ref
+        self._hld_D[k], self._hld_C[k] = mm._half_logdet_D, mm._half_logdet_C
+        self._big[k] = mm._big
 
     def sync(self, k: int) -> ParticleFilter:
         """Write row ``k`` back into ``filters[k]`` (state, knobs, counters, model state) and return it."""
@@ -247,6 +256,7 @@ class BatchedParticleFilter:
                 mm._chol_C, mm._chol_inv_T = self._L[k].copy(), self._inv_T[k].copy()
                 mm._sd_ref = self._sd_ref[k].copy()
                 mm._half_logdet_D, mm._half_logdet_C = float(self._hld_D[k]), float(self._hld_C[k])
+                mm._big = self._big[k].copy()
         return f
 
     def set_knobs(self, rows: NDArray[np.bool_] | None = None, **knobs: ArrayLike) -> None:
@@ -540,24 +550,28 @@ class BatchedParticleFilter:
 
     def _shared_cholesky(self, rows: NDArray[np.intp], b: NDArray[np.float64], ref: NDArray[np.float64],
                          white: NDArray[np.float64], sel: tuple[int, ...],
-                         probe_m: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
-        """Per row ``(sd_ref (R, n), (L⁻¹)ᵀ (R, n, n), ½ log det D, ½ log det C, L, rebuilt mask,
-        rho_probe, corr_share)``: the cached reference correlation, rebuilt where the single model
-        would rebuild it (moved, turned, another noise knob or no cache)."""
+                         probe_m: NDArray[np.float64]) -> tuple[NDArray[Any], ...]:
+        """Per row ``(sd_ref (R, n), (L⁻¹)ᵀ (R, n, n), ½ log det D, ½ log det C, L, refactorised mask,
+        rebuilt mask, rho_probe, corr_share, cache reference, white, big)``: the single model's
+        two-level cache (``CorrelatedGPMeasurementModel._shared_cholesky``), uncommitted. The map
+        covariance ``big`` is rebuilt where the reference moved or turned (or no cache); the
+        factorisation is redone where that happened or the noise knob changed."""
         cm: CorrelatedGPMeasurementModel = self.filters[0].measurement_model  # type: ignore[assignment]
         self._ensure_cache_size(sel)
         n = len(sel)
+        sub = np.arange(0, n, 4)
         kref = self._cache_ref[rows]
         moved = np.hypot(ref[:, 0] - kref[:, 0], ref[:, 1] - kref[:, 1])
         turned = np.abs(np.angle(np.exp(1j * (ref[:, 5] - kref[:, 5]))))
-        keep = self._cache_ok[rows] & (self._cache_white[rows] == white) & (moved <= cm.refresh_m) \
+        geometry = self._cache_ok[rows] & (moved <= cm.refresh_m) \
             & (turned * cm.error_correlation_m <= max(cm.refresh_m, 1e-9))
-        sd = self._sd_ref[rows].copy()
-        inv_T = self._inv_T[rows].copy()
-        L = self._L[rows].copy()
+        keep = geometry & (self._cache_white[rows] == white)
+        sd, inv_T, L = self._sd_ref[rows].copy(), self._inv_T[rows].copy(), self._L[rows].copy()
         hD, hC = self._hld_D[rows].copy(), self._hld_C[rows].copy()
         rho_probe, share = self._rho_probe[rows].copy(), self._corr_share[rows].copy()
-        build = np.flatnonzero(~keep)
+        big = self._big[rows].copy()
+        cref = np.where(geometry[:, None], kref, ref)
+        build = np.flatnonzero(~geometry)
         if build.size:
             # The single model's probe length for this build is the one its _temper just set.
             probe = probe_m[build]
@@ -565,48 +579,53 @@ class BatchedParticleFilter:
             back = rb.copy()
             back[:, 0] -= probe * np.cos(rb[:, 5])
             back[:, 1] -= probe * np.sin(rb[:, 5])
-            sub = np.arange(0, n, 4)
             here = self._georeference(rb[:, None, :], b[build])[:, 0, :, :2]
             there = self._georeference(back[:, None, :], b[build][:, sub])[:, 0, :, :2]
-            big = cm._error_covariance(np.concatenate([here, there], axis=1), 0.0)
-            wb = white[build]
+            big[build] = cm._error_covariance(np.concatenate([here, there], axis=1), 0.0)
+        fac = np.flatnonzero(~keep)
+        if fac.size:
+            bg, wb = big[fac], white[fac]
             eye = np.eye(n)
-            cov = big[:, :n, :n] + wb[:, None, None] * eye
+            cov = bg[:, :n, :n] + wb[:, None, None] * eye
             sdb = np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
-            sd_back = np.sqrt(np.diagonal(big[:, n:, n:], axis1=1, axis2=2) + wb[:, None])
-            rho_b = big[:, sub, n + np.arange(sub.size)] / np.maximum(sdb[:, sub] * sd_back, 1e-300)
-            rho_probe[build] = np.clip(np.mean(rho_b, axis=1), 0.0, 1.0 - 1e-12)
-            share[build] = np.clip(np.mean(1.0 - wb[:, None] / np.maximum(sdb * sdb, 1e-300), axis=1), 0.0, 1.0)
+            sd_back = np.sqrt(np.diagonal(bg[:, n:, n:], axis1=1, axis2=2) + wb[:, None])
+            rho_b = bg[:, sub, n + np.arange(sub.size)] / np.maximum(sdb[:, sub] * sd_back, 1e-300)
+            rho_probe[fac] = np.clip(np.mean(rho_b, axis=1), 0.0, 1.0 - 1e-12)
+            share[fac] = np.clip(np.mean(1.0 - wb[:, None] / np.maximum(sdb * sdb, 1e-300), axis=1), 0.0, 1.0)
             C = cov / (sdb[:, :, None] * sdb[:, None, :])
             try:
                 Lb = np.linalg.cholesky(C)
             except np.linalg.LinAlgError:  # round-off: the single model's jittered factorisation, row by row
                 Lb = np.stack([_safe_cholesky(Ci) for Ci in C])
-            sd[build] = sdb
-            hD[build] = np.log(sdb).sum(axis=1)
-            L[build] = Lb
-            inv_T[build] = np.stack([solve_triangular(Li, eye, lower=True).T for Li in Lb])
-            hC[build] = np.log(np.diagonal(Lb, axis1=1, axis2=2)).sum(axis=1)
-        return sd, inv_T, hD, hC, L, ~keep, rho_probe, share, ref.copy(), white.copy()
+            sd[fac] = sdb
+            hD[fac] = np.log(sdb).sum(axis=1)
+            L[fac] = Lb
+            inv_T[fac] = solve_triangular(Lb, np.broadcast_to(eye, Lb.shape), lower=True).transpose(0, 2, 1)
+            hC[fac] = np.log(np.diagonal(Lb, axis1=1, axis2=2)).sum(axis=1)
+        return sd, inv_T, hD, hC, L, ~keep, ~geometry, rho_probe, share, cref, white.copy(), big
 
     def _commit_correlated(self, rows: NDArray[np.intp], done: NDArray[np.bool_], temper_state: tuple[Any, ...],
                            chol: tuple[NDArray[Any], ...], alpha: NDArray[np.float64]) -> None:
-        """Store the along-track state and the rebuilt caches of the rows the fast path completed."""
+        """Store the along-track state and the new caches of the rows the fast path completed."""
         R = rows[done]
         xy, probe, _ = temper_state
         self._has_last[R] = True
         self._last_xy[R] = xy[done]
         self._probe_m[R] = probe[done]
         self._last_temper[R] = alpha[done]
-        sd, inv_T, hD, hC, L, built, rho_probe, share, ref, white = chol
+        sd, inv_T, hD, hC, L, fac, built, rho_probe, share, cref, white, big = chol
+        nf = done & fac
+        F = rows[nf]
+        if F.size:
+            self._sd_ref[F], self._inv_T[F], self._L[F] = sd[nf], inv_T[nf], L[nf]
+            self._hld_D[F], self._hld_C[F] = hD[nf], hC[nf]
+            self._rho_probe[F], self._corr_share[F] = rho_probe[nf], share[nf]
+            self._cache_ref[F], self._cache_white[F] = cref[nf], white[nf]
+            self._cache_ok[F] = True
         nb = done & built
         B = rows[nb]
         if B.size:
-            self._sd_ref[B], self._inv_T[B], self._L[B] = sd[nb], inv_T[nb], L[nb]
-            self._hld_D[B], self._hld_C[B] = hD[nb], hC[nb]
-            self._rho_probe[B], self._corr_share[B] = rho_probe[nb], share[nb]
-            self._cache_ref[B], self._cache_white[B] = ref[nb], white[nb]
-            self._cache_ok[B] = True
+            self._big[B] = big[nb]
             self._n_builds[B] += 1
 
     # ------------------------------------------------------------------ resampling

@@ -31,8 +31,9 @@ map's unsurveyed centre, 32 beams with variances 2.3 against 1.5 m² give 6.8 na
 favour of the surveyed edge whatever the residuals say. The truth is near the estimate, so the
 map's uncertainty there is the one to use for every hypothesis; particles are compared on their
 residuals alone. The reference covariance is rebuilt when the
-reference has moved more than ``refresh_m`` (or turned, or the beam set or the noise knob changed),
-since the correlation changes on the scale of the map's correlation length, not per ping.
+reference has moved more than ``refresh_m`` (or turned, or the beam set changed), since the
+correlation changes on the scale of the map's correlation length, not per ping; a new noise knob
+alone refactorises the cached map covariance with the new ``Q_z`` (no new map query).
 
 **Along the track**: consecutive pings see almost the same map error. With a per-beam
 correlation ``ρ`` between this update's errors and the last one's (the correlated share of the
@@ -51,6 +52,7 @@ the rest) and each adds ``offmap_beam_loglik``, as in the paper's model.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -181,6 +183,7 @@ class CorrelatedGPMeasurementModel(GPMeasurementModel):
         self._reference, self._ping_alpha = None, None
         self._chol_key: tuple[object, ...] | None = None
         self._chol_C: NDArray[np.float64] | None = None
+        self._big: NDArray[np.float64] | None = None  # white-free covariance at the cached footprints
         self._rho_probe: float = 0.0
         self._corr_share: float = 0.0
         self._probe_m: float = 1.0
@@ -205,25 +208,41 @@ class CorrelatedGPMeasurementModel(GPMeasurementModel):
 
     def _shared_cholesky(self, b: NDArray[np.float64], idx: NDArray[np.intp], ref: NDArray[np.float64],
                          white: float) -> NDArray[np.float64]:
-        """Cholesky of the correlation matrix at the reference footprints (cached, module docstring)."""
-        key_static = (tuple(idx.tolist()), white)
-        if self._chol_key is not None and self._chol_C is not None and self._chol_key[0] == key_static:
-            kref = np.asarray(self._chol_key[1])
+        """Cholesky of the correlation matrix at the reference footprints (cached, module docstring).
+
+        Two levels: the map's covariance at the footprints (``_big``, the expensive n·S² part,
+        independent of the sonar noise) is rebuilt when the reference moved or turned or the beam
+        set changed; a new noise knob alone (a FilterTuning policy changes it every ping) only
+        refactorises it at the cached footprints.
+        """
+        beams_key = tuple(idx.tolist())
+        key_static = (beams_key, white)
+        geometry = False
+        ck: Any = self._chol_key
+        if ck is not None and self._chol_C is not None and self._big is not None and ck[0][0] == beams_key:
+            kref = np.asarray(ck[1])
             moved = float(np.hypot(*(ref[:2] - kref[:2])))
             turned = abs(float(np.angle(np.exp(1j * (ref[5] - kref[5])))))
-            if moved <= self.refresh_m and turned * self.error_correlation_m <= max(self.refresh_m, 1e-9):
+            geometry = moved <= self.refresh_m and turned * self.error_correlation_m <= max(self.refresh_m, 1e-9)
+            if geometry and ck[0] == key_static:
                 return self._chol_C
         n = idx.size
-        # The reference footprints and the same swath ``probe`` metres back along the track: the
-        # cross block gives the correlation between consecutive pings' errors for the tempering.
-        probe = self._probe_m
-        back = ref.copy()
-        back[:2] -= probe * np.array([math.cos(ref[5]), math.sin(ref[5])])
-        # Every 4th beam is enough for the mean correlation and keeps the build at ~1.25 n points.
         sub = np.arange(0, n, 4)
-        here = self._georeference(ref[None], b[idx])[0, :, :2]
-        there = self._georeference(back[None], b[idx[sub]])[0, :, :2]
-        big = self._error_covariance(np.concatenate([here, there])[None], 0.0)[0]
+        big: NDArray[np.float64]
+        if geometry and self._big is not None:
+            big, ref = self._big, np.asarray(ck[1])
+        else:
+            # The reference footprints and the same swath ``probe`` metres back along the track: the
+            # cross block gives the correlation between consecutive pings' errors for the tempering.
+            probe = self._probe_m
+            back = ref.copy()
+            back[:2] -= probe * np.array([math.cos(ref[5]), math.sin(ref[5])])
+            # Every 4th beam is enough for the mean correlation and keeps the build at ~1.25 n points.
+            here = self._georeference(ref[None], b[idx])[0, :, :2]
+            there = self._georeference(back[None], b[idx[sub]])[0, :, :2]
+            big = self._error_covariance(np.concatenate([here, there])[None], 0.0)[0]
+            self._big = big
+            self.n_covariance_builds += 1
         cov = big[:n, :n] + white * np.eye(n)
         sd = np.sqrt(np.diag(cov))
         sd_back = np.sqrt(np.diag(big[n:, n:]) + white)
@@ -238,7 +257,6 @@ class CorrelatedGPMeasurementModel(GPMeasurementModel):
         self._half_logdet_C = float(np.log(np.diag(L)).sum())
         self._chol_key = (key_static, ref.copy())
         self._chol_C = L
-        self.n_covariance_builds += 1
         return L
 
     def _temper(self, ref: NDArray[np.float64]) -> float:

@@ -9,6 +9,7 @@ from agents.resampling import (
     RESAMPLERS,
     effective_sample_size,
     get_resampler,
+    resample_rows,
     resampler_names,
     residual_resample,
     systematic_resample,
@@ -112,3 +113,30 @@ def test_resampler_names_is_the_registry_with_the_paper_default_first():
     assert set(names) == set(RESAMPLERS)
     for name in names:
         assert get_resampler(name) is RESAMPLERS[name]
+
+
+@pytest.mark.parametrize("name", list(RESAMPLERS))
+def test_resample_rows_equals_the_single_resampler_row_by_row(name):
+    # Exact equality: the row-wise form makes the same draws from each row's generator and
+    # counts the same cumulative-sum comparisons (no tolerance needed, none given).
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        W = rng.random((5, 64)) ** rng.uniform(0.5, 20.0)
+        W[rng.random((5, 64)) < 0.3] = 0.0
+        W[:, 0] += 1e-6
+        seeds = rng.integers(0, 2**32, 5)
+        rows = resample_rows(RESAMPLERS[name], W, [np.random.default_rng(s) for s in seeds])
+        single = np.stack([RESAMPLERS[name](W[k], np.random.default_rng(s)) for k, s in enumerate(seeds)])
+        assert np.array_equal(rows, single)
+
+
+def test_resample_rows_applies_a_custom_resampler_per_row_and_checks_weights():
+    def first(w, rng):
+        return np.zeros(w.size, dtype=np.intp)
+
+    out = resample_rows(first, np.ones((3, 4)), [np.random.default_rng(0)] * 3)
+    assert out.shape == (3, 4) and not out.any()
+    with pytest.raises(ValueError, match="one generator per row"):
+        resample_rows(RESAMPLERS["systematic"], np.ones((3, 4)), [np.random.default_rng(0)])
+    with pytest.raises(ValueError, match="sum to 0"):
+        resample_rows(RESAMPLERS["systematic"], np.zeros((2, 4)), [np.random.default_rng(0)] * 2)
