@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from agents import batched_kernels as K
+from agents.particle_filter import weighted_covariance, weighted_mean_pose
 from auvgp_env.sim.dead_reckoning import propagate_poses
 from auvgp_env.sim.geometry import rotation_matrix
 from auvgp_env.sim.se3 import so3_exp
-from agents.particle_filter import weighted_covariance, weighted_mean_pose
 from maps.calibration import MapCalibration
 from maps.raster import RasterPredictor
 

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from agents import batched_kernels
+from agents.base import swath_subsample
 from agents.batched_particle_filter import BatchedParticleFilter
 from agents.pf_agent import PFSettings, make_pf_agent
 from auvgp_env.envs.assets import get_predictor, get_terrain_cached
 from auvgp_env.envs.config import SharedConfig
 from auvgp_env.envs.episodes import default_transect
-from agents.base import swath_subsample
 
 # Rows and single filters compute the same sums in another order (batched matmul/einsum and the
 # kernels against the single filter's dot): agreement to rounding, amplified at most mildly by
