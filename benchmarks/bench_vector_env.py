@@ -14,8 +14,10 @@ Configurations: ``TerrainLocalization+PF`` (the env plus the SVGP-PF as the poli
 by :data:`NATIVE_TL_PF_POLICY`, measured only once that module exists), ``TerrainLocalization``
 (env only, zero action), ``FilterTuning`` (the baseline = zero action) and ``ActiveLocalization``
 (straight = zero action); 100 particles x 32 beams, the bundled map with the raster predictor,
-200-step episodes reset as they end (reset time included, as in training; a NEXT_STEP env's
-reset step counts as a step). An id whose vector module does not import yet is skipped with a note.
+200-step episodes reset as they end (reset time included, as in training). Each timing covers
+at least one full episode of every row (all rows start together, so their resets come in one
+burst per episode; a shorter window would or would not hold it by chance); a NEXT_STEP env's
+autoreset step is not counted as a transition. An id whose vector module does not import yet is skipped with a note.
 
 Memory: ``tracemalloc`` peak (MiB) of building, resetting and stepping 5 times each vector env
 (native and sync) at each E, in a separate pass so the timings run without tracing. It counts
@@ -109,19 +111,26 @@ class _PerEnvPF:
                          for k in range(len(self.pols))])
 
 
-def _timed(step: Callable[[], None], E: int, seconds: float, min_iters: int) -> float:
+def _timed(step: Callable[[], tuple[int, np.ndarray]], E: int, seconds: float) -> float:
+    """Transitions per second of ``step`` (returns (transitions made, (E,) bool rows that ended)),
+    timed until every row has ended at least one episode -- so each row's reset is inside the
+    window once, whatever E (the rows start together, their resets come as one burst) -- and at
+    least ``seconds`` have passed."""
     n = 0
+    ended_once = np.zeros(E, bool)
     t0 = time.perf_counter()
     while True:
-        step()
-        n += 1
+        m, ended = step()
+        n += m
+        ended_once |= ended
         dt = time.perf_counter() - t0
-        if n >= min_iters and dt >= seconds:
-            return E * n / dt
+        if ended_once.all() and dt >= seconds:
+            return n / dt
 
 
-def gym_vector_sps(venv: Any, pf: str | None, seconds: float, min_iters: int) -> float:
-    """Steps/s of a Gymnasium NEXT_STEP vector env (native or Sync); ``pf``: "native" / "per_env" / None."""
+def gym_vector_sps(venv: Any, pf: str | None, seconds: float) -> float:
+    """Steps/s of a Gymnasium NEXT_STEP vector env (native or Sync); ``pf``: "native" / "per_env" / None.
+    A row's autoreset step is not a transition and is not counted (its reset time is)."""
     E = venv.num_envs
     obs, infos = venv.reset(seed=0)
     zero = np.zeros(venv.action_space.shape, np.float32)
@@ -134,7 +143,7 @@ def gym_vector_sps(venv: Any, pf: str | None, seconds: float, min_iters: int) ->
         pol = _load(NATIVE_TL_PF_POLICY).svgp_pf(venv)  # type: ignore[union-attr]
         pol.reset(obs, infos)
 
-    def step() -> None:
+    def step() -> tuple[int, np.ndarray]:
         if pf == "per_env":
             a = pol.act(st["obs"], st["ended"])
         elif pf == "native":
@@ -148,12 +157,14 @@ def gym_vector_sps(venv: Any, pf: str | None, seconds: float, min_iters: int) ->
                     pol.reset_row(int(k), _row(obs, int(k)), _rows_info(infos, int(k)))
             else:
                 pol.reset(obs, infos, rows=st["ended"])
+        m = E - int(st["ended"].sum())
         st["obs"], st["ended"] = obs, te | tr
+        return m, st["ended"]
 
-    return _timed(step, E, seconds, min_iters)
+    return _timed(step, E, seconds)
 
 
-def dummy_sps(d: DummyVecEnv, pf: bool, seconds: float, min_iters: int) -> float:
+def dummy_sps(d: DummyVecEnv, pf: bool, seconds: float) -> float:
     """Steps/s of SB3's DummyVecEnv (same-step reset)."""
     E = d.num_envs
     d.seed(0)
@@ -165,14 +176,15 @@ def dummy_sps(d: DummyVecEnv, pf: bool, seconds: float, min_iters: int) -> float
         for k in range(E):
             pol.reset_row(k, _row(st["obs"], k), d.reset_infos[k])
 
-    def step() -> None:
+    def step() -> tuple[int, np.ndarray]:
         obs, r, done, infos = d.step(pol.act(st["obs"], no_skip) if pf else zero)
         if pf:
             for k in np.flatnonzero(done):
                 pol.reset_row(int(k), _row(obs, int(k)), d.reset_infos[int(k)])
         st["obs"] = obs
+        return E, done
 
-    return _timed(step, E, seconds, min_iters)
+    return _timed(step, E, seconds)
 
 
 def ppo_sps(vec: Any, n_steps: int, rollouts: int) -> float:
@@ -209,7 +221,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="smoke run: E = 1, 16, short timings, 20-step episodes")
     ap.add_argument("--num-envs", default="1,16,64,256", help="comma-separated E values")
-    ap.add_argument("--seconds", type=float, default=2.0, help="minimum timing per measurement (s)")
+    ap.add_argument("--seconds", type=float, default=1.0,
+                    help="minimum timing per measurement (s); each also covers one full episode of every row")
+    ap.add_argument("--episode-steps", type=int, default=200, help="episode length (max_episode_steps)")
     ap.add_argument("--configs", default=",".join(CONFIGS), help="comma-separated configurations")
     ap.add_argument("--no-ppo", action="store_true", help="skip the PPO measurements")
     ap.add_argument("--no-memory", action="store_true", help="skip the tracemalloc pass")
@@ -217,8 +231,7 @@ def main() -> int:
     torch.set_num_threads(1)
     Es = [1, 16] if args.quick else [int(x) for x in args.num_envs.split(",")]
     seconds = 0.2 if args.quick else args.seconds
-    min_iters = 2 if args.quick else 5
-    kw = dict(KW, max_episode_steps=20) if args.quick else dict(KW)
+    kw = dict(KW, max_episode_steps=20 if args.quick else args.episode_steps)
     n_steps, rollouts = (8, 1) if args.quick else (16, 2)
     native_pf = _load(NATIVE_TL_PF_POLICY) is not None
     res: dict[str, dict[str, dict[str, float | None]]] = {}
@@ -236,17 +249,17 @@ def main() -> int:
         res[name], mem[name] = {}, {}
         make_native = lambda E: gym.make_vec(env_id, num_envs=E, vectorization_mode="vector_entry_point", **kw)  # noqa: E731
         make_sync = lambda E: gym.make_vec(env_id, num_envs=E, vectorization_mode="sync", **kw)  # noqa: E731
-        gym_vector_sps(make_native(1), None, 0.0, 2)  # warm up: terrain, map, raster, imports
+        gym_vector_sps(make_native(1), None, 0.0)  # warm up: terrain, map, raster, imports
         print(f"\n{name}: steps/s (one thread)")
         print(f"{'E':>5s} {'native':>10s} {'sync':>10s} {'dummy':>10s} {'ppo_nat':>10s} {'ppo_dum':>10s}"
               f" {'nat/sync':>9s} {'ppo n/d':>8s} {'MiB nat':>8s} {'MiB sync':>8s}")
         for E in Es:
             r: dict[str, float | None] = {}
-            r["native"] = gym_vector_sps(make_native(E), "native" if pf else None, seconds, min_iters) \
+            r["native"] = gym_vector_sps(make_native(E), "native" if pf else None, seconds) \
                 if (native_pf or not pf) else None
-            r["sync"] = gym_vector_sps(make_sync(E), "per_env" if pf else None, seconds, min_iters)
+            r["sync"] = gym_vector_sps(make_sync(E), "per_env" if pf else None, seconds)
             r["dummy"] = dummy_sps(DummyVecEnv([lambda: gym.make(env_id, **kw) for _ in range(E)]), pf,
-                                   seconds, min_iters)
+                                   seconds)
             if args.no_ppo or pf:  # PPO trains the env itself; the PF-as-policy rows have no PPO figure
                 r["ppo_native"] = r["ppo_dummy"] = None
             else:
