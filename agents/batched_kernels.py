@@ -45,6 +45,28 @@ def _jit(fn: Any) -> Any:
     return numba.njit(cache=True, nogil=True)(fn) if HAVE_NUMBA else fn
 
 
+def _jit_reassoc(fn: Any) -> Any:
+    # Reassociation and contraction only (no NaN/inf assumptions): lets the compiler vectorise a
+    # dot product's sum; for finite inputs the result moves by a few ulps.
+    return numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})(fn) if HAVE_NUMBA else fn
+
+
+@_jit_reassoc
+def _whitened_norm2(rr: NDArray[np.float64], invT: NDArray[np.float64], xv: NDArray[np.float64]) -> float:
+    """``|rr (L⁻¹)ᵀ|²`` for one particle: ``invT`` ``(n, n)`` upper triangular (pragma: compiled)."""
+    n = rr.shape[0]
+    for a in range(n):
+        xv[a] = 0.0
+    for b in range(n):
+        ub = rr[b]
+        for a in range(b, n):
+            xv[a] += ub * invT[b, a]
+    xx = 0.0
+    for a in range(n):
+        xx += xv[a] * xv[a]
+    return xx
+
+
 @_jit
 def _propagate(P: NDArray[np.float64], Ek: NDArray[np.float64], vdt: NDArray[np.float64],
                out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
@@ -177,17 +199,8 @@ def _raster_ping(P: NDArray[np.float64], body: NDArray[np.float64], grid: NDArra
                     s_log += math.log(s2)
             if correlated:
                 # x = u (L⁻¹)ᵀ; (L⁻¹)ᵀ is upper triangular, so row b adds to x[b:] only (the skipped
-                # terms are exact zeros). Accumulating all x[a] together keeps the inner loop
-                # independent across a (vectorised) instead of one serial chain per x[a].
-                for a in range(n):
-                    xv[a] = 0.0
-                for b in range(n):
-                    ub = rr[b]
-                    for a in range(b, n):
-                        xv[a] += ub * invT[r, b, a]
-                xx = 0.0
-                for a in range(n):
-                    xx += xv[a] * xv[a]
+                # terms are exact zeros). A non-finite row is delegated, so its value is never used.
+                xx = _whitened_norm2(rr, invT[r], xv) if nonfinite == 0.0 else math.nan
                 out[r, j, 0] = xx
             else:
                 out[r, j, 0] = s_q + s_log
@@ -195,7 +208,7 @@ def _raster_ping(P: NDArray[np.float64], body: NDArray[np.float64], grid: NDArra
             out[r, j, 2] = s_r
             out[r, j, 3] = s_rr
             out[r, j, 4] = s_var
-            out[r, j, 5] = off / n
+            out[r, j, 5] = off / n  # exact: a count over n, as numpy's mean
             out[r, j, 6] = nonfinite
 
 
