@@ -200,3 +200,19 @@ def test_get_set_call_and_close():
     assert [x.shape for x in v.call("estimate_to_action", np.zeros(3), np.zeros(6))] == [(3,), (3,)]
     v.close()
     assert v.closed
+
+
+def test_gymnasium_vector_wrappers_run_on_it():
+    """RecordEpisodeStatistics reads metadata["autoreset_mode"] (NEXT_STEP) and the flags;
+    DictInfoToList reads the vector-format infos."""
+    v = gym.wrappers.vector.RecordEpisodeStatistics(make(2))
+    v.reset(seed=0)
+    total = np.zeros(2)
+    for _ in range(4):
+        _, r, _, tr, info = v.step(np.zeros((2, 3), np.float32))
+        total += r
+    assert tr.all() and np.allclose(info["episode"]["r"], total, rtol=1e-6) and info["episode"]["l"].tolist() == [4, 4]
+    d = gym.wrappers.vector.DictInfoToList(make(2))
+    _, infos = d.reset(seed=0)
+    _, (_, i1) = single(1)
+    assert isinstance(infos, list) and infos[1]["agent_seed"] == i1["agent_seed"]

@@ -29,32 +29,28 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvO
 __all__ = ["SB3VecEnv", "make_sb3_vec_env", "split_infos"]
 
 
-def _row_value(v: NDArray[Any], k: int) -> Any:
-    """Row ``k`` of a vector-info array as the single env gave it: a Python scalar for a 1-D
-    array (``info["position_error"]`` is a float there), an array copy otherwise."""
-    if v.ndim == 1 and v.dtype != object:
-        return v[k].item()
-    x = v[k]
-    return x.copy() if isinstance(x, np.ndarray) else x
-
-
 def split_infos(infos: dict[str, Any], n: int) -> list[dict[str, Any]]:
     """Gymnasium's vector-format infos (``{key: (n, ...) array, "_key": mask}``, nested dicts
-    likewise) as ``n`` per-env dicts holding only the keys whose mask is set for that env."""
+    likewise) as ``n`` per-env dicts holding only the keys whose mask is set for that env.
+
+    Row values are what the single env gave: a Python scalar from a 1-D array
+    (``info["position_error"]`` is a float there; ``tolist`` converts a whole column at once),
+    a row of a copy for an N-D array, the element of an object array."""
     out: list[dict[str, Any]] = [{} for _ in range(n)]
     for key, value in infos.items():
         if key.startswith("_") and key[1:] in infos:
             continue
         mask = infos.get(f"_{key}")
-        rows = range(n) if mask is None else np.flatnonzero(mask)
+        rows = range(n) if mask is None else np.flatnonzero(mask).tolist()
         if isinstance(value, dict):
             subs = split_infos(value, n)
             for k in rows:
                 out[k][key] = subs[k]
-        else:
-            arr = np.asarray(value)
-            for k in rows:
-                out[k][key] = _row_value(arr, int(k))
+            continue
+        arr = np.asarray(value)
+        vals = arr.tolist() if arr.ndim == 1 and arr.dtype != object else (arr if arr.dtype == object else arr.copy())
+        for k in rows:
+            out[k][key] = vals[k]
     return out
 
 
