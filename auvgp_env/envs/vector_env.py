@@ -33,6 +33,8 @@ Hook API for subclasses (``single_env_cls`` plus three methods)::
             #          the base masks them to ``rows`` (zeros elsewhere, like SyncVectorEnv) and
             #          adds the counters below.
             # Also add the step's observation-clip counts to self.n_obs_clipped[rows].
+            # When it runs, self.steps[rows] already counts this step (the single env's _k + 1),
+            # and n_action_clipped / n_action_nonfinite include this step's action.
 
 The base keeps, per row, ``n_action_clipped``, ``n_obs_clipped`` (set from the env's own count
 after its reset: the reset observation's clips), ``steps`` and ``n_action_nonfinite`` ((E,) int64),
