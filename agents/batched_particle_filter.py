@@ -21,9 +21,11 @@ different order than the single filter's ``dot``).
 
 **The common path is batched; the rare ones are delegated.** A row whose ping is not the common
 case -- invalid or NaN beams (a beam set of its own), a map answer that is not finite, a failed
-update (off the map, gated, nothing explains the ping), a ping that triggers progressive updates --
+update (off the map, gated, nothing explains the ping) --
 is written back into ``filters[k]``, updated there by :meth:`ParticleFilter.update` itself and read
-back. Those steps cost what a single filter costs, and they are counted in
+back. Progressive updates are batched too (the same stages, bisection and regularised
+resampling per row); a row whose re-evaluated ping turns non-finite mid-way is restored
+(particles, weights, counters, generator state) and delegated. Those steps cost what a single filter costs, and they are counted in
 ``n_delegated_updates``. On the bundled maps with the baseline knobs no step of 1,200 needed it.
 Measurement models other than the paper's Gaussian (:class:`~agents.measurement_model.GPMeasurementModel`
 with ``beam_likelihood="gaussian"``) and the shared correlated one
@@ -431,21 +433,10 @@ class BatchedParticleFilter:
         else:
             s2_add = white
             sd, inv_T = np.ones((rows.size, n)), np.zeros((rows.size, n, n))
-        if self.use_kernels and self._raster:
-            body = b @ mm._R_mount_T + mm.mount_xyz  # (R, n, 3)
-            ext = np.array(mm.extent if mm.extent is not None else (-np.inf, np.inf, -np.inf, np.inf))
-            out = batched_kernels.raster_ping(P, body, mm.predictor, ext, sd, inv_T, s2_add, self._correlated,
-                                              mm.include_map_noise)
-            quad, qs, s_r, s_rr, s_var, frac = (out[..., i] for i in range(6))
-            finite_all = ~(out[..., 6] > 0).any(axis=1)
-            self._count_queries(mm.predictor, rows.size * J * n)
-        else:
-            quad, qs, s_r, s_rr, s_var, frac, finite_all = self._ping_sums_numpy(P, b, sd, inv_T, s2_add)
-        with np.errstate(invalid="ignore", over="ignore"):
-            if self._correlated:
-                ll = alpha[:, None] * (-0.5 * quad - chol[2][:, None] - chol[3][:, None] - 0.5 * n * _LOG_2PI)
-            else:
-                ll = -0.5 * (quad + n * _LOG_2PI)
+        hD = chol[2] if self._correlated else np.zeros(rows.size)
+        hC = chol[3] if self._correlated else np.zeros(rows.size)
+        quad, qs, s_r, s_rr, s_var, frac, finite_all = self._ping_sums(P, b, sd, inv_T, s2_add)
+        ll = self._loglik(quad, n, alpha, hD, hC)
         nsq = qs / n
         finite_all &= np.isfinite(ll).all(axis=1)
         w0 = np.exp(LW)
@@ -461,7 +452,15 @@ class BatchedParticleFilter:
         ess = 1.0 / np.einsum("rj,rj->r", w, w)
         done = finite_all & (f_off <= c.offmap_threshold) & gate_ok & np.isfinite(lse)
         if c.progressive_ess > 0:
-            done &= ~(ess < c.progressive_ess * J)
+            prog = np.flatnonzero(done & (ess < c.progressive_ess * J))
+            if prog.size:  # one update would collapse these clouds: the ping in stages
+                ok, logw_p = self._progressive(rows[prog], np.where(np.isfinite(ll[prog]), ll[prog], -np.inf),
+                                               b[prog], sd[prog], inv_T[prog], s2_add[prog], alpha[prog],
+                                               hD[prog], hC[prog])
+                done[prog[~ok]] = False  # restored: the row's own filter does this ping
+                logw[prog[ok]] = logw_p[ok]
+                w[prog[ok]] = np.exp(logw_p[ok])
+                ess[prog[ok]] = 1.0 / np.einsum("rj,rj->r", w[prog[ok]], w[prog[ok]])
         if self._correlated:
             self._commit_correlated(rows, done, temper_state, chol, alpha)
         R = rows[done]
@@ -495,6 +494,109 @@ class BatchedParticleFilter:
         if low.any():
             self._resample(R[low])
         return done
+
+    def _ping_sums(self, P: NDArray[np.float64], b: NDArray[np.float64], sd: NDArray[np.float64],
+                   inv_T: NDArray[np.float64], s2_add: NDArray[np.float64]) -> tuple[Any, ...]:
+        """``(quadratic form, Σ r²/s², Σ r, Σ r², Σ var, off-map fraction)`` per particle of ``P``
+        ``(R, J, 6)`` for pings ``b`` ``(R, n, 3)``, and whether each row was finite (kernel or numpy)."""
+        mm: GPMeasurementModel = self.filters[0].measurement_model  # type: ignore[assignment]
+        if not (self.use_kernels and self._raster):
+            return self._ping_sums_numpy(P, b, sd, inv_T, s2_add)
+        body = b @ mm._R_mount_T + mm.mount_xyz  # (R, n, 3)
+        ext = np.array(mm.extent if mm.extent is not None else (-np.inf, np.inf, -np.inf, np.inf))
+        out = batched_kernels.raster_ping(P, body, mm.predictor, ext, sd, inv_T, s2_add, self._correlated,
+                                          mm.include_map_noise)
+        self._count_queries(mm.predictor, P.shape[0] * P.shape[1] * b.shape[1])
+        return (*(out[..., i] for i in range(6)), ~(out[..., 6] > 0).any(axis=1))
+
+    def _loglik(self, quad: NDArray[np.float64], n: int, alpha: NDArray[np.float64], hD: NDArray[np.float64],
+                hC: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Per-particle log-likelihood ``(R, J)`` of the ping from its quadratic form (model's formula)."""
+        with np.errstate(invalid="ignore", over="ignore"):
+            if self._correlated:
+                return alpha[:, None] * (-0.5 * quad - hD[:, None] - hC[:, None] - 0.5 * n * _LOG_2PI)
+            return -0.5 * (quad + n * _LOG_2PI)
+
+    def _progressive(self, rows: NDArray[np.intp], ll: NDArray[np.float64], b: NDArray[np.float64],
+                     sd: NDArray[np.float64], inv_T: NDArray[np.float64], s2_add: NDArray[np.float64],
+                     alpha: NDArray[np.float64], hD: NDArray[np.float64],
+                     hC: NDArray[np.float64]) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+        """``ParticleFilter._progressive`` for ``rows`` at once: ``(completed (R,), final log-weights
+        (R, J))``; particles updated in place. A row whose re-evaluated ping is not finite is
+        restored (particles, weights, counters, generator) and reported not completed."""
+        c, d, J, n = self.config, self.diagnostics, self.n_particles, b.shape[1]
+        snap = (self.particles[rows].copy(), self.log_weights[rows].copy(), d.n_resamples[rows].copy(),
+                d.n_progressive_stages[rows].copy(), [self.rngs[k].bit_generator.state for k in rows])
+        target = c.progressive_ess * J
+        remaining = np.ones(rows.size)
+        logw0 = self.log_weights[rows].copy()
+        lw = logw0.copy()
+        active = np.ones(rows.size, dtype=bool)  # rows still taking stages
+        ok = np.ones(rows.size, dtype=bool)
+        for stage in range(c.progressive_max_stages):
+            a = np.flatnonzero(active)
+            if a.size == 0:
+                break
+            last = stage == c.progressive_max_stages - 1
+            beta = remaining[a] if last else _largest_fractions(logw0[a], ll[a], remaining[a], target)
+            step = logw0[a] + beta[:, None] * ll[a]
+            lw[a] = step - _row_logsumexp(step)[:, None]
+            remaining[a] -= beta
+            more = remaining[a] > 1e-9
+            active[a[~more]] = False
+            a = a[more]
+            if a.size == 0:
+                break
+            R = rows[a]
+            self.log_weights[R] = lw[a]
+            self._cache = None
+            self._regularised_resample(R)
+            d.n_progressive_stages[R] += 1
+            quad, *_, fin = self._ping_sums(self.particles[R], b[a], sd[a], inv_T[a], s2_add[a])
+            lla = self._loglik(quad, n, alpha[a], hD[a], hC[a])
+            fin &= np.isfinite(lla).all(axis=1)
+            ok[a[~fin]] = False
+            active[a[~fin]] = False
+            ll[a] = np.where(np.isfinite(lla), lla, -np.inf)
+            logw0[a] = self.log_weights[R]
+            lw[a] = logw0[a]
+        bad = np.flatnonzero(~ok)
+        for i in bad:  # rare: put the row back as it was, for its own filter to redo the ping
+            k = rows[i]
+            self.particles[k], self.log_weights[k] = snap[0][i], snap[1][i]
+            d.n_resamples[k], d.n_progressive_stages[k] = snap[2][i], snap[3][i]
+            self.rngs[k].bit_generator.state = snap[4][i]
+        self._cache = None
+        return ok, lw
+
+    def _regularised_resample(self, rows: NDArray[np.intp]) -> None:
+        """``ParticleFilter._regularised_resample`` for ``rows``: resample, then jitter x, y, yaw by the
+        regularised-PF bandwidth times each row's weighted cloud covariance."""
+        dims = list(ESTIMATED_DOFS)
+        J = self.n_particles
+        Pc: NDArray[np.float64]
+        if self.use_kernels:
+            _, Pc = batched_kernels.weighted_moments(self.particles[rows], self.log_weights[rows])
+        else:
+            w = np.exp(self.log_weights[rows])
+            Pc = batched_weighted_covariance(self.particles[rows], w, batched_weighted_mean(self.particles[rows], w))
+        C = Pc[:, dims][:, :, dims]
+        finite = np.asarray(np.isfinite(C).all(axis=(1, 2)), dtype=bool)
+        C = np.where(finite[:, None, None], C, 0.0)
+        h = (4.0 / (J * (len(dims) + 2))) ** (1.0 / (len(dims) + 4))
+        C = 0.5 * (C + C.transpose(0, 2, 1))
+        vals, vecs = np.linalg.eigh(C)
+        L = vecs * np.sqrt(np.clip(vals, 0.0, None))[:, None, :]  # particle_filter._sqrt_psd, row-wise
+        rngs = [self.rngs[k] for k in rows]
+        anc = resample_rows(self._resampler, np.exp(self.log_weights[rows]), rngs)
+        p = np.take_along_axis(self.particles[rows], anc[:, :, None], axis=1)
+        jit = np.stack([g.standard_normal((J, len(dims))) for g in rngs])
+        p[:, :, dims] += np.matmul(jit, (h * L).transpose(0, 2, 1))
+        p[:, :, 5] = wrap_angle(p[:, :, 5])
+        self.particles[rows] = p
+        self.log_weights[rows] = -np.log(J)
+        self.diagnostics.n_resamples[rows] += 1
+        self._cache = None
 
     @staticmethod
     def _count_queries(predictor: Any, n: int) -> None:
@@ -653,3 +755,21 @@ class BatchedParticleFilter:
         self.diagnostics.n_resamples[rows] += 1
         self._cache = None
 
+
+def _largest_fractions(logw: NDArray[np.float64], ll: NDArray[np.float64], upper: NDArray[np.float64],
+                       target: float) -> NDArray[np.float64]:
+    """``particle_filter._largest_fraction`` for every row: the largest β in (0, upper] whose weights
+    ``logw + β ll`` keep the ESS ≥ ``target`` (the same 30-step bisection, all rows together)."""
+    def ess(beta: NDArray[np.float64]) -> NDArray[np.float64]:
+        a = logw + beta[:, None] * ll
+        w = np.exp(a - _row_logsumexp(a)[:, None])
+        return 1.0 / np.einsum("rj,rj->r", w, w)
+
+    whole = ess(upper) >= target
+    lo, hi = np.zeros_like(upper), upper.copy()
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        up = ess(mid) >= target
+        lo = np.where(up, mid, lo)
+        hi = np.where(up, hi, mid)
+    return np.where(whole, upper, np.maximum(lo, 1e-3 * upper))

@@ -136,15 +136,34 @@ def test_rare_paths_are_delegated_and_still_equal():
     assert bpf.diagnostics.n_failed_updates[2] == 2 and bpf.diagnostics.n_predict_only[1] == 6
 
 
-def test_progressive_updates_are_delegated_and_equal():
+def test_progressive_updates_are_batched_and_equal():
     # The paper's independent beams with the cloud 15 m off: the first pings would collapse it.
     predictor, settings, missions = _setting("paper")
     batch, singles = _pair(predictor, settings, missions)
     bpf = BatchedParticleFilter([a.filter for a in batch])
     assert _run(bpf, singles, missions, steps=8) < TOL
     assert bpf.diagnostics.n_progressive_stages.sum() > 0
-    assert bpf.n_delegated_updates.sum() > 0
+    assert bpf.n_delegated_updates.sum() == 0  # the stages ran batched, none went to a single filter
 
+
+def test_progressive_row_turning_non_finite_is_restored_and_delegated(monkeypatch):
+    predictor, settings, missions = _setting("paper")
+    batch, singles = _pair(predictor, settings, missions)
+    bpf = BatchedParticleFilter([a.filter for a in batch])
+    real = bpf._ping_sums
+    calls = []
+
+    def flaky(P, *args):
+        out = list(real(P, *args))
+        calls.append(P.shape[0])
+        if len(calls) == 2:  # the first re-evaluation of a progressive stage: row 0 of it "goes off the map"
+            out[-1] = out[-1].copy()
+            out[-1][0] = False
+        return tuple(out)
+
+    monkeypatch.setattr(bpf, "_ping_sums", flaky)
+    assert _run(bpf, singles, missions, steps=3) < TOL  # the restored row redone by its own filter
+    assert bpf.n_delegated_updates.sum() == 1
 
 def test_rows_mask_leaves_other_rows_untouched():
     predictor, settings, missions = _setting()
