@@ -11,8 +11,10 @@ A run folder (``--out``) holds, each written atomically:
 | ``checkpoints/step_<n>.zip`` | every ``--checkpoint-freq`` steps (0: none) |
 | ``learning_curve.csv`` | validation mean/std return per evaluation and every training episode's return (Monitor); env rewards, so metres unless ``reward_scale`` is set |
 
-Training envs: ``n_envs`` ``SplitEnv``\\ s of the ``train`` split (worker ``i`` takes episodes
-``seed·10⁵ + i, + n_envs, ...``), each under ``Monitor``, in a ``DummyVecEnv``. Validation:
+Training envs: ``n_envs`` rows of the ``train`` split (row ``i`` takes episodes
+``seed·10⁵ + i, + n_envs, ...``): the id's native batched vector env when the split has one
+seabed (``--maps ui`` / ``di``), else ``SplitEnv``\\ s under ``Monitor`` in a ``DummyVecEnv``
+(``--vec-env``, ``auvgp_env.experiments.rl_vector``). Validation:
 the first ``--n-eval-episodes`` episodes of ``validation``, the same ones at every evaluation.
 ``test`` is never read here. Loading (``load_run``) builds a fresh model from the manifest and
 loads only the weights (``set_parameters``: ``torch.load(weights_only=True)``), so no pickle is
@@ -34,6 +36,7 @@ import numpy as np
 
 from auvgp_env.experiments.rl_config import ALGOS, Hyperparams, algo_class, load_hyperparams, parse_policy_kwargs
 from auvgp_env.experiments.rl_envs import SplitEnv
+from auvgp_env.experiments.rl_vector import VEC_ENVS, make_training_vec_env
 from auvgp_env.experiments.splits import MAP_SETTINGS, split_episodes
 from auvgp_env.fileio import atomic_write, ensure_output_dir, open_npz, read_text, write_text
 
@@ -146,8 +149,12 @@ def _curve_writer(path: Path, rows: list[dict[str, Any]]) -> None:
 def train_agent(algo: str, env_id: str, conf: str | os.PathLike[str], out_dir: str | os.PathLike[str], *,
                 seed: int = 0, maps: str = "oracle", env_kwargs: dict[str, Any] | None = None,
                 n_timesteps: int | None = None, eval_freq: int = 1000, n_eval_episodes: int = 5,
-                checkpoint_freq: int = 0, progress_bar: bool = False) -> Path:
-    """Train ``algo`` on ``env_id``'s training split with the YAML block of ``conf``; returns the run folder."""
+                checkpoint_freq: int = 0, progress_bar: bool = False, vec_env: str = "auto") -> Path:
+    """Train ``algo`` on ``env_id``'s training split with the YAML block of ``conf``; returns the run folder.
+
+    ``vec_env``: ``"auto"`` (the native batched env where it applies), ``"native"`` or ``"dummy"``
+    (``auvgp_env.experiments.rl_vector``); the manifest records which ran.
+    """
     from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
@@ -165,17 +172,15 @@ def train_agent(algo: str, env_id: str, conf: str | os.PathLike[str], out_dir: s
     kw = dict(env_kwargs or {})
     n = hp.n_envs
 
-    def make(i: int) -> Any:
-        return lambda: Monitor(SplitEnv(env_id, "train", maps, kw, start=seed * _TRAIN_STREAM + i, stride=n))
-
-    venv: Any = DummyVecEnv([make(i) for i in range(n)])
+    venv: Any
+    venv, vec_kind = make_training_vec_env(env_id, maps, kw, n, seed * _TRAIN_STREAM, vec_env)
     eval_env: Any = DummyVecEnv([lambda: Monitor(SplitEnv(env_id, "validation", maps, kw, n_episodes=n_eval_episodes))])
     if hp.normalize:
         gamma = float(hp.algo_kwargs.get("gamma", 0.99))
         venv = VecNormalize(venv, gamma=gamma)
         eval_env = VecNormalize(eval_env, training=False, norm_reward=False, gamma=gamma)
     manifest = {"algo": hp.algo, "env_id": env_id, "maps": maps, "env_kwargs": kw, "seed": int(seed),
-                "n_timesteps": steps, "policy": hp.policy, "normalize": hp.normalize, "n_envs": n,
+                "n_timesteps": steps, "policy": hp.policy, "normalize": hp.normalize, "n_envs": n, "vec_env": vec_kind,
                 "policy_kwargs": hp.policy_kwargs_text, "algo_kwargs": hp.algo_kwargs,
                 "n_eval_episodes": int(n_eval_episodes), "conf": os.fspath(conf)}
     write_text(out / MANIFEST, json.dumps(manifest, indent=2, sort_keys=True) + "\n", force=True, what="run manifest")
@@ -211,9 +216,23 @@ def train_agent(algo: str, env_id: str, conf: str | os.PathLike[str], out_dir: s
                 _save_model(self.model, out / "checkpoints" / f"step_{self.num_timesteps}.zip")
             return True
 
+    class TrainEpisodes(BaseCallback):
+        """Every training episode's return per row, from the ``info["episode"]`` that Monitor and
+        VecMonitor add when an episode ends (the same for both kinds of vec env)."""
+
+        returns: list[list[float]] = [[] for _ in range(n)]
+
+        def _on_step(self) -> bool:
+            for i, info in enumerate(self.locals.get("infos", [])):
+                ep = info.get("episode")
+                if ep is not None:
+                    self.returns[i].append(float(ep["r"]))
+            return True
+
     ev = SameEpisodesEval(eval_env, n_eval_episodes=n_eval_episodes, eval_freq=max(eval_freq // n, 1),
                           deterministic=True, callback_on_new_best=SaveBest(), verbose=0)
-    model.learn(steps, callback=[ev, Checkpoints()], progress_bar=progress_bar)
+    episodes = TrainEpisodes()
+    model.learn(steps, callback=[ev, Checkpoints(), episodes], progress_bar=progress_bar)
     _save_model(model, out / "model.zip")
     if hp.normalize:
         _save_normalizer(venv, out / "vecnormalize.npz")
@@ -221,9 +240,8 @@ def train_agent(algo: str, env_id: str, conf: str | os.PathLike[str], out_dir: s
              "std_return": float(np.std(r)), "episodes": len(r)}
             for t, r in ev.curve]
     for i in range(n):
-        mon = venv.envs[i] if not hp.normalize else venv.venv.envs[i]
-        rows += [{"kind": f"train_env{i}", "timesteps": "", "mean_return": float(r), "std_return": "",
-                  "episodes": 1} for r in mon.get_episode_rewards()]
+        rows += [{"kind": f"train_env{i}", "timesteps": "", "mean_return": r, "std_return": "",
+                  "episodes": 1} for r in episodes.returns[i]]
     _curve_writer(out / "learning_curve.csv", rows)
     return out
 
@@ -253,6 +271,8 @@ def add_cli_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n-eval-episodes", type=int, default=5)
     p.add_argument("--checkpoint-freq", type=int, default=0, help="checkpoint every this many steps (0: none)")
     p.add_argument("--progress-bar", action="store_true", help="tqdm/rich progress bar (needs rich)")
+    p.add_argument("--vec-env", choices=VEC_ENVS, default="auto",
+                   help="training vector env: the native batched one where it applies (auto), native, or dummy")
 
 
 def cli_main(args: argparse.Namespace) -> int:
@@ -260,6 +280,6 @@ def cli_main(args: argparse.Namespace) -> int:
     out = train_agent(args.algo, args.env, args.conf, args.out, seed=args.seed, maps=args.maps,
                       env_kwargs=args.env_kwargs, n_timesteps=args.n_timesteps, eval_freq=args.eval_freq,
                       n_eval_episodes=args.n_eval_episodes, checkpoint_freq=args.checkpoint_freq,
-                      progress_bar=args.progress_bar)
+                      progress_bar=args.progress_bar, vec_env=args.vec_env)
     print(f"wrote {out}")
     return 0
