@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import weakref
 from typing import Any
 
 import numpy as np
@@ -120,7 +121,7 @@ def propagate(P: NDArray[np.float64], Ek: NDArray[np.float64], vdt: NDArray[np.f
 
 @_jit
 def _raster_ping(P: NDArray[np.float64], body: NDArray[np.float64], grid: NDArray[np.float64],
-                 mgrid: NDArray[np.float64], vgrid: NDArray[np.float64], ext: NDArray[np.float64],
+                 cells: NDArray[np.float64], ext: NDArray[np.float64],
                  sd: NDArray[np.float64], invT: NDArray[np.float64], s2_add: NDArray[np.float64],
                  correlated: bool, out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
     x0g, y0g, res, nxf, nyf = grid[0], grid[1], grid[2], grid[3], grid[4]
@@ -167,13 +168,13 @@ def _raster_ping(P: NDArray[np.float64], body: NDArray[np.float64], grid: NDArra
                     jj = min(int(fy), ny - 2)
                     tx = fx - i
                     ty = fy - jj
-                    k = jj * nx + i
+                    c = cells[jj * (nx - 1) + i]  # the cell's 4 means and 4 variances: one cache line
                     w00 = (1 - tx) * (1 - ty)
                     w10 = tx * (1 - ty)
                     w01 = (1 - tx) * ty
                     w11 = tx * ty
-                    mu = w00 * mgrid[k] + w10 * mgrid[k + 1] + w01 * mgrid[k + nx] + w11 * mgrid[k + nx + 1]
-                    var = w00 * vgrid[k] + w10 * vgrid[k + 1] + w01 * vgrid[k + nx] + w11 * vgrid[k + nx + 1]
+                    mu = w00 * c[0] + w10 * c[1] + w01 * c[2] + w11 * c[3]
+                    var = w00 * c[4] + w10 * c[5] + w01 * c[6] + w11 * c[7]
                 elif ok:
                     mu, var = prior_mean, prior_var
                 else:
@@ -212,6 +213,27 @@ def _raster_ping(P: NDArray[np.float64], body: NDArray[np.float64], grid: NDArra
             out[r, j, 6] = nonfinite
 
 
+_CELLS: weakref.WeakKeyDictionary[Any, tuple[int, NDArray[np.float64]]] = weakref.WeakKeyDictionary()
+
+
+def _cell_table(predictor: Any) -> NDArray[np.float64]:
+    """``(ny-1)·(nx-1) × 8`` table of each raster cell's corner means and variances, ``[m00, m10, m01,
+    m11, v00, v10, v01, v11]`` (x then y neighbours): one 64-byte row per look-up instead of four
+    scattered reads in two grids. Built once per predictor (kept while it lives)."""
+    key = id(predictor._m)
+    hit = _CELLS.get(predictor)
+    if hit is not None and hit[0] == key:
+        return hit[1]
+    ny, nx = predictor.y.size, predictor.x.size
+    m = predictor._m.reshape(ny, nx)
+    v = predictor._v.reshape(ny, nx)
+    t = np.stack([m[:-1, :-1], m[:-1, 1:], m[1:, :-1], m[1:, 1:], v[:-1, :-1], v[:-1, 1:], v[1:, :-1], v[1:, 1:]],
+                 axis=-1).reshape(-1, 8)
+    t = np.ascontiguousarray(t)
+    _CELLS[predictor] = (key, t)
+    return t
+
+
 def raster_ping(P: NDArray[np.float64], body: NDArray[np.float64], predictor: Any, extent: NDArray[np.float64],
                 sd: NDArray[np.float64], inv_T: NDArray[np.float64], s2_add: NDArray[np.float64],
                 correlated: bool, include_noise: bool = False) -> NDArray[np.float64]:
@@ -231,7 +253,7 @@ def raster_ping(P: NDArray[np.float64], body: NDArray[np.float64], predictor: An
                      0.0 if cal.is_identity else 1.0, predictor.noise if include_noise else 0.0], dtype=np.float64)
     R_, J = P.shape[:2]
     out = np.empty((R_, J, 7))
-    _raster_ping(np.ascontiguousarray(P), np.ascontiguousarray(body), grid, predictor._m, predictor._v,
+    _raster_ping(np.ascontiguousarray(P), np.ascontiguousarray(body), grid, _cell_table(predictor),
                  np.asarray(extent, dtype=np.float64), np.ascontiguousarray(sd), np.ascontiguousarray(inv_T),
                  np.ascontiguousarray(s2_add, dtype=np.float64), bool(correlated), out)
     return out
