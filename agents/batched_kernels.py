@@ -69,24 +69,23 @@ def _whitened_norm2(rr: NDArray[np.float64], invT: NDArray[np.float64], xv: NDAr
 
 
 @_jit
+def _rotation(roll: float, pitch: float, yaw: float) -> tuple[float, ...]:  # pragma: no cover - compiled
+    """``geometry.rotation_matrix`` of one pose, row-major, the same products in the same order."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
+            sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
+            -sp, cp * sr, cp * cr)
+
+
+@_jit
 def _propagate(P: NDArray[np.float64], Ek: NDArray[np.float64], vdt: NDArray[np.float64],
                out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
     R_, J = P.shape[0], P.shape[1]
     for r in range(R_):
         for j in range(J):
-            roll, pitch, yaw = P[r, j, 3], P[r, j, 4], P[r, j, 5]
-            cr, sr = math.cos(roll), math.sin(roll)
-            cp, sp = math.cos(pitch), math.sin(pitch)
-            cy, sy = math.cos(yaw), math.sin(yaw)
-            m00 = cy * cp
-            m01 = cy * sp * sr - sy * cr
-            m02 = cy * sp * cr + sy * sr
-            m10 = sy * cp
-            m11 = sy * sp * sr + cy * cr
-            m12 = sy * sp * cr - cy * sr
-            m20 = -sp
-            m21 = cp * sr
-            m22 = cp * cr
+            m00, m01, m02, m10, m11, m12, m20, m21, m22 = _rotation(P[r, j, 3], P[r, j, 4], P[r, j, 5])
             v0, v1, v2 = vdt[r, 0], vdt[r, 1], vdt[r, 2]
             out[r, j, 0] = P[r, j, 0] + (m00 * v0 + m01 * v1 + m02 * v2)
             out[r, j, 1] = P[r, j, 1] + (m10 * v0 + m11 * v1 + m12 * v2)
@@ -134,19 +133,7 @@ def _raster_ping(P: NDArray[np.float64], body: NDArray[np.float64], grid: NDArra
     for r in range(R_):
         add = s2_add[r]
         for j in range(J):
-            roll, pitch, yaw = P[r, j, 3], P[r, j, 4], P[r, j, 5]
-            cr, sr = math.cos(roll), math.sin(roll)
-            cp, sp = math.cos(pitch), math.sin(pitch)
-            cy, sy = math.cos(yaw), math.sin(yaw)
-            m00 = cy * cp
-            m01 = cy * sp * sr - sy * cr
-            m02 = cy * sp * cr + sy * sr
-            m10 = sy * cp
-            m11 = sy * sp * sr + cy * cr
-            m12 = sy * sp * cr - cy * sr
-            m20 = -sp
-            m21 = cp * sr
-            m22 = cp * cr
+            m00, m01, m02, m10, m11, m12, m20, m21, m22 = _rotation(P[r, j, 3], P[r, j, 4], P[r, j, 5])
             px, py, pz = P[r, j, 0], P[r, j, 1], P[r, j, 2]
             nonfinite = 0.0
             off = 0.0
