@@ -8,7 +8,7 @@ differ in the last bit can resample differently and diverge.
 import numpy as np
 import pytest
 
-import auvgp_env.sim.vehicle_batch as vb
+from auvgp_env.sim import raycast
 from auvgp_env.sim.dead_reckoning import DRNoise, corrupt_step
 from auvgp_env.sim.geometry import rotation_matrix
 from auvgp_env.sim.sonar import SonarConfig, _beam_geometry, simulate_pings
@@ -109,7 +109,7 @@ def test_pings_marcher_pings_equal_single(terrain):
     t0, t1 = terrain._clip_interval(o, d, sonar.max_range)
     span = np.maximum(t1 - t0, 0.0)
     kmax = np.ceil(span / terrain._march_step(d, span)).reshape(E, B).max(axis=1)
-    marcher = B * (kmax + 1) > vb._DENSE_BUDGET
+    marcher = B * (kmax + 1) > raycast._DENSE_BUDGET
     assert marcher.any() and not marcher.all()
     pb = simulate_pings_batch(terrain, P, sonar, [np.random.default_rng(s) for s in seeds])
     for k in range(E):
@@ -126,7 +126,7 @@ def test_dense_grouping_keeps_rows_exact(terrain, monkeypatch):
     seeds = rng.integers(0, 2**32, E)
     ref = [simulate_pings(terrain, P[k:k + 1], sonar, np.random.default_rng(seeds[k])) for k in range(E)]
     for budget in (1, 1 << 30):
-        monkeypatch.setattr(vb, "_DENSE_BATCH_BUDGET", budget)
+        monkeypatch.setattr(raycast, "_DENSE_BATCH_BUDGET", budget)
         pb = simulate_pings_batch(terrain, P, sonar, [np.random.default_rng(s) for s in seeds])
         assert all(_same(pb.beams[k], ref[k].beams[0]) for k in range(E))
 

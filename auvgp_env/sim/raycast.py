@@ -27,6 +27,12 @@ _REFINE_MAX_ITER = 40
 # ping needs ~32 x 200 at 200 m range on 2 m cells; survey chunks (~1e6) go to the marcher,
 # which stops each ray at its first crossing instead of sampling the whole slab.
 _DENSE_BUDGET = 1 << 16
+# Samples per dense cast here: rays are cast in groups of about this many samples, so the
+# temporaries (0.5 MB each) stay cache-resident; measured at 32 beams, one 2**20-sample group
+# cast E = 256 pings ~1.7x slower than groups of 2**16.
+_DENSE_BATCH_BUDGET = 1 << 16
+# Rays per marcher call (the ray caster's own chunk).
+_MARCH_CHUNK = 16384
 
 # Brackets found so far: ray indices and (t_lo, t_hi, f_lo, f_hi) per batch of rays.
 _Hits = tuple[list[NDArray[np.intp]], list[tuple[NDArray[np.float64], ...]]]
@@ -389,6 +395,93 @@ class RayCaster:
         c1 = first + 1
         root = self._refine_cell(o, d, t[rows, first], t[rows, c1], f[rows, first], f[rows, c1])
         return np.where(hit, root, out)
+
+    def raycast_pings(self, o: NDArray[np.float64], d: NDArray[np.float64], max_range: float,
+                      B: int) -> NDArray[np.float64]:
+        """Ranges ``(E·B,)`` (m, NaN = miss) of E pings of B rays each (origins ``o`` and directions
+        ``d`` ``(E·B, 3)``, map frame), each ping exactly as :meth:`raycast` casts it alone.
+
+        ``raycast`` on one ping normalises the directions, clips each ray to the slab where a hit
+        is possible, and takes its dense path when ``B * (kmax + 1) <= _DENSE_BUDGET`` (``kmax`` the
+        ping's largest sample count), else the marcher. The same choice is made per ping here
+        (both paths are elementwise per ray); the dense pings are cast together on a ragged sample
+        array, the marcher pings through the marcher together, so every range is bitwise the
+        one-ping cast's (a vector env's pings equal its single envs').
+        """
+        n = o.shape[0]
+        E = n // B if B else 0
+        out = np.full(n, np.nan)
+        if n == 0:
+            return out
+        if not np.isfinite(d).all():
+            raise ValueError("ray directions must be finite")
+        norm = np.sqrt(np.einsum("ij,ij->i", d, d))
+        d = d / norm[:, None]
+        rmax = float(max_range)
+        t0, t1 = self._clip_interval(o, d, rmax)
+        valid = t1 >= t0
+        span = np.maximum(t1 - t0, 0.0)
+        step = self._march_step(d, span)
+        nsteps = np.ceil(span / step)
+        kping = nsteps.reshape(E, B).max(axis=1)  # each ping's kmax, as its own cast finds it
+        dense = np.repeat(B * (kping + 1) <= _DENSE_BUDGET, B)
+        rays = np.flatnonzero(dense & valid)  # invalid rays (empty interval) miss: NaN
+        if rays.size:
+            # The one-ping dense cast samples k = 0..kmax; samples past a ray's own nsteps + 1 all
+            # repeat its interval end (t0 + k step >= t0 + span there), so they add no crossing.
+            kend = np.minimum(np.repeat(kping, B)[rays], nsteps[rays] + 1.0).astype(np.int64)
+            cum = np.cumsum(kend + 1)
+            start = 0
+            while start < rays.size:  # groups of rays of about _DENSE_BATCH_BUDGET samples (cache-sized)
+                base = cum[start - 1] if start else 0
+                stop = max(int(np.searchsorted(cum, base + _DENSE_BATCH_BUDGET, side="right")), start + 1)
+                r = rays[start:stop]
+                out[r] = self._raycast_dense_ragged(o[r], d[r], t0[r], span[r], step[r], kend[start:stop])
+                start = stop
+        mp = np.flatnonzero(~dense)
+        if mp.size:  # pings of many beams: the marcher, which is elementwise per ray
+            for s in range(0, mp.size, _MARCH_CHUNK):
+                sel = mp[s:s + _MARCH_CHUNK]
+                out[sel] = self._raycast_chunk(o[sel], d[sel], t0[sel].copy(), t1[sel].copy())
+        return out
+
+
+    def _raycast_dense_ragged(
+            self, o: NDArray[np.float64], d: NDArray[np.float64], t0: NDArray[np.float64],
+            span: NDArray[np.float64], step: NDArray[np.float64], kend: NDArray[np.int64],
+        ) -> NDArray[np.float64]:
+        """The ray caster's dense path (``RayCaster._raycast_dense``) on rays with non-empty intervals,
+        each sampled only at its own ``k = 0..kend`` (a ragged, flat sample array instead of the
+        ``(N, kmax + 1)`` rectangle): the same sample parameters ``min(t0 + k step, t0 + span)``, the
+        same ``ray_z - height`` values (``RayCaster._f``), the same first sign change and the same
+        in-cell root (``RayCaster._refine_cell``), so the same ranges (m, NaN = miss) bit for bit.
+        """
+        n = o.shape[0]
+        out = np.full(n, np.nan)
+        cnt = kend + 1
+        first = np.cumsum(cnt) - cnt  # flat index of each ray's sample 0
+        S = int(cnt.sum())
+        ray = np.repeat(np.arange(n), cnt)
+        k = (np.arange(S) - first[ray]).astype(np.float64)
+        t = np.minimum(t0[ray] + k * step[ray], (t0 + span)[ray])
+        # RayCaster._f (ray_z - height, xy clamped into the grid) with per-sample columns gathered
+        # one by one: gathering (S, 3) rows of o and d cost as much as the height lookup itself.
+        gx, gy = self._x, self._y
+        px = clip_fast(o[:, 0][ray] + t * d[:, 0][ray], gx[0], gx[-1])
+        py = clip_fast(o[:, 1][ray] + t * d[:, 1][ray], gy[0], gy[-1])
+        f = (o[:, 2][ray] + t * d[:, 2][ray]) - self._height_inside(px, py)
+        f0 = f[first]
+        on = f0 == 0.0  # starts exactly on the seabed: hit at t0
+        out[on] = t0[on]
+        # First sample k >= 1 at or below the seabed, per ray (S where none).
+        cand = np.where((f <= 0.0) & (k >= 1.0), np.arange(S), S)
+        c = np.minimum.reduceat(cand, first)
+        hit = (f0 > 0.0) & (c < S)
+        if hit.any():
+            j = c[hit]
+            h = np.flatnonzero(hit)
+            out[h] = self._refine_cell(o[h], d[h], t[j - 1], t[j], f[j - 1], f[j])
+        return out
 
     def _refine_cell(
         self,
