@@ -32,6 +32,12 @@ Accepted files:
 
 A UI dataset covers every beam of its mission; pass ``mission=`` (the mission file it was
 propagated from) to keep only the training section (outer loops), as the paper trains.
+
+Missions and UI datasets carry the CRS of the terrain they were simulated over (a projected
+GeoTIFF/NetCDF, or a lon/lat grid projected by ``terrain_io``; :attr:`Mission.crs`,
+:func:`ui_crs`): it is the point set's ``metadata["projection"]``, as for a user's lon/lat or
+``crs=`` points, so the map trained on them can give its outputs back in lon/lat. Procedural
+terrains have none (plain metres).
 """
 
 from __future__ import annotations
@@ -49,12 +55,12 @@ from numpy.typing import ArrayLike, NDArray
 from auvgp_env.fileio import COMPRESSIONS, atomic_write, load_npy, open_npz, read_text, split_compression
 from auvgp_env.limits import real_array
 from auvgp_env.sim.crs import crs_for_lonlat, crs_for_projected, lonlat_to_map
-from auvgp_env.sim.mission import SECTION_OUTER, Mission
+from auvgp_env.sim.mission import SECTION_OUTER, Mission, metadata_crs
 from auvgp_env.sim.terrain_io import unwrap_longitudes
 from auvgp_env.sim.terrain_readers import column_key
 from auvgp_env.uncertainty.inputs import UncertainInputs
 
-__all__ = ["PointSet", "load_points", "lonlat_to_local", "lonlat_to_map_crs", "save_points_csv"]
+__all__ = ["PointSet", "load_points", "lonlat_to_local", "lonlat_to_map_crs", "save_points_csv", "ui_crs"]
 
 _TEXT_EXT = (".xyz", ".txt", ".csv", ".dat", ".asc", ".pts")
 
@@ -353,14 +359,37 @@ def _from_mission(path: str) -> PointSet:
         why = "it has no pings there" if not train.any() else "none of its beams there returned"
         raise ValueError(f"mission {path!r} has no training rows in section {SECTION_OUTER} (outer loops): {why}; "
                          f"a --transect mission is all validation section, train on a survey mission")
-    md = {"source": os.path.abspath(path), "kind": "mission", "subset": "train", "points": "dr"}
+    md: dict[str, Any] = {"source": os.path.abspath(path), "kind": "mission", "subset": "train", "points": "dr"}
+    if mission.crs is not None:  # the frame of the terrain it was flown over: the map's CRS
+        md["projection"] = mission.crs
     return PointSet(xy=pts[:, :2], z=pts[:, 2], cov_xy=None, metadata=md)
+
+
+def ui_crs(ui: UncertainInputs) -> dict[str, Any] | None:
+    """The CRS dict of a UI dataset's map frame: its ``metadata["projection"]`` (``propagate``), or, for a
+    dataset propagated before that was written, its mission's (``metadata["mission_metadata"]``); None without one."""
+    own = ui.metadata.get("projection")
+    if isinstance(own, dict):
+        return metadata_crs({"projection": own})
+    return metadata_crs(ui.metadata.get("mission_metadata"))
+
+
+def _check_same_crs(a: dict[str, Any] | None, b: dict[str, Any] | None, path: str, mission: Any) -> None:
+    """A UI dataset and the mission given with it must be in one frame (or neither have a CRS)."""
+    if a is None or b is None:
+        return
+    key = ("type", "wkt", "origin")
+    if any(a.get(k) != b.get(k) for k in key):
+        raise ValueError(f"UI dataset {path!r} and mission {os.fspath(mission)!r} are in different CRS frames "
+                         f"({a.get('type')}, origin {a.get('origin')} vs {b.get('type')}, origin {b.get('origin')}): "
+                         "not the mission it was propagated from")
 
 
 def _from_ui(path: str, prefer: str, mission: str | os.PathLike | None = None) -> PointSet:
     ui = UncertainInputs.load(path)
     md: dict[str, Any] = {"source": os.path.abspath(path), "kind": "ui", "subset": "all"}
     keep = np.ones(len(ui), dtype=bool)
+    crs = ui_crs(ui)
     if mission is not None:
         m = Mission.load(mission)
         train, _ = m.split()
@@ -371,6 +400,10 @@ def _from_ui(path: str, prefer: str, mission: str | os.PathLike | None = None) -
             )
         keep = train[ui.ping_index]
         md.update(subset="train", mission=os.path.abspath(os.fspath(mission)))
+        _check_same_crs(crs, m.crs, path, mission)
+        crs = crs or m.crs
+    if crs is not None:  # the frame of the mission it was propagated from: the map's CRS
+        md["projection"] = crs
     pts = np.asarray(ui.dr_points if prefer == "dr" else ui.mean, dtype=np.float64)[keep]
     md["points"] = "dr" if prefer == "dr" else "mean"
     cov = np.asarray(ui.cov_xy, dtype=np.float64)[keep]

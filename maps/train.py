@@ -446,8 +446,10 @@ def cli_main(args: argparse.Namespace) -> int:
     if "z_convention" in points.metadata:  # point clouds: say how the columns were read (lon/lat, depth sign)
         print(f"{args.input}: x/y {'lon/lat projected to local metres' if points.metadata['lonlat'] else 'metres'}; "
               f"{points.metadata['z_convention']}", file=sys.stderr)
-        # Which CRS the map frame is in (stored in metadata["data_source"]["projection"]; auvgp predict uses it).
-        print(f"{args.input}: map frame CRS: {describe_crs(points.metadata.get('projection'))}", file=sys.stderr)
+    # Which CRS the map frame is in (stored in metadata["data_source"]["projection"]; auvgp predict uses it):
+    # a point cloud's, or that of the terrain a mission / UI dataset was simulated over (none: plain metres).
+    where = "" if "z_convention" in points.metadata else f" (from the {points.metadata.get('kind', 'input')}'s terrain)"
+    print(f"{args.input}: map frame CRS{where}: {describe_crs(points.metadata.get('projection'))}", file=sys.stderr)
     print(
         f"wrote {args.out}: {md['input_mode'].upper()} map, N={md['n_train']} (dropped {md['n_dropped_nonfinite']}), "
         f"S={md['num_inducing']}, {md['steps']} steps ({md['stopped_by']}), ELBO/datum {md['final_elbo']:.4f}, "

@@ -14,11 +14,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from auvgp_env.limits import FLOAT64_BYTES, real_array
+from auvgp_env.sim.crs import EQUIRECT, LOCAL_TM, PROJECTED
 from auvgp_env.sim.dead_reckoning import DRNoise
 from auvgp_env.sim.npz_archive import jsonable, read_archive, write_archive
 from auvgp_env.sim.sonar import SonarConfig, mbes_model
 
-__all__ = ["MISSION_SCHEMA_VERSION", "Mission", "SECTION_OUTER", "SECTION_CENTRE", "SECTIONS", "mission_nbytes"]
+__all__ = ["MISSION_SCHEMA_VERSION", "Mission", "SECTION_OUTER", "SECTION_CENTRE", "SECTIONS", "mission_nbytes",
+           "terrain_crs", "metadata_crs"]
 
 MISSION_SCHEMA_VERSION = 1
 SECTION_OUTER = 0  # training section (outer loops)
@@ -64,6 +66,44 @@ def mission_nbytes(n_pings: float, n_beams: float) -> float:
     return float(n_pings) * (float(n_beams) * per_beam + per_ping)
 
 
+# Keys a terrain's ``metadata["projection"]`` adds to the CRS dict (``terrain_io._projection_md``).
+_TERRAIN_ONLY_KEYS = ("method", "lon0", "lat0")
+
+
+def terrain_crs(terrain_metadata: Any) -> dict[str, Any] | None:
+    """The CRS dict (:mod:`auvgp_env.sim.crs`) of the frame a terrain's grid is in, or None (plain metres).
+
+    Read from ``terrain_metadata["projection"]``: a lon/lat grid projected by ``terrain_io`` (local
+    transverse Mercator, or the equirectangular fallback) or a projected GeoTIFF/NetCDF kept in its
+    CRS's metres. Procedural terrains have none. Terrains from before the CRS support
+    (``{"method": "local_equirectangular_wgs84", "lon0", "lat0"}``) give the fallback's dict.
+    """
+    proj = terrain_metadata.get("projection") if isinstance(terrain_metadata, dict) else None
+    if not isinstance(proj, dict):
+        return None
+    if proj.get("type") in (LOCAL_TM, PROJECTED, EQUIRECT) and "origin_lon_deg" in proj:
+        return {k: v for k, v in proj.items() if k not in _TERRAIN_ONLY_KEYS}
+    if proj.get("method") == EQUIRECT and "lon0" in proj and "lat0" in proj:
+        return {"type": EQUIRECT, "wkt": None, "proj": None, "origin": [0.0, 0.0],
+                "origin_lon_deg": float(proj["lon0"]), "origin_lat_deg": float(proj["lat0"])}
+    return None
+
+
+def metadata_crs(metadata: Any) -> dict[str, Any] | None:
+    """The CRS dict of a mission's metadata (``metadata["projection"]``, written by ``simulate``), or None.
+
+    Missions simulated before it was written carry only their terrain's metadata
+    (``metadata["terrain"]["params"]``): the CRS is read from there (:func:`terrain_crs`).
+    """
+    if not isinstance(metadata, dict):
+        return None
+    own = metadata.get("projection")
+    if isinstance(own, dict):
+        return terrain_crs({"projection": own})
+    terrain = metadata.get("terrain")
+    return terrain_crs(terrain.get("params")) if isinstance(terrain, dict) else None
+
+
 def _checked_array(name: str, value: Any, want: tuple[int, ...], dtype: Any) -> NDArray[Any]:
     """One mission field as ``dtype`` with shape ``want``: real, finite where required, sections known."""
     if dtype is np.bool_:
@@ -98,7 +138,8 @@ class Mission:
         valid: ``(T, B)`` bool, True where the beam returned.
         section: ``(T,)`` int8, 0 = outer loops (training), 1 = centre (validation).
         sonar: the :class:`SonarConfig` that produced the pings.
-        metadata: JSON-able dict (kind, terrain, seeds, noise levels, schema_version, created_by, ...).
+        metadata: JSON-able dict (kind, terrain, seeds, noise levels, schema_version, created_by, and
+            ``projection``: the CRS dict of the terrain's frame when it has one, :attr:`crs`).
     """
 
     t: NDArray[np.float64]
@@ -157,6 +198,15 @@ class Mission:
         """The DR noise levels recorded in the metadata, if any."""
         d = self.metadata.get("dr_noise")
         return DRNoise.from_dict(d) if d is not None else None
+
+    @property
+    def crs(self) -> dict[str, Any] | None:
+        """The CRS dict (:mod:`auvgp_env.sim.crs`) of the map frame the mission was flown in, or None.
+
+        That of the terrain it was simulated over (``metadata["projection"]``); None for a
+        procedural terrain (plain metres). Maps trained on the mission inherit it.
+        """
+        return metadata_crs(self.metadata)
 
     def dr_drift(self) -> NDArray[np.float64]:
         """Horizontal distance (m) between DR and ground-truth position at every ping ``(T,)``."""

@@ -21,8 +21,9 @@ import numpy as np
 
 from auvgp_env.fileio import add_force_argument, check_output
 from auvgp_env.limits import check_memory, parse_size
+from auvgp_env.sim.crs import describe_crs
 from auvgp_env.sim.dead_reckoning import DRNoise, corrupt_odometry, integrate_odometry, measure_depth_attitude
-from auvgp_env.sim.mission import MISSION_SCHEMA_VERSION, Mission, mission_nbytes
+from auvgp_env.sim.mission import MISSION_SCHEMA_VERSION, Mission, mission_nbytes, terrain_crs
 from auvgp_env.sim.planner import Extent, Plan, outer_loops_then_centre, transect
 from auvgp_env.sim.sonar import SonarConfig, simulate_pings
 from auvgp_env.sim.terrain import Terrain
@@ -123,6 +124,9 @@ def simulate_plan(
         "n_depth_limited": traj.n_depth_limited,
         "plan": {"waypoints": plan.waypoints.tolist(), "labels": plan.labels.tolist()},
     }
+    crs = terrain_crs(terrain_md["params"])
+    if crs is not None:  # the terrain's frame (a real grid's CRS): maps trained on the mission inherit it
+        md["projection"] = crs
     if extra_metadata:
         md.update(extra_metadata)
     return Mission(
@@ -290,6 +294,7 @@ def _summary(m: Mission) -> str:
         f"area: {area:.0f} m^2 ({area / 1e6:.3f} km^2)",
         f"duration: {m.duration:.0f} s",
         f"final DR drift: {drift:.2f} m (yaw-rate noise {m.metadata['yaw_rate_std']:g} rad/s)",
+        f"map frame CRS: {describe_crs(m.crs)}",
     ])
 
 

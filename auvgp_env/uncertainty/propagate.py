@@ -34,6 +34,8 @@ __all__ = [
     "propagate_mission",
     "mission_process_noise",
     "propagation_nbytes",
+    "local_frame_offset",
+    "LOCAL_FRAME_M",
     "add_cli_arguments",
     "cli_main",
 ]
@@ -128,9 +130,42 @@ def mission_process_noise(mission: Mission, config: PropagationConfig = Propagat
     return odometry_noise_covariance(float(yaw), config.process_noise_factor, vel, rates)
 
 
+# A mission farther than this (m) from its map frame's origin is propagated in a local frame.
+LOCAL_FRAME_M = 10_000.0
+
+
+def local_frame_offset(poses: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(3,)`` offset (m) of the frame :func:`propagate_mission` works in: zero near the origin.
+
+    ``W`` is the covariance of the *left* (map-frame) SE(3) perturbation, whose translation part
+    holds ``x^ N da`` (a rotation about the frame's origin moves the vehicle by ``|x| da``). The EKF
+    itself is translation-invariant, but that term, and the sigma points' second-order error
+    (about ``|phi|^2 |x| / 2``), grow with the distance ``|x|`` from the origin. A projected terrain
+    keeps its CRS's metres (a UTM survey at ``|x|`` ~ 6.5e6 m): there every beam's covariance
+    needed repair and ``sigma_xy`` came out ~1000 km (measured on a 240 m survey). A mission whose
+    DR track lies farther than :data:`LOCAL_FRAME_M` from the origin is therefore propagated about
+    its first DR position rounded to 1 km, and the means shifted back; missions near the origin
+    (procedural terrains, lon/lat grids projected about their centre) are propagated as they are.
+    """
+    xy = np.asarray(poses, dtype=np.float64)[:, :2]
+    if not xy.size or float(np.max(np.abs(xy))) <= LOCAL_FRAME_M:
+        return np.zeros(3)
+    return np.array([float(np.round(xy[0, 0], -3)), float(np.round(xy[0, 1], -3)), 0.0])
+
+
+def _shifted(poses: NDArray[np.float64], offset: NDArray[np.float64]) -> NDArray[np.float64]:
+    out = np.array(poses, dtype=np.float64, copy=True)
+    out[:, :3] -= offset
+    return out
+
+
 def propagate_mission(mission: Mission, config: PropagationConfig = PropagationConfig(),
                       max_memory: int | str | None = None) -> UncertainInputs:
     """The UI dataset of a mission: EKF DR covariance at every ping, then sigma points per beam.
+
+    Far from its frame's origin (a projected terrain's CRS metres) the mission is propagated in a
+    local frame and the points shifted back (:func:`local_frame_offset`); the result is in the
+    mission's map frame either way, and carries the mission's CRS (``metadata["projection"]``).
 
     ``max_memory`` (bytes or ``"8G"``) overrides the memory limit (:mod:`auvgp_env.limits`),
     checked before the propagation allocates anything.
@@ -145,7 +180,9 @@ def propagate_mission(mission: Mission, config: PropagationConfig = PropagationC
         if dn is None:
             raise ValueError("depth_attitude_update needs dr_noise (depth_std, attitude_std) in the mission metadata")
         da = (max(dn.depth_std, 1e-6), max(dn.attitude_std, 1e-9), max(dn.attitude_std, 1e-9))
-    W = ekf_dr_covariance(mission.poses_dr, mission.odometry, mission.t, Q_c, P0, da)
+    off = local_frame_offset(mission.poses_dr)
+    poses_dr, poses_gt = _shifted(mission.poses_dr, off), _shifted(mission.poses_gt, off)
+    W = ekf_dr_covariance(poses_dr, mission.odometry, mission.t, Q_c, P0, da)
     sonar = mission.sonar
     range_std = sonar.range_noise_std if config.range_std is None else config.range_std
     md = {
@@ -154,8 +191,12 @@ def propagate_mission(mission: Mission, config: PropagationConfig = PropagationC
         "mission_metadata": mission.metadata,
         "sonar": sonar.to_dict() if hasattr(sonar, "to_dict") else {},
     }
-    return propagate_beams(
-        mission.poses_dr,
+    if mission.crs is not None:  # the frame of the means and covariances: maps trained on them inherit it
+        md["projection"] = mission.crs
+    if off.any():
+        md["local_frame_offset_m"] = off.tolist()
+    ui = propagate_beams(
+        poses_dr,
         W,
         mission.beams,
         mission.valid,
@@ -165,9 +206,15 @@ def propagate_mission(mission: Mission, config: PropagationConfig = PropagationC
         mount_rpy=sonar.mount_rpy,
         kappa=config.kappa,
         chunk_beams=config.chunk_beams,
-        gt_poses=mission.poses_gt,
+        gt_poses=poses_gt,
         metadata=md,
     )
+    if off.any():  # back in the mission's map frame (covariances do not change with a translation)
+        ui.mean += off
+        ui.dr_points += off
+        if ui.gt_points is not None:
+            ui.gt_points += off
+    return ui
 
 
 # ---------------------------------------------------------------------------------------------- CLI
