@@ -144,6 +144,11 @@ def test_lonlat_terrain_mission_carries_its_transverse_mercator(tmp_path):
     m = simulate_transect(t, (-100.0, 0.0), 0.0, 60.0, seed=0)
     assert m.crs is not None and m.crs["type"] == "local_tm" and m.crs == terrain_crs(t.metadata)
     assert m.crs["origin_lon_deg"] == pytest.approx(11.505) and m.crs["origin_lat_deg"] == pytest.approx(58.2025)
+    # rescaled to an AUV-scale seabed (metres_per_cell): its metres are no longer the CRS's, so no CRS
+    small = load_terrain(f, metres_per_cell=2.0)
+    assert "projection" in small.metadata and terrain_crs(small.metadata) is None
+    x0, _, y0, y1 = small.extent
+    assert simulate_transect(small, (x0 + 5.0, 0.5 * (y0 + y1)), 0.0, 40.0, seed=0).crs is None
 
 
 def test_procedural_terrain_gives_no_projection(tmp_path, capsys):

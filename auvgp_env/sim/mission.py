@@ -75,11 +75,14 @@ def terrain_crs(terrain_metadata: Any) -> dict[str, Any] | None:
 
     Read from ``terrain_metadata["projection"]``: a lon/lat grid projected by ``terrain_io`` (local
     transverse Mercator, or the equirectangular fallback) or a projected GeoTIFF/NetCDF kept in its
-    CRS's metres. Procedural terrains have none. Terrains from before the CRS support
+    CRS's metres. Procedural terrains have none, nor do real grids rescaled with ``metres_per_cell``
+    (an AUV-scale seabed made from a coarse grid is not where the file's CRS says). Terrains from before the CRS support
     (``{"method": "local_equirectangular_wgs84", "lon0", "lat0"}``) give the fallback's dict.
     """
     proj = terrain_metadata.get("projection") if isinstance(terrain_metadata, dict) else None
     if not isinstance(proj, dict):
+        return None
+    if "original_cell_m" in terrain_metadata:  # metres_per_cell rescaled the grid: its metres are no CRS's any more
         return None
     if proj.get("type") in (LOCAL_TM, PROJECTED, EQUIRECT) and "origin_lon_deg" in proj:
         return {k: v for k, v in proj.items() if k not in _TERRAIN_ONLY_KEYS}
