@@ -16,7 +16,10 @@ Stages, each printed with its wall time (and a progress bar where one helps):
 6. environments: a few steps of each Gymnasium environment on the demo's own UI map with its
    baseline agent (SVGP-PF through ``EstimateToAction``, ``FilterTuningEnv.baseline_action``,
    ``ActiveLocalizationEnv.straight_action``; ``auvgp_env.experiments.demo_envs``);
-7. ``<out>/report.md`` with both tables, the figures, the stage timings and every parameter,
+7. RL: PPO trained on ``FilterTuning-v1`` for a small budget with the RL runner and evaluated
+   against its baselines on held-out test episodes, paired (``auvgp_env.experiments.demo_rl``;
+   the bundled UI map, as the runner's splits set the map themselves);
+8. ``<out>/report.md`` with the tables, the figures, the stage timings and every parameter,
    with each reduction against the paper stated (``auvgp_env.experiments.demo_report``).
 
 Sizes: ``tiny`` (seconds; the test), ``small`` (default; a few minutes on two cores),
@@ -44,6 +47,8 @@ from auvgp_env.experiments.demo_config import PRESETS, DemoConfig, DemoResult, p
 from auvgp_env.experiments.demo_envs import run_envs, save_terrain_npz
 from auvgp_env.experiments.demo_figures import env_frames_figure, means_figure
 from auvgp_env.experiments.demo_report import write_report
+from auvgp_env.experiments.demo_rl import ENV_ID as RL_ENV_ID
+from auvgp_env.experiments.demo_rl import run_rl_stage
 from auvgp_env.experiments.figures import table1_figures
 from auvgp_env.experiments.report import markdown_table
 from auvgp_env.experiments.survey import SurveyData, SurveyOptions, build_terrain, simulate_survey_data
@@ -80,7 +85,7 @@ class _Stages:
 
 def run_demo(config: DemoConfig | None = None, out_dir: str | Path = "demo_out", seed: int = 0, envs: bool = True,
              progress: bool = True, log: Callable[[str], None] | None = None,
-             command: str | None = None) -> DemoResult:
+             command: str | None = None, rl: bool = True) -> DemoResult:
     """Run the demo (module docstring) and write ``<out_dir>/report.md`` with tables and figures.
 
     Args:
@@ -88,10 +93,11 @@ def run_demo(config: DemoConfig | None = None, out_dir: str | Path = "demo_out",
         out_dir: output folder (created; files of an earlier run with the same names are replaced).
         seed: seeds the survey's DR/sonar noise, both maps' training, the first filter seed
             (seeds ``seed … seed + pf_seeds − 1``) and the environments' resets.
-        envs: run the Gymnasium environments stage.
+        envs: run the Gymnasium stages (the environments, and RL unless ``rl`` is False).
         progress: tqdm progress bars (training steps, environment steps).
         log: where stage lines go (default: print to stdout, flushed).
         command: the command line quoted in the report (default: a ``run_demo(...)`` call).
+        rl: run the RL stage (PPO against the baselines; also needs ``envs`` and ``config.rl.timesteps`` > 0).
     """
     cfg = config if config is not None else PRESETS["small"]
     cfg.validate()
@@ -103,13 +109,20 @@ def run_demo(config: DemoConfig | None = None, out_dir: str | Path = "demo_out",
     out = ensure_output_dir(out_dir)
     t_start = time.perf_counter()
     do_envs = bool(envs) and cfg.env_steps > 0
-    stage = _Stages(say, 6 if do_envs else 5)
+    do_rl = bool(envs) and bool(rl) and cfg.rl.timesteps > 0
+    stage = _Stages(say, 5 + int(do_envs) + int(do_rl))
     threads = torch.get_num_threads()
     torch.set_num_threads(int(cfg.threads))
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")  # every occurrence, so the count below is a true count
             res = _pipeline(cfg, out, seed, do_envs, progress, say, stage)
+            if do_rl:
+                with stage(f"RL: PPO on {RL_ENV_ID.split('/')[1]} ({cfg.rl.timesteps} steps) vs baselines on "
+                           f"{cfg.rl.test_episodes} test episodes (bundled UI map)"):
+                    res.rl = run_rl_stage(cfg.rl, seed, out, say)
+                res.files.update(res.rl.files)
+                res.timings = dict(stage.timings)
     finally:
         torch.set_num_threads(threads)
     # GPyTorch's rounding of tiny negative variances is counted; anything else is shown once.
@@ -261,7 +274,11 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
                              f"({per_preset('env_steps')})")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch CPU threads (count; 1 is fastest for S of a few hundred on a shared machine)")
-    parser.add_argument("--no-envs", action="store_true", help="skip the Gymnasium environments stage")
+    parser.add_argument("--rl-steps", type=int, default=argparse.SUPPRESS,
+                        help="PPO training steps of the RL stage (count; a multiple of the preset's rollout, 0 skips "
+                             f"the stage); default: the preset's ({', '.join(f'{k} {v.rl.timesteps}' for k, v in PRESETS.items())})")
+    parser.add_argument("--no-envs", action="store_true", help="skip the Gymnasium stages (environments and RL)")
+    parser.add_argument("--no-rl", action="store_true", help="skip the RL stage (PPO against the baselines)")
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
                         help="tqdm progress bars for training and environment steps")
 
@@ -274,15 +291,24 @@ def config_from_args(args: argparse.Namespace) -> tuple[DemoConfig, str]:
     cfg = preset(args.size, num_inducing=given["inducing"], max_steps=given["steps"], n_beams=given["beams"],
                  pf_beams=given["beams"], pf_seeds=given["pf_seeds"], env_steps=given["env_steps"])
     cfg = replace(cfg, threads=int(args.threads))
+    rl_steps = getattr(args, "rl_steps", None)
+    if rl_steps is not None and rl_steps != cfg.rl.timesteps:
+        cfg = replace(cfg, rl=replace(cfg.rl, timesteps=int(rl_steps)),
+                      size=cfg.size if cfg.size.endswith("+custom") else f"{cfg.size}+custom")
+        cfg.validate()
     cmd = ["auvgp", "demo", "--out", str(args.out), "--seed", str(args.seed), "--size", args.size]
     for flag, v in (("--inducing", given["inducing"]), ("--steps", given["steps"]), ("--beams", given["beams"]),
                     ("--pf-seeds", given["pf_seeds"]), ("--env-steps", given["env_steps"])):
         if v is not None:
             cmd += [flag, str(v)]
+    if rl_steps is not None:
+        cmd += ["--rl-steps", str(rl_steps)]
     if args.threads != 1:
         cmd += ["--threads", str(args.threads)]
     if args.no_envs:
         cmd.append("--no-envs")
+    if args.no_rl:
+        cmd.append("--no-rl")
     return cfg, shlex.join(cmd)
 
 
@@ -290,7 +316,7 @@ def cli_main(args: argparse.Namespace) -> int:
     """Run the demo, print both tables and the report path."""
     cfg, command = config_from_args(args)
     res = run_demo(cfg, out_dir=args.out, seed=args.seed, envs=not args.no_envs, progress=args.progress,
-                   command=command)
+                   command=command, rl=not args.no_rl)
     print()
     print(res.table1.to_markdown())
     print(res.table2.to_markdown())
@@ -299,5 +325,7 @@ def cli_main(args: argparse.Namespace) -> int:
                              [[r["env"], r["agent"], r["steps"], r["return"], r["final_position_error_m"]]
                               for r in res.envs], digits=2))
         print()
+    if res.rl is not None:
+        print(res.rl.table)
     print(f"report: {res.report} ({res.seconds:.1f} s)")
     return 0

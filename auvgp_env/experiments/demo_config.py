@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.pf_agent import PFSettings
+from auvgp_env.experiments.demo_rl import RLDemoConfig, RLDemoResult
 from auvgp_env.experiments.survey import SurveyOptions
 from auvgp_env.experiments.table1_result import Table1Result
 from auvgp_env.experiments.table2 import Table2Result
@@ -46,6 +47,7 @@ class DemoConfig:
         env_steps: steps of each Gymnasium environment (0 = skip).
         env_mission_length_m: transect length of TerrainLocalization/FilterTuning episodes (m).
         threads: torch CPU threads.
+        rl: the RL stage's budget and sizes (``auvgp_env.experiments.demo_rl``; ``rl.timesteps`` 0 skips it).
     """
 
     size: str = "small"
@@ -74,6 +76,7 @@ class DemoConfig:
     env_steps: int = 50
     env_mission_length_m: float = 300.0
     threads: int = 1
+    rl: RLDemoConfig = RLDemoConfig()
 
     def validate(self) -> None:
         """ValueError naming the first bad setting and its allowed range."""
@@ -96,6 +99,7 @@ class DemoConfig:
         if not self.measurement_noise or not all(math.isfinite(q) and q > 0 for q in self.measurement_noise):
             raise ValueError(f"measurement_noise must be one or more positive stds (m), got {self.measurement_noise}")
         self.train_config(0).validate()
+        self.rl.validate()
 
     def survey(self) -> SurveyOptions:
         """The survey settings of the demo's survey (the default terrain)."""
@@ -120,13 +124,19 @@ PRESETS: dict[str, DemoConfig] = {
     "tiny": DemoConfig(size="tiny", terrain_size_m=(300.0, 300.0), terrain_resolution_m=4.0, n_beams=8,
                        num_inducing=16, max_steps=30, batch_size=256, grid=30, pf_seeds=1, particles=30,
                        pf_beams=8, transect_length_m=200.0, measurement_noise=(0.5,), env_steps=5,
-                       env_mission_length_m=150.0),
-    # About a minute on two shared cores: a 600 m square of the default seabed, reduced map and swath.
+                       env_mission_length_m=150.0,
+                       # RL in seconds: 64 PPO steps of 15-step episodes, 10 particles, 3 test episodes.
+                       rl=RLDemoConfig(timesteps=64, n_envs=1, n_steps=32, batch_size=16, n_epochs=2, net=(8,),
+                                       episode_steps=15, particles=10, beams=8, eval_freq=32, val_episodes=1,
+                                       test_episodes=3, knob_episodes=1, knob_grid=((-1.0, 0.0), (0.0,), (0.0,), (0.0,)))),
+    # About two minutes on two shared cores: a 600 m square of the default seabed, reduced map and
+    # swath; RL: hyperparams/ppo.yml's 20,480 PPO steps (~60 s) and 50 paired test episodes (~25 s).
     "small": DemoConfig(size="small"),
     # The paper's training settings (S = 1000, m = 4000, Adam 0.1, random init, ExpMA stopping, float64).
     "full": DemoConfig(size="full", terrain_size_m=None, n_beams=64, num_inducing=1000, max_steps=10000, batch_size=4000,
                        optimizer="adam", inducing_init="random", dtype="float64", use_stopping=True,
-                       pf_seeds=5, pf_beams=64, env_steps=200),
+                       pf_seeds=5, pf_beams=64, env_steps=200,
+                       rl=RLDemoConfig(timesteps=102_400, eval_freq=10_240, test_episodes=100)),
 }
 
 
@@ -151,6 +161,7 @@ class DemoResult:
         table1: Table I (one row: yaw noise 1e-3, this seed).
         table2: Table II.
         envs: one dict per environment run (id, agent, steps, rewards, errors, seconds).
+        rl: the RL stage's tables (None when skipped).
         timings: stage name → wall time (s), in order.
         files: name → path of every file written.
         report: path of ``report.md``.
@@ -165,6 +176,7 @@ class DemoResult:
     table1: Table1Result
     table2: Table2Result
     envs: list[dict[str, Any]] = field(default_factory=list)
+    rl: RLDemoResult | None = None
     timings: dict[str, float] = field(default_factory=dict)
     files: dict[str, Path] = field(default_factory=dict)
     report: Path | None = None

@@ -57,6 +57,8 @@ def _param_rows(res: DemoResult) -> list[list[Any]]:
         ["initial offset (m)", f"{c.init_offset_m:g}", "≈20"],
         ["filter seeds (Table II runs per method)", c.pf_seeds, _PAPER["pf_runs"]],
         ["environment steps", c.env_steps if res.envs else "skipped", "—"],
+        ["RL: PPO training steps / test episodes", f"{c.rl.timesteps} / {c.rl.test_episodes}" if res.rl else "skipped",
+         "— (not in the paper)"],
         ["torch threads", c.threads, "—"],
     ]
 
@@ -135,7 +137,8 @@ def write_report(res: DemoResult, out: Path) -> None:
              f"(yaw-rate noise {c.yaw_noise:g} rad/s) → uncertain inputs of every beam → a DI and a UI SVGP map on "
              "the outer (training) loops → Table I → SVGP-PF localization on both maps and dead reckoning over "
              "straight transects across the unseen centre → Table II"
-             + (" → a few steps of each Gymnasium environment." if res.envs else "."))
+             + (" → a few steps of each Gymnasium environment" if res.envs else "")
+             + (" → PPO on FilterTuning-v1 against its baselines on held-out test episodes." if res.rl else "."))
     b = rep.section("Summary")
     b.append("\n".join(f"- {line}" for line in _summary(res)))
     b = rep.section("Stage timings")
@@ -169,6 +172,14 @@ def write_report(res: DemoResult, out: Path) -> None:
         b.append("All three run on the demo's own UI map (`map_path`); rewards are minus the pose error "
                  "(m, heading weighted 10 m/rad). FilterTuning reports no DR error (nan).")
         b.append(Report.image(res.files["fig_envs"], out, "last rendered frame of each environment"))
+    if res.rl is not None:
+        b = rep.section("RL: PPO on FilterTuning-v1 against the baselines (test split)")
+        b.append(res.rl.table.rstrip("\n"))
+        b.append("The bundled UI map (`maps='ui'`, the default seabed's full 1 km², seed 0), not the demo's own: the "
+                 "runner's splits set `map_path` themselves and refuse it in the env kwargs. Files under `rl/`: the "
+                 f"hyperparameters (`ppo.yml`), the run (`run/`), every episode and the full tables (`eval/`). "
+                 f"Training took {res.rl.timings['train']:.1f} s, the baselines' search and the test episodes "
+                 f"{res.rl.timings['evaluate']:.1f} s.")
     b = rep.section("Parameters (this run vs the paper)")
     b.append(markdown_table(["setting", "this run", "paper"], _param_rows(res), align_right=[False, False, False]))
     b = rep.section("Reductions against the paper")
