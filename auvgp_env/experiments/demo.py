@@ -120,7 +120,7 @@ def run_demo(config: DemoConfig | None = None, out_dir: str | Path = "demo_out",
             if do_rl:
                 with stage(f"RL: PPO on {RL_ENV_ID.split('/')[1]} ({cfg.rl.timesteps} steps) vs baselines on "
                            f"{cfg.rl.test_episodes} test episodes (bundled UI map)"):
-                    res.rl = run_rl_stage(cfg.rl, seed, out, say)
+                    res.rl = run_rl_stage(cfg.rl, seed, out, say, threads=cfg.threads)
                 res.files.update(res.rl.files)
                 res.timings = dict(stage.timings)
     finally:

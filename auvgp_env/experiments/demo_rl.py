@@ -22,11 +22,12 @@ thread count; the test episodes and the bootstrap are fixed).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -244,7 +245,27 @@ def _validation_curve(run: Path) -> tuple[list[tuple[int, float]], int]:
     return val, val[best][0]
 
 
-def run_rl_stage(cfg: RLDemoConfig, seed: int, out: Path, say: Callable[[str], None] | None = None) -> RLDemoResult:
+@contextlib.contextmanager
+def _native_threads(n: int) -> Iterator[None]:
+    """At most ``n`` threads in the native pools (OpenBLAS of numpy and scipy, OpenMP of torch) while inside.
+
+    Why: the filter's many small LAPACK calls under OpenBLAS's default (one thread per core) ran
+    the small preset's stage 2× slower on an idle 2-core machine and ~5× slower on a loaded one
+    (355 s against 59 s of training at load 2-3) than with one thread; it is also one thread
+    count for every run, so ``make demo`` and ``OMP_NUM_THREADS=1`` give the same numbers.
+    threadpoolctl comes with gpytorch (through scikit-learn); without it nothing is limited.
+    """
+    try:
+        from threadpoolctl import threadpool_limits  # optional: not a declared dependency of ours
+    except ImportError:  # pragma: no cover - only without scikit-learn
+        yield
+        return
+    with threadpool_limits(limits=int(n)):
+        yield
+
+
+def run_rl_stage(cfg: RLDemoConfig, seed: int, out: Path, say: Callable[[str], None] | None = None,
+                 threads: int = 1) -> RLDemoResult:
     """Train, evaluate and tabulate (module docstring) under ``<out>/rl``; returns the tables.
 
     Args:
@@ -252,10 +273,19 @@ def run_rl_stage(cfg: RLDemoConfig, seed: int, out: Path, say: Callable[[str], N
         seed: the training seed (the demo seed; the test episodes do not depend on it).
         out: the demo's output folder (must exist); ``rl/`` is created in it.
         say: where progress lines go (None: nowhere).
+        threads: native BLAS/OpenMP threads while the stage runs (count; the demo's ``threads``).
     """
     cfg.validate()
     if cfg.timesteps == 0:
         raise ValueError("rl timesteps is 0: the RL stage is skipped, not run")
+    if int(threads) < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    with _native_threads(int(threads)):
+        return _run(cfg, int(seed), out, say)
+
+
+def _run(cfg: RLDemoConfig, seed: int, out: Path, say: Callable[[str], None] | None) -> RLDemoResult:
+    """``run_rl_stage``'s body: the YAML, training, evaluation and the table (checked arguments)."""
     log = say if say is not None else (lambda _s: None)
     d = out / "rl"
     d.mkdir(exist_ok=True)
