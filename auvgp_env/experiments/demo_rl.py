@@ -230,7 +230,16 @@ def _markdown(res: RLDemoResult) -> str:
     lines.append(markdown_table(["baseline", "PPO − baseline: return (m) ± 95 % CI", "p",
                                  "PPO − baseline: final error (m) ± 95 % CI", "p", "verdict (return)"],
                                 prows, align_right=[False, True, True, True, True, False]))
-    lines += ["", "Positive return differences and negative final-error differences favour PPO.", "", *plain, "",
+    lines += ["", "Positive return differences and negative final-error differences favour PPO.", "", *plain]
+    if any(not r[-1].startswith("PPO beats") for r in prows):
+        lines.append("- What to try next where PPO does not beat a baseline (`docs/experiments.md`): ≥ 10⁵ steps per "
+                     "seed, SAC, a larger `log_std_init` so the policy explores away from the zero action, and maps "
+                     "whose error the knobs can compensate.")
+    if res.vec_env == "dummy":
+        lines.append("- Trained on `DummyVecEnv`, not the native batched env: `train_agent`'s native path fails with "
+                     "`normalize: true` (its validation env lacks the training env's `VecMonitor`, so SB3's "
+                     "normalisation sync asserts).")
+    lines += ["",
               f"One training seed, {c.test_episodes} test episodes and {len(prows)} comparisons at the 95 % level: "
               "a demo of the protocol at a demo's budget, not a result. The issue's ≥ 100 paired test episodes and "
               "3 training seeds belong in `docs/experiments.md`, not in the demo."]
