@@ -50,12 +50,13 @@ def test_native_rows_play_the_split_episodes_of_the_dummy_workers():
     dummy.close()
 
 
-def test_train_agent_records_the_native_vec_env(tmp_path: Path):
+@pytest.mark.parametrize("normalize", ["false", "true"])  # true: VecNormalize's sync with the validation env
+def test_train_agent_records_the_native_vec_env(tmp_path: Path, normalize: str):
     conf = tmp_path / "tiny.yml"
     conf.write_text(f"""{ENV}:
   n_timesteps: 48
   policy: 'MlpPolicy'
-  normalize: false
+  normalize: {normalize}
   n_envs: 2
   n_steps: 12
   batch_size: 12

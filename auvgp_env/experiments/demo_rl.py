@@ -63,10 +63,8 @@ class RLDemoConfig:
         test_episodes: paired test-split episodes per policy.
         knob_episodes: training episodes per grid action in the constant-knob search.
         knob_grid: the constant-knob grid, one tuple of values in [-1, 1] per action component.
-        vec_env: the training vector env (``rl_vector.VEC_ENVS``). ``"dummy"`` because
-            ``train_agent``'s native path (``"auto"``) fails with ``normalize: true`` today: its
-            validation env is not wrapped like the training env (``VecMonitor``), and SB3's
-            ``sync_envs_normalization`` asserts on the mismatch.
+        vec_env: the training vector env (``rl_vector.VEC_ENVS``; ``"auto"``: the native batched
+            env, since the bundled UI map's split has one seabed).
     """
 
     timesteps: int = 20_480
@@ -83,7 +81,7 @@ class RLDemoConfig:
     test_episodes: int = 50
     knob_episodes: int = 3
     knob_grid: tuple[tuple[float, ...], ...] = DEFAULT_GRID
-    vec_env: str = "dummy"
+    vec_env: str = "auto"
 
     def validate(self) -> None:
         """ValueError naming the first bad setting and what it must be."""
@@ -235,10 +233,6 @@ def _markdown(res: RLDemoResult) -> str:
         lines.append("- What to try next where PPO does not beat a baseline (`docs/experiments.md`): ≥ 10⁵ steps per "
                      "seed, SAC, a larger `log_std_init` so the policy explores away from the zero action, and maps "
                      "whose error the knobs can compensate.")
-    if res.vec_env == "dummy":
-        lines.append("- Trained on `DummyVecEnv`, not the native batched env: `train_agent`'s native path fails with "
-                     "`normalize: true` (its validation env lacks the training env's `VecMonitor`, so SB3's "
-                     "normalisation sync asserts).")
     lines += ["",
               f"One training seed, {c.test_episodes} test episodes and {len(prows)} comparisons at the 95 % level: "
               "a demo of the protocol at a demo's budget, not a result. The issue's ≥ 100 paired test episodes and "

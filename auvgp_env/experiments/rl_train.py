@@ -157,7 +157,7 @@ def train_agent(algo: str, env_id: str, conf: str | os.PathLike[str], out_dir: s
     """
     from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
     from stable_baselines3.common.monitor import Monitor
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor, VecNormalize
 
     for name, v, lo in (("n_timesteps", 1 if n_timesteps is None else n_timesteps, 1), ("eval_freq", eval_freq, 1),
                         ("checkpoint_freq", checkpoint_freq, 0)):
@@ -175,6 +175,8 @@ def train_agent(algo: str, env_id: str, conf: str | os.PathLike[str], out_dir: s
     venv: Any
     venv, vec_kind = make_training_vec_env(env_id, maps, kw, n, seed * _TRAIN_STREAM, vec_env)
     eval_env: Any = DummyVecEnv([lambda: Monitor(SplitEnv(env_id, "validation", maps, kw, n_episodes=n_eval_episodes))])
+    if vec_kind == "native":  # the same wrapper chain as the training env, for SB3's normalisation sync
+        eval_env = VecMonitor(eval_env)
     if hp.normalize:
         gamma = float(hp.algo_kwargs.get("gamma", 0.99))
         venv = VecNormalize(venv, gamma=gamma)
