@@ -28,6 +28,7 @@ import csv
 import io
 import json
 import os
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -175,8 +176,10 @@ def train_agent(algo: str, env_id: str, conf: str | os.PathLike[str], out_dir: s
     venv: Any
     venv, vec_kind = make_training_vec_env(env_id, maps, kw, n, seed * _TRAIN_STREAM, vec_env)
     eval_env: Any = DummyVecEnv([lambda: Monitor(SplitEnv(env_id, "validation", maps, kw, n_episodes=n_eval_episodes))])
-    if vec_kind == "native":  # the same wrapper chain as the training env, for SB3's normalisation sync
-        eval_env = VecMonitor(eval_env)
+    if vec_kind == "native":  # the training env's wrapper chain (VecMonitor), for SB3's normalisation sync
+        with warnings.catch_warnings():  # the inner Monitor stays: the evaluation reads its episodes
+            warnings.filterwarnings("ignore", message="The environment is already wrapped with a `Monitor`")
+            eval_env = VecMonitor(eval_env)
     if hp.normalize:
         gamma = float(hp.algo_kwargs.get("gamma", 0.99))
         venv = VecNormalize(venv, gamma=gamma)
