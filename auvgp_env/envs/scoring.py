@@ -10,7 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from auvgp_env.sim.geometry import wrap_angle
 
-__all__ = ["pose_error", "check_action", "clip_into"]
+__all__ = ["pose_error", "check_action", "clip_into", "real_action_array"]
 
 
 def pose_error(estimate_xy_yaw: ArrayLike, pose_gt: ArrayLike, heading_weight: float) -> tuple[float, float, float]:
@@ -25,13 +25,12 @@ def pose_error(estimate_xy_yaw: ArrayLike, pose_gt: ArrayLike, heading_weight: f
     return ep, eh, -(ep + float(heading_weight) * eh)
 
 
-def check_action(action: Any, n: int) -> tuple[NDArray[np.float64], int]:
-    """Validate an action for a ``Box(-1, 1, (n,))`` space: ``(clipped float64 action, n clipped)``.
+def real_action_array(action: Any, want: str) -> NDArray[Any]:
+    """``action`` as a real numeric array (bool, int or float), else a ValueError ``"<want>, got ..."``.
 
-    None, strings, complex or object arrays, NaN/inf or a wrong shape are a ValueError naming
-    what an action must be; out-of-bounds values are clipped and counted.
+    None, strings, ragged sequences, complex and object arrays are refused here: complex used to be
+    truncated (ComplexWarning) and None/objects reported as "NaN or inf".
     """
-    want = f"action must be {n} real numbers in [-1, 1] (an array of shape ({n},))"
     if action is None or isinstance(action, (str, bytes)):
         raise ValueError(f"{want}, got {action!r}")
     try:
@@ -39,9 +38,18 @@ def check_action(action: Any, n: int) -> tuple[NDArray[np.float64], int]:
     except (TypeError, ValueError) as exc:  # ragged nested sequences
         raise ValueError(f"{want}, got {action!r} ({exc})") from None
     if np.iscomplexobj(raw) or raw.dtype.kind not in "biuf":
-        # complex used to be truncated (ComplexWarning), None/objects reported as "NaN or inf"
         raise ValueError(f"{want}, got {raw.dtype} values {action!r}")
-    a = raw.astype(np.float64).reshape(-1)
+    return raw
+
+
+def check_action(action: Any, n: int) -> tuple[NDArray[np.float64], int]:
+    """Validate an action for a ``Box(-1, 1, (n,))`` space: ``(clipped float64 action, n clipped)``.
+
+    None, strings, complex or object arrays, NaN/inf or a wrong shape are a ValueError naming
+    what an action must be; out-of-bounds values are clipped and counted.
+    """
+    want = f"action must be {n} real numbers in [-1, 1] (an array of shape ({n},))"
+    a = real_action_array(action, want).astype(np.float64).reshape(-1)
     if a.shape != (n,):
         raise ValueError(f"action must have shape ({n},), got {np.shape(action)}")
     if not np.all(np.isfinite(a)):

@@ -56,6 +56,7 @@ from gymnasium.vector.utils import batch_space, create_empty_array
 from numpy.typing import NDArray
 
 from auvgp_env.envs.base import AUVEnvBase
+from auvgp_env.envs.scoring import real_action_array
 from auvgp_env.limits import check_count
 
 __all__ = ["AUVVectorEnv", "clip_obs_rows", "check_actions"]
@@ -71,14 +72,7 @@ def check_actions(actions: Any, num_envs: int, n: int,
     arrays, or a shape other than ``(E, n)`` are a ValueError naming what actions must be.
     """
     want = f"actions must be real numbers in [-1, 1] of shape ({num_envs}, {n})"
-    if actions is None or isinstance(actions, (str, bytes)):
-        raise ValueError(f"{want}, got {actions!r}")
-    try:
-        raw = np.asarray(actions)
-    except (TypeError, ValueError) as exc:  # ragged nested sequences
-        raise ValueError(f"{want}, got {actions!r} ({exc})") from None
-    if np.iscomplexobj(raw) or raw.dtype.kind not in "biuf":
-        raise ValueError(f"{want}, got {raw.dtype} values")
+    raw = real_action_array(actions, want)
     if raw.size != num_envs * n:
         raise ValueError(f"{want}, got shape {raw.shape}")
     a = raw.astype(np.float64).reshape(num_envs, n)
