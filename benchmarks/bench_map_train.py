@@ -134,8 +134,9 @@ def ngd_to_target(xy, z, xt, zt, cfg: TrainConfig, target: float, ref_md: dict, 
             "goal_quarter_steps_met": bool(reached and ns <= ref_md["steps"] / 4)}
 
 
-def survey_scale(n: int, S: int, m: int, steps: int, device: str, dtype: str) -> dict:
-    """The survey-scale case: ``n`` MC-UI beams, S inducing points, a few fixed steps (not to convergence)."""
+def survey_scale(n: int, S: int, m: int, steps: int, device: str, dtype: str, converge: bool = False) -> dict:
+    """The survey-scale case: ``n`` MC-UI beams, S inducing points, a few fixed steps (not to convergence),
+    or with ``converge`` natural gradients until the ExpMA stopping rule fires (at most ``steps``)."""
     dev = resolve_device(device)
     t0 = time.perf_counter()
     terrain = make_terrain("default", seed=0)  # its whole 1 km square: ~2.65 beams per m² at 2.65 M
@@ -152,22 +153,27 @@ def survey_scale(n: int, S: int, m: int, steps: int, device: str, dtype: str) ->
     data_s = time.perf_counter() - t0
     if dev.type == "cuda":
         torch.cuda.reset_peak_memory_stats(dev)
-    cfg = TrainConfig(mode="ui", num_inducing=S, batch_size=m, max_steps=steps, use_stopping=False, trace_every=1,
-                      seed=0, dtype=dtype, device=str(dev))
+    cfg = TrainConfig(mode="ui", num_inducing=S, batch_size=m, max_steps=steps, use_stopping=converge, trace_every=1,
+                      seed=0, dtype=dtype, device=str(dev), optimizer="ngd" if converge else "adam")
     t1 = time.perf_counter()
     smap = train_map(xy, z, cov, config=cfg, progress=False)
     total = time.perf_counter() - t1
     w = smap.metadata["elbo_trace"]["wall_s"]
     per = (w[-1] - w[0]) / max(len(w) - 1, 1)
-    out = {"N": n, "S": S, "m": m, "mode": "ui (MC-UI)", "device": str(dev), "dtype": dtype, "steps": steps,
-           "converged": False, "note": f"{steps} fixed steps, not run to convergence: per-step cost only",
+    ran, stopped = int(smap.metadata["steps"]), str(smap.metadata["stopped_by"])
+    note = (f"NGD until the ExpMA stopping rule: {ran} steps, stopped by {stopped}" if converge
+            else f"{steps} fixed steps, not run to convergence: per-step cost only")
+    out = {"N": n, "S": S, "m": m, "mode": "ui (MC-UI)", "device": str(dev), "dtype": dtype, "steps": ran,
+           "optimizer": "ngd" if converge else "adam", "converged": bool(converge and stopped == "criterion"),
+           "stopped_by": stopped, "time_to_convergence_s": float(w[-1]) if converge and stopped == "criterion" else None,
+           "final_elbo": float(smap.metadata["final_elbo"]), "note": note,
            "data_s": data_s, "train_call_s": total, "setup_s": total - w[-1], "s_per_step": per,
            "peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}
     if dev.type == "cuda":
         out["peak_gpu_bytes"] = int(torch.cuda.max_memory_allocated(dev))
         out["gpu"] = torch.cuda.get_device_name(dev)
-    print(f"[survey scale] N={n} MC-UI beams, S={S}, m={m}, {dtype} on {dev}: {per:.2f} s/step over {steps} steps "
-          f"(NOT to convergence), setup {total - w[-1]:.1f} s, peak RSS {out['peak_rss_bytes'] / 2**30:.2f} GiB" +
+    print(f"[survey scale] N={n} MC-UI beams, S={S}, m={m}, {dtype} on {dev}: {per:.2f} s/step over {ran} steps "
+          f"({note}), setup {total - w[-1]:.1f} s, peak RSS {out['peak_rss_bytes'] / 2**30:.2f} GiB" +
           (f", peak GPU {out['peak_gpu_bytes'] / 2**30:.2f} GiB ({out['gpu']})" if dev.type == "cuda" else ""))
     return out
 
@@ -192,14 +198,17 @@ def main() -> int:
                          "default on, off with --quick)")
     ap.add_argument("--survey-scale", action="store_true",
                     help="only the survey-scale case: 2.65 M MC-UI beams, S=1000, m=4000, a few steps (not to convergence)")
-    ap.add_argument("--survey-steps", type=int, default=5, help="steps of the survey-scale case")
+    ap.add_argument("--survey-steps", type=int, default=5,
+                    help="steps of the survey-scale case (with --survey-converge: the most steps)")
+    ap.add_argument("--survey-converge", action="store_true",
+                    help="run the survey-scale case with natural gradients until the stopping rule fires")
     ap.add_argument("--survey-n", type=int, default=2_650_000, help="beams of the survey-scale case")
     ap.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu", help="device of the survey-scale case")
     args = ap.parse_args()
     if args.survey_scale:
         torch.set_num_threads(args.threads)
         res = survey_scale(args.survey_n, args.inducing or 1000, args.batch or 4000, args.survey_steps, args.device,
-                           args.dtype or "float64")
+                           args.dtype or "float64", converge=args.survey_converge)
         print(json.dumps({"bench": "map_train", "quick": bool(args.quick), "survey_scale": res}))
         return 0
     if args.paper is None:
