@@ -130,3 +130,30 @@ def test_dict_observations_train_normalise_and_evaluate(tmp_path: Path):
     assert pol.norm is not None and set(pol.norm["mean"]) == {"odometry", "dt", "beams", "valid", "depth_attitude", "dr_pose"}
     recs = run_episodes(pol, SplitEnv(tl, "test", "oracle", kw, n_episodes=1), 1)
     assert recs[0]["steps"] == 15 and recs[0]["episode_seed"] == 2_000_000
+
+
+def test_terrain_localization_pf_baseline_is_the_pf_on_the_same_mission():
+    import gymnasium as gym
+    import numpy as np
+
+    import auvgp_env  # noqa: F401
+    from auvgp_env.envs.terrain_localization import EstimateToAction
+    from auvgp_env.experiments.rl_evaluate import baselines_for
+
+    tl = "auvgp_env/TerrainLocalization-v1"
+    names = [(n, e) for n, _, e in baselines_for(tl, "ui", {"n_particles": 10})]
+    assert names == [("dr", tl), ("pf", "auvgp_env/FilterTuning-v1")]
+    # A TerrainLocalization-only kwarg has no FilterTuning twin: no pf baseline then.
+    assert [n for n, _, _ in baselines_for(tl, "ui", {"action_range_m": 30.0})] == ["dr"]
+    # FilterTuning-v1's zero action with the same seed runs EstimateToAction's PF on TerrainLocalization-v1's
+    # mission: the same errors up to the float32 rounding of TerrainLocalization's observations (~1e-4 m).
+    kw = {"n_particles": 16, "episode_steps": 15}
+    env_tl, env_ft = gym.make(tl, **kw), gym.make("auvgp_env/FilterTuning-v1", **kw)
+    obs, info = env_tl.reset(seed=2_000_005)
+    policy = EstimateToAction.svgp_pf(env_tl)
+    policy.reset(obs, info)
+    env_ft.reset(seed=2_000_005)
+    for _ in range(15):
+        obs, _, _, _, i_tl = env_tl.step(policy.act(obs))
+        _, _, _, _, i_ft = env_ft.step(np.zeros(4, np.float32))
+        assert abs(i_tl["position_error"] - i_ft["position_error"]) < 1e-2

@@ -9,7 +9,7 @@ in ``state`` and restart an env's schedule where ``episode_start`` is true.
 
 | env | baselines |
 |---|---|
-| TerrainLocalization-v1 | ``dr``: the zero action (the dead-reckoned pose) |
+| TerrainLocalization-v1 | ``dr``: the zero action (the dead-reckoned pose); ``pf`` (in ``auvgp evaluate-agents``): the SVGP-PF on the same mission, initial estimate and agent seed, run as FilterTuning-v1's zero action |
 | FilterTuning-v1 | ``paper_pf``: the zero action (the env's filter as built); ``best_knobs``: the best constant action of a grid search on *training* episodes (``auvgp_env.experiments.rl_knob_search``); ``dr``: TerrainLocalization-v1's zero action on the same mission (same seed, same initial estimate) |
 | ActiveLocalization-v1 | ``straight`` (zero turn), ``circling`` (constant full turn to port: a 14 m radius at 1.5 m/s and 6 deg/s), ``lawnmower`` (legs and 180° turns), ``random`` (uniform turn rate, seeded), ``greedy``: steer toward the side of the map patch with the larger squared slope per unit map variance, and back toward the map centre near the edge |
 

@@ -22,11 +22,13 @@ import argparse
 import csv
 import io
 import json
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from auvgp_env.envs.config import SharedConfig
 from auvgp_env.experiments.report import format_mean_ci, markdown_table
 from auvgp_env.experiments.rl_baselines import ConstantPolicy, GreedyGradientPolicy, LawnmowerPolicy, RandomPolicy
 from auvgp_env.experiments.rl_envs import SplitEnv, run_episodes
@@ -38,6 +40,9 @@ from auvgp_env.fileio import ensure_output_dir, read_text, write_text
 from maps.metrics import mean_ci95
 
 __all__ = ["baselines_for", "evaluate_agents", "add_cli_arguments", "cli_main"]
+
+# Env kwargs both replay envs take (a TerrainLocalization-only one, e.g. action_range_m, rules out the pf baseline).
+_SHARED_KWARGS = frozenset(f.name for f in fields(SharedConfig)) | {"faults"}
 
 _FIELDS = ["policy", "episode_seed", "terrain", "terrain_seed", "return_m", "mean_error_m", "final_error_m",
            "steps", "terminated"]
@@ -54,7 +59,12 @@ def baselines_for(env_id: str, maps: str, env_kwargs: dict[str, Any], knob_episo
             out.append(("dr", ConstantPolicy(np.zeros(3)), env_id.replace("FilterTuning", "TerrainLocalization")))
         return out
     if "TerrainLocalization" in env_id:
-        return [("dr", ConstantPolicy(np.zeros(3)), env_id)]
+        out = [("dr", ConstantPolicy(np.zeros(3)), env_id)]
+        if env_id.endswith("-v1") and set(env_kwargs) <= _SHARED_KWARGS:
+            # The SVGP-PF on the same mission and initial estimate, with the episode's own agent seed:
+            # FilterTuning-v1's zero action (its filter is the PF that EstimateToAction would run here).
+            out.append(("pf", ConstantPolicy(np.zeros(4)), env_id.replace("TerrainLocalization", "FilterTuning")))
+        return out
     if "ActiveLocalization" in env_id:
         if env_kwargs.get("control_speed"):
             raise ValueError("the ActiveLocalization baselines steer only: evaluate with control_speed=False")
