@@ -10,7 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from auvgp_env.sim.geometry import wrap_angle
 
-__all__ = ["pose_error", "check_action", "clip_into", "real_action_array"]
+__all__ = ["pose_error", "check_action", "clip_into", "clip_into_rows", "real_action_array"]
 
 
 def pose_error(estimate_xy_yaw: ArrayLike, pose_gt: ArrayLike, heading_weight: float) -> tuple[float, float, float]:
@@ -58,14 +58,20 @@ def check_action(action: Any, n: int) -> tuple[NDArray[np.float64], int]:
     return c, int(np.count_nonzero(c != a))
 
 
-def clip_into(x: NDArray[Any], low: NDArray[Any], high: NDArray[Any]) -> tuple[NDArray[np.float32], int]:
-    """``x`` as float32 inside ``[low, high]`` (NaN → 0 then clipped); returns it and the count changed."""
+def clip_into_rows(x: NDArray[Any], low: NDArray[Any], high: NDArray[Any]) -> tuple[NDArray[np.float32], NDArray[Any]]:
+    """``x`` ``(..., n)`` as float32 inside ``[low, high]`` (NaN → 0 then clipped), and the count
+    changed along the last axis (``(...)`` int64; a vector env's per-row clip counts)."""
     x64 = np.asarray(x, dtype=np.float64)
     bad = ~np.isfinite(x64)
-    y = np.where(bad, 0.0, x64)
-    y = np.clip(y, low, high)
+    y0 = np.where(bad, 0.0, x64)
+    y = np.clip(y0, low, high)
     out = y.astype(np.float32)
     # float32 rounding may step just outside a bound: pin it.
     out = np.minimum(np.maximum(out, low.astype(np.float32)), high.astype(np.float32))
-    n = int(np.count_nonzero(bad | (y != np.where(bad, 0.0, x64))))
-    return out, n
+    return out, np.count_nonzero(bad | (y != y0), axis=-1).astype(np.int64)
+
+
+def clip_into(x: NDArray[Any], low: NDArray[Any], high: NDArray[Any]) -> tuple[NDArray[np.float32], int]:
+    """``x`` as float32 inside ``[low, high]`` (NaN → 0 then clipped); returns it and the count changed."""
+    out, n = clip_into_rows(x, low, high)
+    return out, int(np.sum(n))

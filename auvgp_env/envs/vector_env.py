@@ -56,7 +56,7 @@ from gymnasium.vector.utils import batch_space, create_empty_array
 from numpy.typing import NDArray
 
 from auvgp_env.envs.base import AUVEnvBase
-from auvgp_env.envs.scoring import real_action_array
+from auvgp_env.envs.scoring import clip_into_rows, real_action_array
 from auvgp_env.limits import check_count
 
 __all__ = ["AUVVectorEnv", "clip_obs_rows", "check_actions"]
@@ -85,21 +85,9 @@ def check_actions(actions: Any, num_envs: int, n: int,
 
 def clip_obs_rows(x: NDArray[Any], space: spaces.Box) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
     """``x`` ``(..., d)`` clipped into the 1-D Box ``space`` as ``AUVEnvBase._clip_obs`` does
-    (NaN -> 0, then clip, float32, bounds pinned), and the count changed per leading index ``(...)``.
-
-    Elementwise the same operations as :func:`auvgp_env.envs.scoring.clip_into`, so the values
-    are bit-identical to the single env's.
-    """
-    low = space.low.astype(np.float64)
-    high = space.high.astype(np.float64)
-    x64 = np.asarray(x, dtype=np.float64)
-    bad = ~np.isfinite(x64)
-    y0 = np.where(bad, 0.0, x64)
-    y = np.clip(y0, low, high)
-    out = y.astype(np.float32)
-    out = np.minimum(np.maximum(out, low.astype(np.float32)), high.astype(np.float32))
-    n = np.count_nonzero(bad | (y != y0), axis=-1).astype(np.int64)
-    return out, n
+    (NaN -> 0, then clip, float32, bounds pinned), and the count changed per leading index ``(...)``:
+    :func:`auvgp_env.envs.scoring.clip_into_rows`, the code the single env's ``clip_into`` runs."""
+    return clip_into_rows(x, space.low.astype(np.float64), space.high.astype(np.float64))
 
 
 def _obs_set_row(buf: Any, k: int, obs: Any) -> None:
