@@ -47,7 +47,7 @@ from agents.correlated_measurement_model import CorrelatedGPMeasurementModel, _s
 from agents.diagnostics import FilterDiagnostics
 from agents.measurement_model import GPMeasurementModel, select_beams
 from agents.motion_model import OdometryMotionModel
-from agents.particle_filter import ESTIMATED_DOFS, ParticleFilter
+from agents.particle_filter import ESTIMATED_DOFS, ParticleFilter, _sqrt_psd
 from agents.resampling import resample_rows
 from auvgp_env.sim.dead_reckoning import propagate_poses
 from auvgp_env.sim.geometry import rotation_matrix, wrap_angle
@@ -181,7 +181,6 @@ class BatchedParticleFilter:
         self._cache_ok = np.zeros(E, dtype=bool)  # row holds a cache for the common beam set
         self._cache_white = np.full(E, np.nan)
         self._cache_ref = np.zeros((E, 6))
-        self._cache_n = -1
         self._cache_idx: tuple[int, ...] = ()
         self._L = self._inv_T = self._big = np.zeros((E, 0, 0))
         self._sd_ref = np.zeros((E, 0))
@@ -196,7 +195,7 @@ class BatchedParticleFilter:
             return
         n, E, m = len(idx), self.n_envs, len(idx) + len(range(0, len(idx), 4))
         held_by_model = ~self._cache_ok
-        self._cache_idx, self._cache_n = idx, n
+        self._cache_idx = idx
         self._L, self._inv_T = np.zeros((E, n, n)), np.zeros((E, n, n))
         self._sd_ref, self._big = np.ones((E, n)), np.zeros((E, m, m))
         self._cache_ok[:] = False
@@ -276,8 +275,9 @@ class BatchedParticleFilter:
             if name == "ess_threshold":
                 bad = ~((v > 0) & (v <= 1))
             if bad.any():
-                raise ValueError(f"{name} must be {'in (0, 1]' if name == 'ess_threshold' else 'finite and >= 0'}"
-                                 f", got {v[bad][:4].tolist()}")
+                need = {"ess_threshold": "in (0, 1]", "measurement_noise_inflation": "finite and > 0"}.get(
+                    name, "finite and >= 0")
+                raise ValueError(f"{name} must be {need}, got {v[bad][:4].tolist()}")
             arr[sel] = v
 
     # ------------------------------------------------------------------ moments
@@ -432,7 +432,7 @@ class BatchedParticleFilter:
             sd, inv_T = chol[0], chol[1]
         else:
             s2_add = white
-            sd, inv_T = np.ones((rows.size, n)), np.zeros((rows.size, n, n))
+            sd, inv_T = np.ones((rows.size, n)), np.zeros((rows.size, 0, 0))  # no whitening: never read
         hD = chol[2] if self._correlated else np.zeros(rows.size)
         hC = chol[3] if self._correlated else np.zeros(rows.size)
         quad, qs, s_r, s_rr, s_var, frac, finite_all = self._ping_sums(P, b, sd, inv_T, s2_add)
@@ -584,9 +584,7 @@ class BatchedParticleFilter:
         finite = np.asarray(np.isfinite(C).all(axis=(1, 2)), dtype=bool)
         C = np.where(finite[:, None, None], C, 0.0)
         h = (4.0 / (J * (len(dims) + 2))) ** (1.0 / (len(dims) + 4))
-        C = 0.5 * (C + C.transpose(0, 2, 1))
-        vals, vecs = np.linalg.eigh(C)
-        L = vecs * np.sqrt(np.clip(vals, 0.0, None))[:, None, :]  # particle_filter._sqrt_psd, row-wise
+        L = _sqrt_psd(C, "cloud covariance")
         rngs = [self.rngs[k] for k in rows]
         anc = resample_rows(self._resampler, np.exp(self.log_weights[rows]), rngs)
         p = np.take_along_axis(self.particles[rows], anc[:, :, None], axis=1)
@@ -648,7 +646,7 @@ class BatchedParticleFilter:
         active = had & cm.track_tempering
         alpha = np.where(active, (1.0 - rho) / (1.0 + rho), 1.0)
         new_probe = np.where(active & (ds > 0.0), np.minimum(np.maximum(ds, 0.1), cm.error_correlation_m), probe)
-        return alpha, (xy.copy(), new_probe, None)
+        return alpha, (xy.copy(), new_probe)
 
     def _shared_cholesky(self, rows: NDArray[np.intp], b: NDArray[np.float64], ref: NDArray[np.float64],
                          white: NDArray[np.float64], sel: tuple[int, ...],
@@ -710,7 +708,7 @@ class BatchedParticleFilter:
                            chol: tuple[NDArray[Any], ...], alpha: NDArray[np.float64]) -> None:
         """Store the along-track state and the new caches of the rows the fast path completed."""
         R = rows[done]
-        xy, probe, _ = temper_state
+        xy, probe = temper_state
         self._has_last[R] = True
         self._last_xy[R] = xy[done]
         self._probe_m[R] = probe[done]

@@ -561,12 +561,13 @@ def _largest_fraction(logw: NDArray[np.float64], ll: NDArray[np.float64], upper:
 
 
 def _sqrt_psd(C: NDArray[np.float64], name: str) -> NDArray[np.float64]:
-    """A matrix square root ``L`` with ``L @ L.T = C`` for a symmetric PSD ``C`` (eigen-clipped)."""
+    """A matrix square root ``L`` with ``L @ L.T = C`` for a symmetric PSD ``C`` ``(n, n)`` or a stack
+    ``(..., n, n)`` of them (eigen-clipped; the batched filter uses the stack form)."""
     C = np.asarray(C, dtype=np.float64)
     if not np.all(np.isfinite(C)):
         raise ValueError(f"{name} must be finite")
-    C = 0.5 * (C + C.T)
+    C = 0.5 * (C + np.swapaxes(C, -1, -2))
     vals, vecs = np.linalg.eigh(C)
-    if vals.min() < -1e-9 * max(1.0, abs(vals.max())):
+    if np.any(vals.min(axis=-1) < -1e-9 * np.maximum(1.0, np.abs(vals.max(axis=-1)))):
         raise ValueError(f"{name} must be positive semi-definite (smallest eigenvalue {vals.min():.3g})")
-    return vecs * np.sqrt(np.clip(vals, 0.0, None))
+    return vecs * np.sqrt(np.clip(vals, 0.0, None))[..., None, :]
