@@ -35,14 +35,21 @@ from auvgp_env.sim.geometry import wrap_angle
 __all__ = ["BatchedEstimateToAction"]
 
 
+def _rows(env: Any) -> list[TerrainLocalizationV1Env]:
+    """The single envs (rows) of a TerrainLocalization-v1 native vector env, else a ValueError."""
+    envs = getattr(env, "envs", None)
+    if not envs or not all(isinstance(e, TerrainLocalizationV1Env) for e in envs):
+        raise ValueError("BatchedEstimateToAction needs a TerrainLocalization-v1 native vector env "
+                         "(gym.make_vec('auvgp_env/TerrainLocalization-v1', vectorization_mode='vector_entry_point'); "
+                         "its .envs are the rows)")
+    return list(envs)
+
+
 class BatchedEstimateToAction:
     """E SVGP-PF agents acting in a ``TerrainLocalization-v1`` vector env (module docstring)."""
 
     def __init__(self, agent: BatchedPFAgent, env: Any) -> None:
-        envs = getattr(env, "envs", None)
-        if not envs or not all(isinstance(e, TerrainLocalizationV1Env) for e in envs):
-            raise ValueError("BatchedEstimateToAction needs a TerrainLocalization-v1 native vector env "
-                             "(gym.make_vec('auvgp_env/TerrainLocalization-v1', vectorization_mode='vector_entry_point'))")
+        envs = _rows(env)
         if agent.n_envs != len(envs):
             raise ValueError(f"the agent has {agent.n_envs} rows, the env {len(envs)}")
         self.agent, self.env = agent, env
@@ -51,11 +58,7 @@ class BatchedEstimateToAction:
     @classmethod
     def svgp_pf(cls, env: gym.vector.VectorEnv) -> BatchedEstimateToAction:
         """The adapter around each row's own SVGP-PF agent (``TerrainLocalizationEnv.make_pf_agent``)."""
-        envs = getattr(env, "envs", None)
-        if not envs or not all(isinstance(e, TerrainLocalizationV1Env) for e in envs):
-            raise ValueError("BatchedEstimateToAction.svgp_pf needs a TerrainLocalization-v1 native vector env "
-                             "(gym.make_vec(..., vectorization_mode='vector_entry_point'); its .envs are the rows)")
-        return cls(BatchedPFAgent([e.make_pf_agent() for e in envs]), env)
+        return cls(BatchedPFAgent([e.make_pf_agent() for e in _rows(env)]), env)
 
     def reset(self, observations: Any, infos: dict[str, Any], rows: ArrayLike | None = None) -> None:
         """Reset the agents of ``rows`` (default: every row whose ``infos`` carry an ``agent_seed``)

@@ -225,7 +225,9 @@ def train_agent(algo: str, env_id: str, conf: str | os.PathLike[str], out_dir: s
         """Every training episode's return per row, from the ``info["episode"]`` that Monitor and
         VecMonitor add when an episode ends (the same for both kinds of vec env)."""
 
-        returns: list[list[float]] = [[] for _ in range(n)]
+        def __init__(self) -> None:
+            super().__init__()
+            self.returns: list[list[float]] = [[] for _ in range(n)]
 
         def _on_step(self) -> bool:
             for i, info in enumerate(self.locals.get("infos", [])):

@@ -40,10 +40,10 @@ def resolve_vec_env(vec_env: str, env_id: str, maps: str) -> str:
     """``"native"`` or ``"dummy"`` for a requested ``vec_env`` (``VEC_ENVS``), the id and the map setting."""
     if vec_env not in VEC_ENVS:
         raise ValueError(f"vec_env must be one of {list(VEC_ENVS)}, got {vec_env!r}")
-    single_terrain = len(split_terrains("train", maps)) == 1
-    ok = _has_vector_entry_point(env_id) and single_terrain
+    has_native = _has_vector_entry_point(env_id)
+    ok = has_native and len(split_terrains("train", maps)) == 1
     if vec_env == "native" and not ok:
-        why = "it has no native vector env" if not _has_vector_entry_point(env_id) else \
+        why = "it has no native vector env" if not has_native else \
             f"maps={maps!r} spans several terrains (one batched filter serves one map); use maps='ui' or 'di'"
         raise ValueError(f"vec_env='native' is not available for {env_id}: {why}; use vec_env='auto' or 'dummy'")
     if vec_env == "dummy":
