@@ -57,3 +57,18 @@ def test_check_action_property(arr):
     except ValueError:
         return
     assert a.shape == (3,) and a.dtype == np.float64 and np.all(np.abs(a) <= 1.0) and 0 <= n <= 3
+
+
+def test_pose_error_rows_equals_pose_error_row_by_row():
+    from auvgp_env.envs.scoring import pose_error, pose_error_rows
+
+    rng = np.random.default_rng(4)
+    est = rng.normal(size=(50, 3)) * [80.0, 80.0, 4.0]
+    gt = rng.normal(size=(50, 6)) * [80.0, 80.0, 10.0, 0.1, 0.1, 4.0]
+    ep, eh, r = pose_error_rows(est, gt, 100.0, 10.0)
+    for k in range(50):
+        e1, h1, _ = pose_error(est[k], gt[k], 10.0)
+        # np.hypot against math.hypot: each within 1 ulp of the exact value, so 1e-13 relative holds
+        assert ep[k] == pytest.approx(e1, rel=1e-13) and eh[k] == pytest.approx(h1, rel=1e-13, abs=1e-15)
+        assert r[k] == pytest.approx(-(min(e1, 100.0) + 10.0 * h1), rel=1e-13)
+    assert (ep > 100.0).any()  # the cap was exercised

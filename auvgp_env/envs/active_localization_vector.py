@@ -33,10 +33,10 @@ from numpy.typing import NDArray
 from agents.batched_particle_filter import BatchedParticleFilter
 from auvgp_env.envs.active_localization import ActiveLocalizationV1Env
 from auvgp_env.envs.features import filter_features_batch, filter_info_batch
+from auvgp_env.envs.scoring import pose_error_rows
 from auvgp_env.envs.vector_env import AUVVectorEnv, clip_obs_rows
 from auvgp_env.sim.dead_reckoning import propagate_poses
 from auvgp_env.sim.faults import FaultCounts, inject_odometry_faults, inject_ping_faults
-from auvgp_env.sim.geometry import wrap_angle
 from auvgp_env.sim.vehicle_batch import corrupt_step_batch, kinematic_step_batch, simulate_pings_batch
 
 __all__ = ["ActiveLocalizationVectorEnv"]
@@ -143,15 +143,11 @@ class ActiveLocalizationVectorEnv(AUVVectorEnv):
                                                NDArray[np.bool_]]:
         """Reward (m), position error (m), |heading error| (rad) and off-map flag of stepped rows.
 
-        ``ActiveLocalizationEnv.step``'s scoring row-wise: ``scoring.pose_error`` takes
-        ``math.hypot``, this ``np.hypot`` (both within 1 ulp of the exact value, so the reward
-        agrees to ~1e-14 m); the rest is the same float64 operations in the same order.
+        ``ActiveLocalizationEnv.step``'s scoring row-wise (``scoring.pose_error_rows``, then the
+        same float64 operations in the same order; rewards agree to ~1e-14 m).
         """
         e0 = self.envs[0]
-        w = e0.cfg.heading_weight_m_per_rad
-        ep = np.hypot(est[:, 0] - pose[:, 0], est[:, 1] - pose[:, 1])
-        eh = np.abs(wrap_angle(est[:, 5] - pose[:, 5]))
-        reward = -(np.minimum(ep, e0._pos_cap) + w * eh)
+        ep, eh, reward = pose_error_rows(est[:, [0, 1, 5]], pose, e0._pos_cap, e0.cfg.heading_weight_m_per_rad)
         reward = reward - e0.control_cost * a0 ** 2
         off_map = ~self._inside(pose)
         reward = np.where(off_map, reward - e0.off_map_penalty_per_step * (e0.cfg.episode_steps - k), reward)

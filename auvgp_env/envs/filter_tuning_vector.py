@@ -19,9 +19,9 @@ from numpy.typing import ArrayLike, NDArray
 from agents.batched_particle_filter import BatchedParticleFilter
 from auvgp_env.envs.features import filter_features_batch, filter_info_batch
 from auvgp_env.envs.filter_tuning import _LOGIT_SPAN, _ROUGHENING_SPAN, KNOB_NAMES, FilterTuningV1Env
+from auvgp_env.envs.scoring import pose_error_rows
 from auvgp_env.envs.vector_env import AUVVectorEnv, clip_obs_rows
 from auvgp_env.sim.faults import FaultCounts
-from auvgp_env.sim.geometry import wrap_angle
 
 __all__ = ["FilterTuningVectorEnv", "knobs_from_action_v1_batch"]
 
@@ -183,10 +183,7 @@ class FilterTuningVectorEnv(AUVVectorEnv):
         est = bpf.estimate
         gt = buf["gt"][ar, t]
         e3 = est[:, [0, 1, 5]]
-        # scoring.pose_error row-wise: np.hypot here, math.hypot there (both within 1 ulp of the exact value)
-        ep = np.hypot(e3[:, 0] - gt[:, 0], e3[:, 1] - gt[:, 1])
-        eh = np.abs(wrap_angle(e3[:, 2] - gt[:, 5]))
-        reward_m = -(np.minimum(ep, self._pos_cap) + self._w * eh)
+        ep, eh, reward_m = pose_error_rows(e3, gt, self._pos_cap, self._w)
         reward_m = np.where(np.isfinite(reward_m), reward_m, -self._reward_bound)  # the single env's fail-safe
         kn = np.where(rows, t + 1, t)
         self._k = kn

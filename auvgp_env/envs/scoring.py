@@ -10,7 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from auvgp_env.sim.geometry import wrap_angle
 
-__all__ = ["pose_error", "check_action", "clip_into", "clip_into_rows", "real_action_array"]
+__all__ = ["pose_error", "pose_error_rows", "check_action", "clip_into", "clip_into_rows", "real_action_array"]
 
 
 def pose_error(estimate_xy_yaw: ArrayLike, pose_gt: ArrayLike, heading_weight: float) -> tuple[float, float, float]:
@@ -23,6 +23,20 @@ def pose_error(estimate_xy_yaw: ArrayLike, pose_gt: ArrayLike, heading_weight: f
     ep = float(math.hypot(e[0] - g[0], e[1] - g[1]))
     eh = float(abs(wrap_angle(e[2] - g[5])))
     return ep, eh, -(ep + float(heading_weight) * eh)
+
+
+def pose_error_rows(estimate_xy_yaw: NDArray[np.float64], pose_gt: NDArray[np.float64], position_cap: float,
+                    heading_weight: float) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`pose_error` for E rows, with the envs' capped reward: ``(position error (E,) m,
+    |heading error| (E,) rad, reward -(min(position error, position_cap) + heading_weight ·
+    |heading error|) (E,) m)`` of ``[x, y, yaw]`` estimates ``(E, 3)`` against poses ``(E, 6)``.
+
+    ``np.hypot`` here, ``math.hypot`` in :func:`pose_error`: both within 1 ulp of the exact value,
+    so a vector env's rewards agree with the single env's to ~1e-14 m.
+    """
+    ep = np.hypot(estimate_xy_yaw[:, 0] - pose_gt[:, 0], estimate_xy_yaw[:, 1] - pose_gt[:, 1])
+    eh = np.abs(wrap_angle(estimate_xy_yaw[:, 2] - pose_gt[:, 5]))
+    return ep, eh, -(np.minimum(ep, position_cap) + heading_weight * eh)
 
 
 def real_action_array(action: Any, want: str) -> NDArray[Any]:

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from auvgp_env.envs.scoring import pose_error_rows
 from auvgp_env.envs.terrain_localization import _V1_FLOOR, TerrainLocalizationV1Env
 from auvgp_env.envs.vector_env import AUVVectorEnv, clip_obs_rows
 from auvgp_env.sim.faults import FaultCounts
@@ -111,10 +112,7 @@ class TerrainLocalizationVectorEnv(AUVVectorEnv):
         # TerrainLocalizationV1Env.action_to_estimate, row-wise (same operations in the same order)
         est = d[:, [0, 1, 5]] + self._scale * actions / np.maximum(1.0 - np.abs(actions), _V1_FLOOR)
         est[:, 2] = wrap_angle(est[:, 2])
-        # scoring.pose_error: math.hypot there, np.hypot here (both ≤ 1 ulp of the exact value)
-        ep = np.hypot(est[:, 0] - g[:, 0], est[:, 1] - g[:, 1])
-        eh = np.abs(wrap_angle(est[:, 2] - g[:, 5]))
-        reward_m = -(np.minimum(ep, self._pos_cap) + self._w * eh)
+        ep, eh, reward_m = pose_error_rows(est, g, self._pos_cap, self._w)
         kn = np.where(rows, k + 1, k)
         self._k = kn
         obs = {key: self._replay_obs[key][ar, kn] for key in _OBS_KEYS}
