@@ -123,10 +123,12 @@ def _raster_ping(P: NDArray[np.float64], body: NDArray[np.float64], grid: NDArra
                  cells: NDArray[np.float64], ext: NDArray[np.float64],
                  sd: NDArray[np.float64], invT: NDArray[np.float64], s2_add: NDArray[np.float64],
                  correlated: bool, out: NDArray[np.float64]) -> None:  # pragma: no cover - compiled
-    x0g, y0g, res, nxf, nyf = grid[0], grid[1], grid[2], grid[3], grid[4]
+    x0g, y0g, inv_res, nxf, nyf = grid[0], grid[1], grid[2], grid[3], grid[4]
     prior_mean, prior_var, vscale, vadd, cal_on = grid[5], grid[6], grid[7], grid[8], grid[9]
     noise_add = grid[10]
     nx, ny = int(nxf), int(nyf)
+    hx, hy = nxf - 1.0, nyf - 1.0
+    e0, e1, e2, e3 = ext[0], ext[1], ext[2], ext[3]
     R_, J, n = P.shape[0], P.shape[1], body.shape[1]
     rr = np.empty(n)
     xv = np.empty(n)
@@ -135,56 +137,59 @@ def _raster_ping(P: NDArray[np.float64], body: NDArray[np.float64], grid: NDArra
         for j in range(J):
             m00, m01, m02, m10, m11, m12, m20, m21, m22 = _rotation(P[r, j, 3], P[r, j, 4], P[r, j, 5])
             px, py, pz = P[r, j, 0], P[r, j, 1], P[r, j, 2]
-            nonfinite = 0.0
             off = 0.0
             s_r = 0.0
             s_rr = 0.0
             s_var = 0.0
             s_q = 0.0
             s_log = 0.0
+            s_s2 = 0.0
             for b in range(n):
                 bx, by, bz = body[r, b, 0], body[r, b, 1], body[r, b, 2]
                 x = bx * m00 + by * m01 + bz * m02 + px
                 y = bx * m10 + by * m11 + bz * m12 + py
                 z = bx * m20 + by * m21 + bz * m22 + pz
-                ok = math.isfinite(x) and math.isfinite(y)
-                fx = (x - x0g) / res
-                fy = (y - y0g) / res
-                if ok and fx >= 0 and fx <= nx - 1 and fy >= 0 and fy <= ny - 1:
+                fx = (x - x0g) * inv_res
+                fy = (y - y0g) * inv_res
+                if fx >= 0 and fx <= hx and fy >= 0 and fy <= hy:  # the common case first (NaN is False)
                     i = min(int(fx), nx - 2)
                     jj = min(int(fy), ny - 2)
                     tx = fx - i
                     ty = fy - jj
-                    c = cells[jj * (nx - 1) + i]  # the cell's 4 means and 4 variances: one cache line
+                    k = jj * (nx - 1) + i  # the cell's 4 means and 4 variances: one cache line
                     w00 = (1 - tx) * (1 - ty)
                     w10 = tx * (1 - ty)
                     w01 = (1 - tx) * ty
                     w11 = tx * ty
-                    mu = w00 * c[0] + w10 * c[1] + w01 * c[2] + w11 * c[3]
-                    var = w00 * c[4] + w10 * c[5] + w01 * c[6] + w11 * c[7]
-                elif ok:
-                    mu, var = prior_mean, prior_var
-                else:
-                    mu, var = math.nan, math.nan
+                    mu = w00 * cells[k, 0] + w10 * cells[k, 1] + w01 * cells[k, 2] + w11 * cells[k, 3]
+                    var = w00 * cells[k, 4] + w10 * cells[k, 5] + w01 * cells[k, 6] + w11 * cells[k, 7]
+                    if x < e0 or x > e1 or y < e2 or y > e3:
+                        off += 1.0
+                else:  # outside the grid: its prior, or NaN for a non-finite point (counted off the map)
+                    if math.isfinite(x) and math.isfinite(y):
+                        mu, var = prior_mean, prior_var
+                    else:
+                        mu, var = math.nan, math.nan
+                    if not math.isfinite(mu) or x < e0 or x > e1 or y < e2 or y > e3:
+                        off += 1.0
                 if cal_on != 0.0:
                     var = vscale * var + vadd
                 var = var + noise_add
                 var = max(var, 0.0)
-                if not math.isfinite(mu):
-                    off += 1.0
-                elif x < ext[0] or x > ext[1] or y < ext[2] or y > ext[3]:
-                    off += 1.0
                 res_b = z - mu
                 s2 = var + add
-                if not (math.isfinite(res_b) and math.isfinite(s2)):
-                    nonfinite = 1.0
                 rr[b] = res_b / sd[r, b] if correlated else res_b
                 s_r += res_b
                 s_rr += res_b * res_b
                 s_var += var
+                s_s2 += s2
                 s_q += res_b * (res_b / s2) if correlated else res_b * res_b / s2
                 if not correlated:
                     s_log += math.log(s2)
+            # Σ r and Σ s² are finite exactly when every term is: an inf or NaN term propagates (a
+            # test per beam would cost a third of the loop). Only an overflow of finite terms would
+            # also flag, and the row then goes to its own filter, which decides.
+            nonfinite = 0.0 if (math.isfinite(s_r) and math.isfinite(s_s2)) else 1.0
             if correlated:
                 # x = u (L⁻¹)ᵀ; (L⁻¹)ᵀ is upper triangular, so row b adds to x[b:] only (the skipped
                 # terms are exact zeros). A non-finite row is delegated, so its value is never used.
@@ -235,7 +240,7 @@ def raster_ping(P: NDArray[np.float64], body: NDArray[np.float64], predictor: An
     map's noise to its variance (``predict(include_noise=True)``).
     """
     cal = predictor.calibration
-    grid = np.array([predictor.x[0], predictor.y[0], predictor.resolution_m, predictor.x.size, predictor.y.size,
+    grid = np.array([predictor.x[0], predictor.y[0], 1.0 / predictor.resolution_m, predictor.x.size, predictor.y.size,
                      predictor.prior_mean, predictor.prior_variance, cal.variance_scale, cal.model_error_var_m2,
                      0.0 if cal.is_identity else 1.0, predictor.noise if include_noise else 0.0], dtype=np.float64)
     R_, J = P.shape[:2]

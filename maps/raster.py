@@ -198,8 +198,12 @@ class RasterPredictor(QueryCounters):
         q, shape, ok = as_queries(xy)
         n = q.shape[0]
         nx, ny = self.x.size, self.y.size
-        fx = (q[:, 0] - self.x[0]) / self.resolution_m
-        fy = (q[:, 1] - self.y[0]) / self.resolution_m
+        # A product with the reciprocal, not a division: the batched filter's compiled look-up does
+        # the same (a division there sits on the load's critical path), so both give equal bits;
+        # for a power-of-two resolution it is the quotient exactly.
+        inv_res = 1.0 / self.resolution_m
+        fx = (q[:, 0] - self.x[0]) * inv_res
+        fy = (q[:, 1] - self.y[0]) * inv_res
         inside = ok & (fx >= 0) & (fx <= nx - 1) & (fy >= 0) & (fy <= ny - 1)
         fx = np.where(inside, fx, 0.0)
         fy = np.where(inside, fy, 0.0)

@@ -21,13 +21,13 @@ pytestmark = pytest.mark.skipif(not K.HAVE_NUMBA, reason="numba (the 'fast' extr
 REL = 1e-12
 
 
-def _raster(calibrated: bool) -> RasterPredictor:
+def _raster(calibrated: bool, res: float = 2.0) -> RasterPredictor:
     rng = np.random.default_rng(0)
     r = RasterPredictor.__new__(RasterPredictor)
     r.extent = (0.0, 100.0, -50.0, 60.0)
-    r.resolution_m, r.margin_m = 2.0, 10.0
-    r.x = -10.0 + 2.0 * np.arange(61)
-    r.y = -60.0 + 2.0 * np.arange(66)
+    r.resolution_m, r.margin_m = res, 10.0
+    r.x = -10.0 + res * np.arange(61)
+    r.y = -60.0 + res * np.arange(66)
     r.mean_grid = -40.0 + rng.normal(size=(66, 61))
     r.var_grid = rng.random((66, 61))
     r.noise, r.prior_mean, r.prior_variance = 0.3, -42.0, 9.0
@@ -51,9 +51,10 @@ def _poses(R, J, rng):
 @pytest.mark.parametrize("calibrated", [False, True])
 @pytest.mark.parametrize("correlated", [False, True])
 @pytest.mark.parametrize("include_noise", [False, True])
-def test_raster_ping_equals_numpy(calibrated, correlated, include_noise):
+@pytest.mark.parametrize("res", [2.0, 1.7])  # 1.7 m: its reciprocal is inexact (kernel and predict both multiply)
+def test_raster_ping_equals_numpy(calibrated, correlated, include_noise, res):
     rng = np.random.default_rng(1)
-    pred = _raster(calibrated)
+    pred = _raster(calibrated, res)
     R, J, n = 3, 17, 9
     P = _poses(R, J, rng)
     P[0, 0, 0] = np.nan  # a NaN particle: NaN map answer, counted off the map
