@@ -666,12 +666,18 @@ class BatchedParticleFilter:
         geometry = self._cache_ok[rows] & (moved <= cm.refresh_m) \
             & (turned * cm.error_correlation_m <= max(cm.refresh_m, 1e-9))
         keep = geometry & (self._cache_white[rows] == white)
-        sd, inv_T, L = self._sd_ref[rows].copy(), self._inv_T[rows].copy(), self._L[rows].copy()
-        hD, hC = self._hld_D[rows].copy(), self._hld_C[rows].copy()
-        rho_probe, share = self._rho_probe[rows].copy(), self._corr_share[rows].copy()
-        big = self._big[rows].copy()
+        # Gathers by an index array are copies already. L and big are read back only where
+        # refactorised / rebuilt, so only those rows are filled (no (E, m, m) copy per ping).
+        sd, inv_T = self._sd_ref[rows], self._inv_T[rows]
+        hD, hC = self._hld_D[rows], self._hld_C[rows]
+        rho_probe, share = self._rho_probe[rows], self._corr_share[rows]
+        L = np.empty((rows.size, n, n))
+        big = np.empty((rows.size, *self._big.shape[1:]))
         cref = np.where(geometry[:, None], kref, ref)
         build = np.flatnonzero(~geometry)
+        reuse = np.flatnonzero(geometry & ~keep)  # a new noise knob at the cached footprints
+        if reuse.size:
+            big[reuse] = self._big[rows[reuse]]
         if build.size:
             # The single model's probe length for this build is the one its _temper just set.
             probe = probe_m[build]
