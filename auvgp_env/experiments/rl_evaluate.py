@@ -11,9 +11,15 @@ TerrainLocalization-v1's zero action on the same missions. Written to ``--out`` 
 | ``episodes.csv`` | one row per policy and episode: seed, terrain, return (m), mean and final position error (m), steps, left the map |
 | ``summary.csv`` | per policy: mean return ± 95 % CI, IQM of return and of final error with bootstrap 95 % CIs |
 | ``paired.csv`` | every model against every baseline: mean paired difference (model − baseline) of return and final error, 95 % CI, paired-t p |
-| ``report.md`` | the same as Markdown tables |
+| ``report.md`` | the same as Markdown tables, with links to the figures |
+| ``traces.npz`` | per-step position error and true / estimated xy of every policy and episode (``rl_figures.read_traces``) |
+| ``learning_curves.png`` | validation and training returns of the runs vs timesteps (with runs that have a ``learning_curve.csv``) |
+| ``error_over_time.png`` | position error vs step: median and interquartile band over the test episodes, per policy |
+| ``example_tracks.png`` | true, DR and estimated tracks of the first test episode over the episode's map mean |
 
-Same runs, options and seeds → identical files (the bootstrap is seeded).
+``--no-figures`` skips the PNGs (and their links). Same runs, options and seeds → identical
+tables and figures (the bootstrap is seeded); ``traces.npz`` holds identical arrays (its zip
+members carry the write time).
 """
 
 from __future__ import annotations
@@ -32,11 +38,24 @@ from auvgp_env.envs.config import SharedConfig
 from auvgp_env.experiments.report import format_mean_ci, markdown_table
 from auvgp_env.experiments.rl_baselines import ConstantPolicy, GreedyGradientPolicy, LawnmowerPolicy, RandomPolicy
 from auvgp_env.experiments.rl_envs import SplitEnv, run_episodes
+from auvgp_env.experiments.rl_figures import (
+    Background,
+    Traces,
+    error_over_time_figure,
+    example_tracks_figure,
+    learning_curves_figure,
+    map_background,
+    pad_traces,
+    read_learning_curve,
+    track_view,
+    write_traces,
+)
 from auvgp_env.experiments.rl_knob_search import DEFAULT_GRID, search_constant_knobs
 from auvgp_env.experiments.rl_stats import iqm_bootstrap_ci, paired_difference
 from auvgp_env.experiments.rl_train import _json_kwargs, load_run
 from auvgp_env.experiments.splits import MAP_SETTINGS
 from auvgp_env.fileio import ensure_output_dir, read_text, write_text
+from maps.figures import save_figure
 from maps.metrics import mean_ci95
 
 __all__ = ["baselines_for", "evaluate_agents", "add_cli_arguments", "cli_main"]
@@ -74,6 +93,38 @@ def baselines_for(env_id: str, maps: str, env_kwargs: dict[str, Any], knob_episo
     raise ValueError(f"no baselines for {env_id!r}; use an auvgp_env id")
 
 
+class _TracedSplitEnv(SplitEnv):
+    """``SplitEnv`` that keeps each episode's per-step position error and true / estimated xy (m)
+    from ``info``, and the map (predictor, extent) of the episodes in ``keep_maps``; it steps the
+    same env with the same calls, so the scored episodes are unchanged."""
+
+    def __init__(self, *args: Any, keep_maps: tuple[int, ...] = (), **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.err: list[list[float]] = []
+        self.gt: list[list[Any]] = []
+        self.est: list[list[Any]] = []
+        self.keep_maps = keep_maps
+        self.maps_of: dict[int, tuple[Any, Any]] = {}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        obs, info = super().reset(seed=seed, options=options)
+        if len(self.err) in self.keep_maps:
+            base = self._current.unwrapped
+            if hasattr(base, "predictor") and hasattr(base, "map_extent"):
+                self.maps_of[len(self.err)] = (base.predictor, base.map_extent)
+        self.err.append([])
+        self.gt.append([])
+        self.est.append([])
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, r, term, trunc, info = super().step(action)
+        self.err[-1].append(float(info["position_error"]))
+        self.gt[-1].append(np.asarray(info["pose_gt"], dtype=np.float64)[:2])
+        self.est[-1].append(np.asarray(info["estimate"], dtype=np.float64)[:2])
+        return obs, r, term, trunc, info
+
+
 def _csv(rows: list[dict[str, Any]], fields: list[str]) -> str:
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
@@ -86,12 +137,17 @@ def _csv(rows: list[dict[str, Any]], fields: list[str]) -> str:
 def evaluate_agents(runs: list[str], out_dir: str, *, n_episodes: int = 20, which: str = "best",
                     env_id: str | None = None, maps: str = "oracle", env_kwargs: dict[str, Any] | None = None,
                     knob_episodes: int = 6, knob_grid: tuple[tuple[float, ...], ...] = DEFAULT_GRID,
-                    n_boot: int = 2000) -> Path:
+                    n_boot: int = 2000, figures: bool = True, example_episodes: tuple[int, ...] = (0,)) -> Path:
     """Evaluate ``runs`` (train-agent folders) and the baselines on the test split; returns the output folder.
 
     Without runs, ``env_id`` / ``maps`` / ``env_kwargs`` name the setting (baselines only). With
     runs, every run must share one env id, map setting and env kwargs (a paired comparison).
+    ``figures``: write the PNGs (module docstring); ``example_episodes``: the test episode
+    indices (< ``n_episodes``) of ``example_tracks.png``, one panel each.
     """
+    if figures and (not example_episodes or any(not 0 <= e < n_episodes for e in example_episodes)):
+        raise ValueError(f"example episodes {list(example_episodes)} must be indices in [0, {n_episodes}) "
+                         "(--n-episodes)")
     policies: list[tuple[str, Any, str]] = []
     settings = set()
     for i, run in enumerate(runs):
@@ -111,10 +167,13 @@ def evaluate_agents(runs: list[str], out_dir: str, *, n_episodes: int = 20, whic
     n_models = len(policies)
     policies += baselines_for(env_id, maps, kw, knob_episodes, knob_grid)
     records: dict[str, list[dict[str, Any]]] = {}
-    for name, pol, eid in policies:
-        env = SplitEnv(eid, "test", maps, kw, n_episodes=n_episodes)
+    traced: list[_TracedSplitEnv] = []
+    for k, (name, pol, eid) in enumerate(policies):
+        env = _TracedSplitEnv(eid, "test", maps, kw, n_episodes=n_episodes,
+                              keep_maps=tuple(example_episodes) if k == 0 else ())
         records[name] = [{"policy": name, **r} for r in run_episodes(pol, env, n_episodes)]
         env.close()
+        traced.append(env)
     names = [p[0] for p in policies]
     summary = []
     for name in names:
@@ -139,8 +198,42 @@ def evaluate_agents(runs: list[str], out_dir: str, *, n_episodes: int = 20, whic
     write_text(out / "summary.csv", _csv(summary, list(summary[0])), force=True, what="summary table")
     write_text(out / "paired.csv", _csv(paired, ["model", "baseline", "metric", "mean_diff", "ci95", "p", "n"]),
                force=True, what="paired table")
-    write_text(out / "report.md", _markdown(env_id, maps, kw, n_episodes, summary, paired), force=True, what="report")
+    tr = Traces(names, [r["episode_seed"] for r in records[names[0]]], pad_traces([t.err for t in traced]),
+                pad_traces([t.gt for t in traced], 2), pad_traces([t.est for t in traced], 2))
+    write_traces(out / "traces.npz", tr)
+    links = _figures(out, tr, runs, traced[0].maps_of, maps, kw, example_episodes) if figures else []
+    report = _markdown(env_id, maps, kw, n_episodes, summary, paired)
+    if links:
+        report += "\n## Figures\n\n" + "\n\n".join(f"![{what}]({name})" for name, what in links) + "\n"
+    write_text(out / "report.md", report, force=True, what="report")
     return out
+
+
+def _figures(out: Path, tr: Traces, runs: list[str], maps_of: dict[int, tuple[Any, Any]], maps: str,
+             kw: dict[str, Any], example_episodes: tuple[int, ...]) -> list[tuple[str, str]]:
+    """Write the PNGs into ``out``; ``(file name, caption)`` of each written."""
+    links = []
+    curves = []
+    for run in runs:
+        path = Path(run) / "learning_curve.csv"
+        if path.is_file():
+            man = json.loads(read_text(Path(run) / "manifest.json", what="run manifest"))
+            curves.append(read_learning_curve(path, man["algo"], man["seed"]))
+    if curves:
+        scale = float(kw.get("reward_scale", 1.0))
+        unit = "m" if scale == 1.0 else f"m × reward_scale {scale:g}"
+        save_figure(learning_curves_figure(curves, return_unit=unit), out / "learning_curves.png")
+        links.append(("learning_curves.png", "learning curves: validation and training returns vs timesteps"))
+    save_figure(error_over_time_figure(tr), out / "error_over_time.png")
+    links.append(("error_over_time.png", "position error over time: median and interquartile band per policy"))
+    label = "true seabed depth z (m), the oracle map" if maps == "oracle" else f"{maps.upper()} map mean depth z (m)"
+    backgrounds: list[Background | None] = []
+    for e in example_episodes:
+        m = maps_of.get(e)
+        backgrounds.append(None if m is None else map_background(m[0], m[1], track_view(tr, e), label=label))
+    save_figure(example_tracks_figure(tr, example_episodes, backgrounds), out / "example_tracks.png")
+    links.append(("example_tracks.png", "example tracks: true, DR and estimated positions over the map"))
+    return links
 
 
 def _markdown(env_id: str, maps: str, kw: dict[str, Any], n: int, summary: list[dict[str, Any]],
@@ -188,12 +281,16 @@ def add_cli_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--knob-episodes", type=int, default=6, help="training episodes per grid action (FilterTuning)")
     p.add_argument("--knob-grid", type=_grid, default=DEFAULT_GRID,
                    help="FilterTuning's constant-knob grid: a JSON list of value lists, one per action component")
+    p.add_argument("--no-figures", action="store_true", help="write the tables only (no PNGs)")
+    p.add_argument("--example-episode", type=int, action="append", default=None,
+                   help="test episode index drawn in example_tracks.png (repeatable; default: 0)")
 
 
 def cli_main(args: argparse.Namespace) -> int:
     """Run ``auvgp evaluate-agents``."""
     out = evaluate_agents(args.run, args.out, n_episodes=args.n_episodes, which=args.which, env_id=args.env,
                           maps=args.maps, env_kwargs=args.env_kwargs, knob_episodes=args.knob_episodes,
-                          knob_grid=args.knob_grid)
+                          knob_grid=args.knob_grid, figures=not args.no_figures,
+                          example_episodes=tuple(args.example_episode or (0,)))
     print(f"wrote {out / 'report.md'}")
     return 0
