@@ -23,6 +23,17 @@ Memory: ``tracemalloc`` peak (MiB) of building, resetting and stepping 5 times e
 (native and sync) at each E, in a separate pass so the timings run without tracing. It counts
 numpy and Python allocations (the filters' particles, replay buffers, infos), not torch's.
 
+Shared-work ceiling (``--no-ceiling`` skips it): a third, instrumented pass of the ``sync`` env
+(with the TL+PF policy where it applies) times the work a native env must repeat exactly because
+its rows are the single envs: each episode's reset (the single env's own ``reset``: mission
+simulation, ray casting, initial cloud) and the map covariance builds of the correlated likelihood
+(``CompiledPredictor.predict_covariance``, called at the same pings with the same footprints). If
+``shared`` is that time per transition and ``sync`` the whole, no vector env that keeps the rows
+equal to the single envs can exceed ``ceiling = sync / shared`` native/sync (Amdahl's bound with
+everything else free). The same timers in the native pass give the native env's own shared time
+(its covariance builds are stacked, so faster); the reported ceiling uses it, the generous bound,
+and ``budget_us_for_goal`` is what the rest of a native row-step may then cost for the goal.
+
 Goals (issue 14): native/sync at E = 64 >= 10x for TerrainLocalization+PF and FilterTuning,
 >= 5x for ActiveLocalization; PPO native/dummy >= 3x. Last line: one JSON object (``ratios``
 against ``sync`` and ``dummy``, the references named in each key).
@@ -213,6 +224,52 @@ def peak_mib(build: Callable[[], Any], steps: int = 5) -> float:
     return peak / 2**20
 
 
+class _SharedTimer:
+    """Wall time (s) inside the shared work: the single env class's ``reset`` and the compiled
+    predictor's ``predict_covariance``, top-level calls only (a build inside a reset counts once)."""
+
+    def __init__(self, env_cls: type) -> None:
+        from maps.compiled import CompiledPredictor
+
+        self.total = 0.0
+        self._depth = 0
+        self._patches = [(env_cls, "reset"), (CompiledPredictor, "predict_covariance")]
+        self._orig = [getattr(c, n) for c, n in self._patches]
+
+    def _wrap(self, f: Callable[..., Any]) -> Callable[..., Any]:
+        def timed(*a: Any, **k: Any) -> Any:
+            self._depth += 1
+            t = time.perf_counter()
+            try:
+                return f(*a, **k)
+            finally:
+                self._depth -= 1
+                if self._depth == 0:
+                    self.total += time.perf_counter() - t
+        return timed
+
+    def __enter__(self) -> _SharedTimer:
+        for (c, n), f in zip(self._patches, self._orig):
+            setattr(c, n, self._wrap(f))
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for (c, n), f in zip(self._patches, self._orig):
+            setattr(c, n, f)
+
+
+def shared_fraction(make: Callable[[], Any], env_cls: type, pf: str | None, seconds: float) -> tuple[float, float]:
+    """``(transitions/s, shared seconds per transition)`` of one instrumented ``gym_vector_sps`` run."""
+    venv = make()
+    timer = _SharedTimer(env_cls)
+    with timer:
+        t0 = time.perf_counter()
+        sps = gym_vector_sps(venv, pf, seconds)
+        wall = time.perf_counter() - t0
+    n = sps * wall  # transitions made (gym_vector_sps's window is most of the wall time)
+    return sps, timer.total / max(n, 1.0)
+
+
 def _fmt(x: float | None) -> str:
     return f"{x:10.0f}" if x is not None else f"{'-':>10s}"
 
@@ -227,6 +284,7 @@ def main() -> int:
     ap.add_argument("--configs", default=",".join(CONFIGS), help="comma-separated configurations")
     ap.add_argument("--no-ppo", action="store_true", help="skip the PPO measurements")
     ap.add_argument("--no-memory", action="store_true", help="skip the tracemalloc pass")
+    ap.add_argument("--no-ceiling", action="store_true", help="skip the shared-work ceiling pass")
     args = ap.parse_args()
     torch.set_num_threads(1)
     Es = [1, 16] if args.quick else [int(x) for x in args.num_envs.split(",")]
@@ -236,6 +294,7 @@ def main() -> int:
     native_pf = _load(NATIVE_TL_PF_POLICY) is not None
     res: dict[str, dict[str, dict[str, float | None]]] = {}
     mem: dict[str, dict[str, dict[str, float]]] = {}
+    ceiling: dict[str, dict[str, dict[str, float]]] = {}
     notes: list[str] = []
     for name in args.configs.split(","):
         env_id, pf = CONFIGS[name]
@@ -246,7 +305,7 @@ def main() -> int:
         if pf and not native_pf:
             notes.append(f"{name}: native side not measured, {NATIVE_TL_PF_POLICY} does not import yet")
             print(notes[-1])
-        res[name], mem[name] = {}, {}
+        res[name], mem[name], ceiling[name] = {}, {}, {}
         make_native = lambda E: gym.make_vec(env_id, num_envs=E, vectorization_mode="vector_entry_point", **kw)  # noqa: E731
         make_sync = lambda E: gym.make_vec(env_id, num_envs=E, vectorization_mode="sync", **kw)  # noqa: E731
         gym_vector_sps(make_native(1), None, 0.0)  # warm up: terrain, map, raster, imports
@@ -269,6 +328,28 @@ def main() -> int:
             res[name][str(E)] = r
             m = {} if args.no_memory else {"native": peak_mib(lambda: make_native(E)), "sync": peak_mib(lambda: make_sync(E))}
             mem[name][str(E)] = m
+            if not args.no_ceiling:
+                env_cls = type(gym.make(env_id, **kw).unwrapped)
+                sps_s, sh_s = shared_fraction(lambda: make_sync(E), env_cls, "per_env" if pf else None, seconds)
+                c = {"sync_us_per_step": 1e6 / sps_s, "shared_us_per_step_sync": 1e6 * sh_s,
+                     "ceiling_native_vs_sync": round(1.0 / (sps_s * sh_s), 2) if sh_s > 0 else float("inf")}
+                if r["native"] is not None:
+                    sps_n, sh_n = shared_fraction(lambda: make_native(E), env_cls, "native" if pf else None, seconds)
+                    # The native env does the covariance builds stacked (one GEMM), faster than the
+                    # single envs: the bound with its own shared time is the generous one.
+                    c.update({"native_us_per_step": 1e6 / sps_n, "shared_us_per_step_native": 1e6 * sh_n,
+                              "ceiling_native_vs_sync": 1.0 / (sps_s * sh_n) if sh_n > 0 else float("inf"),
+                              "ceiling_with_sync_shared": c["ceiling_native_vs_sync"]})
+                    g = GOALS_NATIVE_VS_SYNC_E64.get(name)
+                    if g:  # what the rest of the native step may cost for the goal (us per row-step)
+                        c["budget_us_for_goal"] = 1e6 / (sps_s * g) - 1e6 * sh_n
+                ceiling[name][str(E)] = {k: round(v, 2) for k, v in c.items()}
+                print(f"      shared work {c['shared_us_per_step_sync']:.0f} of {c['sync_us_per_step']:.0f} us per "
+                      f"sync step: ceiling native/sync {c['ceiling_native_vs_sync']}x"
+                      + (f"; native {c['native_us_per_step']:.0f} us per step, {c['shared_us_per_step_native']:.0f} "
+                         "of them shared" if "native_us_per_step" in c else "")
+                      + (f"; the goal leaves {c['budget_us_for_goal']:.0f} us per step for the rest"
+                         if "budget_us_for_goal" in c else ""), flush=True)
             ns = r["native"] / r["sync"] if r["native"] and r["sync"] else None
             pd = r["ppo_native"] / r["ppo_dummy"] if r["ppo_native"] and r["ppo_dummy"] else None
             print(f"{E:5d} {_fmt(r['native'])} {_fmt(r['sync'])} {_fmt(r['dummy'])} {_fmt(r['ppo_native'])} "
@@ -300,6 +381,7 @@ def main() -> int:
         "goals_met": goals,
         "peak_memory_mib_tracemalloc": {n: {E: {k: round(v, 1) for k, v in d.items()} for E, d in mem[n].items()}
                                         for n in mem},
+        "shared_work_ceiling": ceiling,
         "native_tl_pf_policy": NATIVE_TL_PF_POLICY if native_pf else None,
         "notes": notes,
         "machine": platform.processor() or platform.machine(),
