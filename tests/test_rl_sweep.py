@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from auvgp_env.cli import main
-from auvgp_env.experiments.rl_sweep import expand_runs, load_sweep, run_sweep
+from auvgp_env.experiments.rl_sweep import _DIED, _run_process, expand_runs, load_sweep, run_sweep
 from auvgp_env.experiments.rl_train import latest_checkpoint, train_or_resume
 
 ENV = "auvgp_env/FilterTuning-v1"
@@ -193,6 +193,39 @@ def test_sac_resume_restores_replay_buffer_and_entropy_coefficient(tmp_path: Pat
         with zipfile.ZipFile(ref / name) as a, zipfile.ZipFile(run / name) as b:
             for member in ("policy.pth", "actor.optimizer.pth", "critic.optimizer.pth", "pytorch_variables.pth"):
                 assert a.read(member) == b.read(member), (name, member)
+
+
+def _die_on_seed_1(run: dict[str, Any]) -> dict[str, Any]:
+    """A pool task (importable by spawned workers) whose process dies on seed 1, as a killed worker would."""
+    import os
+
+    if run["seed"] == 1:
+        os._exit(3)
+    return {"seed": run["seed"], "status": "done"}
+
+
+def test_a_dying_worker_fails_only_its_own_run():
+    runs = [{"seed": s, "env_id": ENV, "algo": "ppo", "out_dir": f"o/seed{s}"} for s in range(4)]
+    got: dict[int, dict[str, Any]] = {}
+    _run_process(list(range(4)), runs, 2, 0, got.__setitem__, task=_die_on_seed_1)  # threads 0: no torch import
+    assert {i: r["status"] for i, r in got.items()} == {0: "done", 1: "failed", 2: "done", 3: "done"}
+    assert got[1]["error"] == _DIED
+
+
+def test_native_vec_env_resume_before_the_first_evaluation(tmp_path: Path):
+    """maps="ui" trains on the native batched env (its rows' episode counters restored); the checkpoint at
+    32 precedes the first evaluation (64), so no best model exists there: the resumed run still equals."""
+    (tmp_path / "ppo.yml").write_text(PPO.replace("n_envs: 1", "n_envs: 2").replace("n_steps: 32", "n_steps: 16"))
+    opts = {**OPTS, "maps": "ui", "eval_freq": 64}
+    ref, _ = train_or_resume("ppo", ENV, tmp_path / "ppo.yml", tmp_path / "ref", **opts)
+    assert json.loads((ref / "manifest.json").read_text())["vec_env"] == "native"
+    run = tmp_path / "run"
+    shutil.copytree(ref, run)
+    _interrupt(run, keep_step=32)
+    assert train_or_resume("ppo", ENV, tmp_path / "ppo.yml", run, resume=True, **opts)[1] == "resumed"
+    for name in ("model.zip", "best_model.zip"):
+        assert _policy(run, name) == _policy(ref, name), name
+    assert (run / "learning_curve.csv").read_text() == (ref / "learning_curve.csv").read_text()
 
 
 def test_resume_refuses_another_run_and_leaves_a_finished_one(swept: Path, tmp_path: Path,

@@ -210,11 +210,13 @@ def _stop(pool: cf.ProcessPoolExecutor) -> None:
 
 
 def _run_process(todo: list[int], runs: list[dict[str, Any]], workers: int, threads: int,
-                 done: Callable[[int, dict[str, Any]], None]) -> None:
+                 done: Callable[[int, dict[str, Any]], None],
+                 task: Callable[[dict[str, Any]], dict[str, Any]] = run_one) -> None:
+    """``task(runs[i])`` for each ``i`` in ``todo`` in a pool of ``workers``; ``done(i, record)`` as each ends."""
     broken: list[int] = []
     pool = _pool(workers, threads)
     try:
-        futures = {pool.submit(run_one, runs[i]): i for i in todo}
+        futures = {pool.submit(task, runs[i]): i for i in todo}
         for fut in cf.as_completed(futures):
             try:
                 done(futures[fut], fut.result())
@@ -227,7 +229,7 @@ def _run_process(todo: list[int], runs: list[dict[str, Any]], workers: int, thre
     for i in sorted(broken):  # alone in a fresh process each: only the run that kills its process fails
         solo = _pool(1, threads)
         try:
-            done(i, solo.submit(run_one, runs[i]).result())
+            done(i, solo.submit(task, runs[i]).result())
         except cf.process.BrokenProcessPool:
             done(i, _not_run(runs[i], "failed", _DIED))
         except BaseException:
