@@ -142,8 +142,20 @@ def test_rerun_skips_finished_runs(swept: Path, tmp_path: Path):
     assert all(r["status"] == "failed" and "n_timesteps is 64 there but 128 now" in r["error"] for r in recs)
 
 
-def test_sweep_resumes_an_interrupted_run_to_the_same_model(swept: Path, tmp_path: Path):
-    """Interrupted after checkpoint 32 at an episode boundary: the resumed run equals the uninterrupted one."""
+@pytest.fixture
+def one_thread() -> Any:
+    """Torch on one thread here, as in the pool's workers, so in-process training does the same float sums."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_sweep_resumes_an_interrupted_run_to_the_same_model(swept: Path, tmp_path: Path, one_thread: None):
+    """Interrupted after checkpoint 32 at an episode boundary: the resumed run (in this process) equals the
+    uninterrupted one (trained in the pool)."""
     ref = swept / "out" / "FilterTuning-v1" / "ppo" / "seed0"
     run = tmp_path / "out" / "FilterTuning-v1" / "ppo" / "seed0"
     shutil.copytree(ref, run)
