@@ -314,33 +314,34 @@ def run_sweep(spec: dict[str, Any], out: str | os.PathLike[str]) -> list[dict[st
 
 
 def add_cli_arguments(p: argparse.ArgumentParser) -> None:
-    """Options of ``auvgp sweep-agents`` (each overrides the ``--config`` file's key)."""
+    """Options of ``auvgp sweep-agents`` (each overrides the ``--config`` file's key; absent: the file's or
+    the default, which the help states, so argparse's own default is suppressed)."""
     from auvgp_env.experiments.rl_train import _json_kwargs
 
-    p.add_argument("--config", default=None, help=f"sweep YAML with keys {', '.join(SWEEP_KEYS)}")
+    p.add_argument("--config", default=argparse.SUPPRESS, help=f"sweep YAML with keys {', '.join(SWEEP_KEYS)}")
     p.add_argument("--out", required=True, help="sweep folder: runs in OUT/<env>/<algo>/seed<k>, OUT/sweep.json")
-    p.add_argument("--seeds", type=int, nargs="+", default=None, help="training seeds (default 0)")
-    p.add_argument("--envs", nargs="+", default=None, help="env ids, e.g. auvgp_env/FilterTuning-v1")
-    p.add_argument("--algos", nargs="+", choices=ALGOS, default=None, help="algorithms (default ppo)")
-    p.add_argument("--conf", default=None, help="rl-zoo3 YAML; {algo} is replaced (default hyperparams/{algo}.yml)")
-    p.add_argument("--maps", choices=MAP_SETTINGS, default=None, help="split setting (default oracle)")
-    p.add_argument("--env-kwargs", type=_json_kwargs, default=None, help="other gym.make arguments as JSON")
-    p.add_argument("--n-timesteps", type=int, default=None, help="override the YAML's n_timesteps")
-    p.add_argument("--eval-freq", type=int, default=None, help="validation every this many steps (default 1000)")
-    p.add_argument("--n-eval-episodes", type=int, default=None, help="validation episodes (default 5)")
-    p.add_argument("--checkpoint-freq", type=int, default=None, help="checkpoint every this many steps "
+    p.add_argument("--seeds", type=int, nargs="+", default=argparse.SUPPRESS, help="training seeds (default 0)")
+    p.add_argument("--envs", nargs="+", default=argparse.SUPPRESS, help="env ids, e.g. auvgp_env/FilterTuning-v1")
+    p.add_argument("--algos", nargs="+", choices=ALGOS, default=argparse.SUPPRESS, help="algorithms (default ppo)")
+    p.add_argument("--conf", default=argparse.SUPPRESS, help="rl-zoo3 YAML; {algo} is replaced (default hyperparams/{algo}.yml)")
+    p.add_argument("--maps", choices=MAP_SETTINGS, default=argparse.SUPPRESS, help="split setting (default oracle)")
+    p.add_argument("--env-kwargs", type=_json_kwargs, default=argparse.SUPPRESS, help="other gym.make arguments as JSON")
+    p.add_argument("--n-timesteps", type=int, default=argparse.SUPPRESS, help="override the YAML's n_timesteps")
+    p.add_argument("--eval-freq", type=int, default=argparse.SUPPRESS, help="validation every this many steps (default 1000)")
+    p.add_argument("--n-eval-episodes", type=int, default=argparse.SUPPRESS, help="validation episodes (default 5)")
+    p.add_argument("--checkpoint-freq", type=int, default=argparse.SUPPRESS, help="checkpoint every this many steps "
                    "(default: --eval-freq; 0: none, an interrupted run then starts over)")
-    p.add_argument("--vec-env", choices=_VEC_ENVS, default=None, help="training vector env (default auto)")
-    p.add_argument("--workers", type=int, default=None, help="local pool size (default min(cores, runs to do); 0: in this process, one run after another)")
-    p.add_argument("--threads", type=int, default=None, help="torch/OpenMP threads per run (default 1; 0: unset)")
-    p.add_argument("--backend", choices=BACKENDS, default=None,
+    p.add_argument("--vec-env", choices=_VEC_ENVS, default=argparse.SUPPRESS, help="training vector env (default auto)")
+    p.add_argument("--workers", type=int, default=argparse.SUPPRESS, help="local pool size (default min(cores, runs to do); 0: in this process, one run after another)")
+    p.add_argument("--threads", type=int, default=argparse.SUPPRESS, help="torch/OpenMP threads per run (default 1; 0: unset)")
+    p.add_argument("--backend", choices=BACKENDS, default=argparse.SUPPRESS,
                    help='process: local ProcessPoolExecutor (default); ray: needs pip install "auvgp-env[ray]"')
 
 
 def cli_main(args: argparse.Namespace) -> int:
     """Run ``auvgp sweep-agents``; exit code 1 when a run failed."""
-    keys = {k: getattr(args, k) for k in SWEEP_KEYS}
-    spec = load_sweep(args.config, **keys)
+    keys = {k: getattr(args, k, None) for k in SWEEP_KEYS}
+    spec = load_sweep(getattr(args, "config", None), **keys)
     records = run_sweep(spec, args.out)
     for r in records:
         tail = f": {r['error']}" if r["error"] else ""
