@@ -151,17 +151,51 @@ def verde_predictions(d: Dataset, spacing: float) -> dict[str, tuple[np.ndarray,
     return out
 
 
-def svgp_prediction(d: Dataset, S: int, steps: int, nu: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, dict]:
-    """Train the SVGP map (DI, NGD) and predict: mean, latent variance, predictive variance, wall, metadata."""
+def regional_trend(d: Dataset, block: float) -> tuple[np.ndarray, np.ndarray]:
+    """EXPERIMENT (``--detrend-experiment``): a smooth regional surface at the training and test points.
+
+    verde ``Spline`` (damping 1e-4) on block medians of ``block`` m, fitted on the training
+    soundings only: what a mean function / prior grid would give the SVGP. The map format has a
+    constant mean, so this is measured here and not offered by ``train_map``.
+    """
+    import verde as vd
+
+    bc, bz = vd.BlockReduce(np.median, spacing=block).filter((d["xy"][:, 0], d["xy"][:, 1]), d["z"])
+    sp = vd.Spline(damping=1e-4).fit(bc, bz)
+    return (sp.predict((d["xy"][:, 0], d["xy"][:, 1])), sp.predict((d["xt"][:, 0], d["xt"][:, 1])))
+
+
+def svgp_prediction(d: Dataset, S: int, steps: int, nu: float, calibrate: int | None = None,
+                    noise_var: float | None = None, trend_block: float | None = None,
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, dict]:
+    """Train the SVGP map (DI, NGD) and predict: mean, latent variance, predictive variance, wall, metadata.
+
+    ``calibrate`` K: ``TrainConfig.calibration_holdout`` (every K-th of 50 runs of consecutive
+    training soundings held out to fit the variance calibration, then retrained on all), scored
+    with the sensor noise ``noise_var`` (m²). ``trend_block``: the labelled detrending experiment.
+    """
     cfg = TrainConfig(mode="di", num_inducing=S, batch_size=min(2000, d["z"].size), optimizer="ngd", ngd_lr=1.0,
-                      ngd_decay_steps=100.0, hyper_init="collapsed", max_steps=steps, nu=nu, seed=0)
+                      ngd_decay_steps=100.0, hyper_init="collapsed", max_steps=steps, nu=nu, seed=0,
+                      calibration_holdout=calibrate, calibration_noise_var_m2=noise_var if calibrate else None)
     t0 = time.perf_counter()
-    smap = train_map(d["xy"], d["z"], config=cfg, progress=False)
+    z, trend_t = d["z"], np.zeros(d["xt"].shape[0])
+    if trend_block is not None:
+        trend_xy, trend_t = regional_trend(d, trend_block)
+        z = z - trend_xy
+    smap = train_map(d["xy"], z, config=cfg, progress=False)
     mu, var = smap.predict(d["xt"])
     _, var_y = smap.predict(d["xt"], include_noise=True)
+    mu = mu + trend_t
     wall = time.perf_counter() - t0
     md = smap.metadata
-    return mu, var, var_y, wall, {"steps": md["steps"], "stopped_by": md["stopped_by"]}
+    out = {"steps": md["steps"], "stopped_by": md["stopped_by"]}
+    if "self_calibration" in md:
+        c = md["calibration"]
+        out["calibration"] = {"variance_scale": c["variance_scale"], "model_error_var_m2": c["model_error_var_m2"],
+                              "error_correlation_m": c["error_correlation_m"],
+                              "learned_noise_var_m2": md["self_calibration"]["learned_noise_var_m2"],
+                              "noise_var_m2": md["self_calibration"]["noise_var_m2"]}
+    return mu, var, var_y, wall, out
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -175,11 +209,12 @@ def coverage(pred: np.ndarray, var: np.ndarray, truth: np.ndarray) -> tuple[floa
     return float(np.mean(z <= 1.0)), float(np.mean(z <= 2.0))
 
 
-def run_dataset(label: str, d: Dataset, spacing: float, S: int, steps: int, nu: float) -> dict:
+def run_dataset(label: str, d: Dataset, spacing: float, S: int, steps: int, nu: float, calibrate: int | None = None,
+                noise_var: float | None = None, trend_block: float | None = None) -> dict:
     print(f"[{label}] train {d['z'].size} soundings, test {d['zt'].size}, block spacing {spacing:g} m, "
           f"test depth {-d['zt'].max():.0f}..{-d['zt'].min():.0f} m")
     vd_pred = verde_predictions(d, spacing)
-    mu, var, var_y, svgp_wall, md = svgp_prediction(d, S, steps, nu)
+    mu, var, var_y, svgp_wall, md = svgp_prediction(d, S, steps, nu, calibrate, noise_var, trend_block)
     ok = np.isfinite(mu) & np.all([np.isfinite(p) for p, _ in vd_pred.values()], axis=0)
     res: dict = {"n_train": int(d["z"].size), "n_test": int(d["zt"].size), "block_spacing_m": spacing,
                  "scored_fraction": float(ok.mean())}
@@ -199,7 +234,9 @@ def run_dataset(label: str, d: Dataset, spacing: float, S: int, steps: int, nu: 
     res["svgp"] = {"rmse_m": rmse(mu[ok], zt), "cov1": c1, "cov2": c2, "cov1_obs": o1, "cov2_obs": o2,
                    "wall_s": svgp_wall, "S": S, **md, **split_rmse(mu[ok])}
     print(f"    {'svgp':10s} RMSE {res['svgp']['rmse_m']:8.3f} m  1σ/2σ seabed {c1:.3f}/{c2:.3f}  "
-          f"soundings {o1:.3f}/{o2:.3f}  wall {svgp_wall:6.1f} s  ({md['steps']} steps, {md['stopped_by']})")
+          f"soundings {o1:.3f}/{o2:.3f}  wall {svgp_wall:6.1f} s  ({md['steps']} steps, {md['stopped_by']})"
+          + (f"  calibration {md['calibration']}" if "calibration" in md else "")
+          + (f"  [EXPERIMENT: GP on residuals of a {trend_block:g} m regional spline]" if trend_block else ""))
     for name, (p, w) in vd_pred.items():
         res[name] = {"rmse_m": rmse(p[ok], zt), "wall_s": w, **split_rmse(p[ok])}
         print(f"    {name:10s} RMSE {res[name]['rmse_m']:8.3f} m  {'(no variance)':>38s}  wall {w:6.1f} s")
@@ -239,8 +276,20 @@ def main() -> int:
     ap.add_argument("--nu", type=float, default=0.5, help="Matérn smoothness of the SVGP (0.5, 1.5, 2.5)")
     ap.add_argument("--auv-split", choices=("segments", "centre"), default="segments",
                     help="AUV hold-out: every 5th 60-ping segment, or the centre lawnmower")
+    ap.add_argument("--calibrate", type=int, default=None, metavar="K",
+                    help="TrainConfig.calibration_holdout K: calibrate the SVGP's variance on every K-th of 50 runs "
+                    "of its own training soundings, with the sensor noise (AUV: the sonar's range noise; ship: "
+                    "(0.5 %% of depth)² averaged over the training soundings), then retrain on all")
+    ap.add_argument("--detrend-experiment", action="store_true",
+                    help="EXPERIMENT, not a train_map option: ship tracks only, train the SVGP on the residuals of a "
+                    "regional spline on 20 km block medians of the training soundings (what a mean function would give)")
+    ap.add_argument("--datasets", default="sand_waves,trench_ridges,ship",
+                    help="comma-separated subset of sand_waves, trench_ridges, ship")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     args = ap.parse_args()
+    todo = set(args.datasets.split(","))
+    if not todo or todo - {"sand_waves", "trench_ridges", "ship"}:
+        ap.error(f"--datasets takes sand_waves, trench_ridges, ship; got {args.datasets!r}")
     torch.set_num_threads(args.threads)
     if args.quick:
         cfg = dict(size=300.0, beams=16, spacing=4.0, tracks=12, track_step=2000.0, S=32, steps=60)
@@ -250,15 +299,21 @@ def main() -> int:
     S = int(args.inducing or cfg["S"])
     steps = int(args.steps or cfg["steps"])
     out: dict = {"bench": "gridding", "quick": bool(args.quick), "S": S, "max_steps": steps, "nu": args.nu,
-                 "threads": args.threads,
+                 "threads": args.threads, "calibrate": args.calibrate,
+                 "detrend_experiment": bool(args.detrend_experiment),
                  "auv_split": args.auv_split, "datasets": {}}
     t0 = time.perf_counter()
-    for name in ("sand_waves", "trench_ridges"):
+    for name in [n for n in ("sand_waves", "trench_ridges") if n in todo]:
         d, spacing = auv_dataset(name, cfg["size"], int(cfg["beams"]), args.auv_split, cfg["spacing"])
-        out["datasets"][f"auv_{name}"] = run_dataset(f"AUV {name}, {cfg['size']:.0f} m square", d, spacing, S, steps, args.nu)
-    d, spacing = ship_dataset(int(cfg["tracks"]), cfg["track_step"])
-    out["datasets"]["ship_tracks"] = run_dataset(f"ship tracks, {cfg['tracks']} tracks over 200 km", d, spacing, S,
-                                                 steps, args.nu)
+        sonar_var = SonarConfig().range_noise_std ** 2  # the sonar's specification, as a user knows it
+        out["datasets"][f"auv_{name}"] = run_dataset(f"AUV {name}, {cfg['size']:.0f} m square", d, spacing, S, steps,
+                                                     args.nu, args.calibrate, sonar_var)
+    if "ship" in todo:
+        d, spacing = ship_dataset(int(cfg["tracks"]), cfg["track_step"])
+        echo_var = float(np.mean((0.005 * d["z"]) ** 2))  # the echo sounder's 0.5 % of depth, one variance
+        out["datasets"]["ship_tracks"] = run_dataset(f"ship tracks, {cfg['tracks']} tracks over 200 km", d, spacing,
+                                                     S, steps, args.nu, args.calibrate, echo_var,
+                                                     20e3 if args.detrend_experiment else None)
     out["svgp_over_best_verde"] = {k: v["svgp_over_best_verde"] for k, v in out["datasets"].items()}
     out["svgp_wins"] = {k: bool(v <= 1.0) for k, v in out["svgp_over_best_verde"].items()}
     out["notes"] = {}

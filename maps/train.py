@@ -35,6 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from auvgp_env.fileio import add_force_argument, check_output
 from auvgp_env.limits import check_count, check_memory, parse_size
 from auvgp_env.sim.crs import describe_crs
+from maps.calibration import MODEL_ERRORS
 from maps.compiled import DEVICE_CHOICES, resolve_device
 from maps.inducing import INDUCING_INITS
 from maps.points_io import PointSet, load_points
@@ -48,6 +49,8 @@ from maps.train_setup import build_model, make_optimisers, start_hyperparameters
 __all__ = ["TrainConfig", "train_map", "train_map_from_points", "split_holdout_lines", "add_cli_arguments", "cli_main"]
 
 log = logging.getLogger("maps.train")
+# GPyTorch's GaussianLikelihood noise constraint (GreaterThan(1e-4)): the smallest noise a map can hold (m²).
+_NOISE_FLOOR_M2 = 1e-4
 
 
 @dataclass
@@ -112,6 +115,28 @@ class TrainConfig:
         device: torch device of the model, the data and the minibatches: ``"cpu"``, ``"cuda"``
             (``"cuda:N"``) or ``"auto"`` (CUDA when available, else the CPU); CUDA asked for on
             a machine without it is a ``ValueError`` (``maps.compiled.resolve_device``).
+        calibration_holdout: None (default) off; K >= 2 calibrates the map's variance on the
+            training data itself: the soundings, in their given (survey) order, are cut into
+            ``calibration_chunks`` runs of consecutive soundings, every K-th run is held out, a map
+            is trained on the rest, and ``maps.calibration.fit_calibration`` fits the variance
+            scale (and model error) to the held-out runs' residuals (``maps.calibrate.calibrate_map``,
+            one "line" per run). The returned map is then retrained on all soundings
+            (``calibration_retrain``) and carries the calibration in ``metadata["calibration"]``,
+            which every predictor applies. Costs one more training run.
+        calibration_chunks: number of runs of consecutive soundings for ``calibration_holdout``
+            (a held-out run leaves a gap like an unsurveyed stretch of line).
+        calibration_model_error: ``fit_calibration``'s model-error choice (``"auto"``, ``"none"``,
+            ``"white"``, ``"correlated"``).
+        calibration_retrain: True (default) returns the map retrained on all soundings with the
+            calibration; False returns the map trained without the held-out runs (half the cost).
+        calibration_noise_var_m2: None (default) scores the held-out runs with the map's learned
+            noise; a variance (m²), e.g. the echo sounder's specified noise, scores them with it
+            instead and becomes the returned map's likelihood noise. A map too coarse for the relief
+            learns a noise far above the sensor's (unresolved relief counted as noise) and then
+            keeps its *latent* band, the band of the seabed itself, too narrow; with the sensor's
+            noise the calibration moves that error into the latent variance
+            (``maps.calibrate.calibrate_map``'s ``noise_var_m2``). The learned noise is kept in
+            ``metadata["self_calibration"]``.
     """
 
     mode: Literal["di", "ui"] = "ui"
@@ -141,6 +166,11 @@ class TrainConfig:
     dtype: Literal["float64", "float32"] = "float32"
     float64_fallback: bool = True
     device: str = "cpu"
+    calibration_holdout: int | None = None
+    calibration_chunks: int = 50
+    calibration_model_error: Literal["auto", "none", "white", "correlated"] = "auto"
+    calibration_retrain: bool = True
+    calibration_noise_var_m2: float | None = None
 
     def validate(self) -> None:
         """Raise ValueError naming the first invalid field."""
@@ -177,6 +207,21 @@ class TrainConfig:
                 raise ValueError(f"full_elbo_target must be a finite ELBO per datum or None, got {self.full_elbo_target}")
             if not self.full_elbo_every:
                 raise ValueError("full_elbo_target needs full_elbo_every > 0 (the full ELBO is only evaluated then)")
+        if self.calibration_holdout is not None:
+            check_count(self.calibration_holdout, "calibration_holdout")
+            if int(self.calibration_holdout) < 2:
+                raise ValueError(f"calibration_holdout must be None (off) or K >= 2, got {self.calibration_holdout}")
+        check_count(self.calibration_chunks, "calibration_chunks")
+        if int(self.calibration_chunks) < 2:
+            raise ValueError(f"calibration_chunks must be >= 2, got {self.calibration_chunks}")
+        if self.calibration_noise_var_m2 is not None:
+            v = self.calibration_noise_var_m2
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not (
+                    math.isfinite(v) and v >= _NOISE_FLOOR_M2):
+                raise ValueError(f"calibration_noise_var_m2 must be None or a variance >= {_NOISE_FLOOR_M2} m² "
+                                 f"(the likelihood's floor), got {v!r}")
+        if self.calibration_model_error not in MODEL_ERRORS:
+            raise ValueError(f"calibration_model_error must be one of {MODEL_ERRORS}, got {self.calibration_model_error!r}")
 
 
 # ---------------------------------------------------------------------------- training
@@ -217,6 +262,8 @@ def train_map(
     """
     cfg = config if config is not None else TrainConfig()
     cfg.validate()
+    if cfg.calibration_holdout is not None:
+        return _train_self_calibrated(xy, z, cov_xy, cfg, progress, callback, max_memory)
     try:
         return _train_map(xy, z, cov_xy, cfg, progress, callback, max_memory)
     except (NumericalBreakdown, NotPSDError, FloatingPointError) as exc:
@@ -230,6 +277,66 @@ def train_map(
         smap.metadata["precision_fallback"] = note
         smap.metadata["messages"].append(note)
         return smap
+
+
+def calibration_split(n: int, every: int, chunks: int) -> tuple[NDArray[np.bool_], NDArray[np.int64]]:
+    """The ``calibration_holdout`` split of ``n`` soundings in input order → ``(held-out mask (n,), run id (n,))``.
+
+    ``chunks`` runs of consecutive soundings (sizes differ by at most one); runs ``K//2, K//2 + K, ...``
+    (K = ``every``) are held out, so neither end of the survey is.
+    """
+    if n < 2 * chunks:
+        raise ValueError(f"calibration_holdout needs at least 2 soundings per run: {n} soundings for "
+                         f"{chunks} runs (lower calibration_chunks)")
+    run = (np.arange(n, dtype=np.int64) * chunks) // n
+    held = run % int(every) == int(every) // 2
+    return held, run
+
+
+def _train_self_calibrated(
+    xy: ArrayLike,
+    z: ArrayLike,
+    cov_xy: ArrayLike | None,
+    cfg: TrainConfig,
+    progress: bool,
+    callback: Callable[[int, float, float], bool] | None,
+    max_memory: int | str | None,
+) -> SVGPMap:
+    """``train_map`` with ``calibration_holdout``: train without every K-th run, calibrate on it, retrain on all."""
+    from maps.calibrate import calibrate_map, calibrated_copy  # maps.calibrate imports the map classes
+
+    p = np.asarray(xy, dtype=np.float64)
+    zz = np.asarray(z, dtype=np.float64).reshape(-1)
+    if p.ndim != 2 or p.shape[1] != 2 or zz.shape != (p.shape[0],):
+        raise ValueError(f"xy must be (N, 2) and z (N,), got {p.shape} and {zz.shape}")
+    cov = None if cov_xy is None else np.asarray(cov_xy, dtype=np.float64)
+    held, run = calibration_split(zz.size, int(cfg.calibration_holdout or 0), int(cfg.calibration_chunks))
+    plain = dataclasses.replace(cfg, calibration_holdout=None)
+    t0 = time.perf_counter()
+    sub = train_map(p[~held], zz[~held], None if cov is None else cov[~held], config=plain, progress=progress,
+                    callback=callback, max_memory=max_memory)
+    cal, report = calibrate_map(sub, p[held], zz[held], run[held], model_error=cfg.calibration_model_error,
+                                noise_var_m2=cfg.calibration_noise_var_m2)
+    report["source"] = (f"calibration_holdout: every {cfg.calibration_holdout}th of {cfg.calibration_chunks} runs of "
+                        f"consecutive training soundings ({int(held.sum())} of {zz.size})")
+    report["retrained_on_all"] = bool(cfg.calibration_retrain)
+    smap = sub
+    if cfg.calibration_retrain:
+        smap = train_map(p, zz, cov, config=plain, progress=progress, callback=callback, max_memory=max_memory)
+    learned_noise = smap.noise
+    if cfg.calibration_noise_var_m2 is not None:
+        with torch.no_grad():
+            smap.likelihood.noise = float(cfg.calibration_noise_var_m2)
+    out = calibrated_copy(smap, cal, report)
+    out.metadata["self_calibration"] = {"holdout_every": int(cfg.calibration_holdout or 0),
+                                        "chunks": int(cfg.calibration_chunks), "n_heldout": int(held.sum()),
+                                        "retrained_on_all": bool(cfg.calibration_retrain),
+                                        "learned_noise_var_m2": learned_noise,
+                                        "noise_var_m2": smap.noise,
+                                        "wall_s": time.perf_counter() - t0}
+    log.info("self-calibration: variance_scale %.3g, model_error_var_m2 %.3g", cal.variance_scale,
+             cal.model_error_var_m2)
+    return out
 
 
 def _train_map(
@@ -370,6 +477,16 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--holdout-lines", type=int, default=None, metavar="K",
                         help="hold out every K-th straight survey line of the training section (K >= 2; needs a "
                         "mission, or a UI dataset with --mission), recorded in the map for `auvgp calibrate-map`")
+    parser.add_argument("--calibration-holdout", type=int, default=d.calibration_holdout, metavar="K",
+                        help="calibrate the map's variance on its own training data: hold out every K-th of "
+                        "--calibration-chunks runs of consecutive soundings, train, fit the calibration on them, "
+                        "retrain on all (twice the training time); stored in the map, applied by every predictor")
+    parser.add_argument("--calibration-chunks", type=int, default=d.calibration_chunks,
+                        help="runs of consecutive soundings for --calibration-holdout")
+    parser.add_argument("--calibration-noise-var", type=float, default=None, metavar="M2",
+                        help="with --calibration-holdout: the sounding noise variance (m²; e.g. the echo sounder's "
+                        "specification) to score the held-out runs with and to store as the map's noise, so that "
+                        "unresolved relief goes into the map's variance (default: the learned noise)")
     parser.add_argument("--kind", choices=("auto", "mission", "ui", "points"), default="auto", help="input file kind")
     parser.add_argument("--columns", default=None,
                         help="point clouds: comma-separated column names or 0-based indices for x,y,z[,sxx,sxy,syy]")
@@ -399,6 +516,7 @@ def cli_main(args: argparse.Namespace) -> int:
         torch.set_num_threads(int(args.threads))
     device = str(resolve_device(getattr(args, "device", "cpu")))  # before reading or training: a clear error
     prefer: Literal["mean", "dr"] = "mean" if args.mode == "ui" else "dr"
+    d_chunks = TrainConfig().calibration_chunks
     points = load_points(
         args.input, kind=args.kind, prefer=prefer, columns=args.columns, lonlat=args.lonlat,
         crs=getattr(args, "crs", None), z_positive_down=args.depth_positive_down, mission=args.mission,
@@ -428,6 +546,9 @@ def cli_main(args: argparse.Namespace) -> int:
         seed=args.seed,
         dtype=args.dtype,
         device=device,
+        calibration_holdout=getattr(args, "calibration_holdout", None),
+        calibration_chunks=getattr(args, "calibration_chunks", d_chunks),
+        calibration_noise_var_m2=getattr(args, "calibration_noise_var", None),
     )
     if args.mode == "ui" and points.cov_xy is None:
         print(f"{args.input}: no input covariances: training with deterministic inputs (DI)", file=sys.stderr)

@@ -460,3 +460,72 @@ def test_target_standardisation_lets_deep_surveys_learn_their_scales():
     mu, _ = std.predict(q)
     truth = -800 + 100 * np.sin(q[:, 0] / 600) * np.cos(q[:, 1] / 800)
     assert np.sqrt(np.mean((mu - truth) ** 2)) < 2.0  # measured 0.6 m; 100 m of relief
+
+
+def test_calibration_split_holds_out_every_kth_run_of_consecutive_soundings():
+    from maps.train import calibration_split
+
+    held, run = calibration_split(103, every=5, chunks=10)
+    assert run[0] == 0 and run[-1] == 9 and np.all(np.diff(run) >= 0)  # runs of consecutive soundings
+    assert np.bincount(run).min() >= 10 and np.bincount(run).max() <= 11  # sizes differ by at most one
+    assert sorted(set(run[held])) == [2, 7]  # every 5th run from K//2: neither end of the survey
+    with pytest.raises(ValueError, match="calibration_chunks"):
+        calibration_split(15, every=5, chunks=10)
+    for bad in (dict(calibration_holdout=1), dict(calibration_chunks=1), dict(calibration_model_error="x")):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            TrainConfig(**bad).validate()
+
+
+def test_calibration_holdout_widens_an_overconfident_band_and_is_stored():
+    # Survey-ordered soundings along 40 lines over relief at 6-8 m wavelengths, far below what
+    # S = 16 inducing points over 100 m resolve: the raw latent band is too narrow at new points.
+    # The self-calibration (every 4th of 40 runs held out) fits a larger variance on the training
+    # data alone; on a fresh line between the others the calibrated band covers about 1σ.
+    rng = np.random.default_rng(3)
+    lines = [np.column_stack([np.linspace(0, 100, 60), np.full(60, y)]) for y in np.linspace(2, 98, 40)]
+    xy = np.concatenate(lines)
+
+    def relief(p):
+        return -20 + 2 * np.sin(p[:, 0] / 15) + 0.6 * np.sin(p[:, 0] / 1.1 + p[:, 1] / 1.3)
+
+    z = relief(xy) + 0.05 * rng.standard_normal(len(xy))
+    base = dict(mode="di", num_inducing=16, batch_size=600, max_steps=150, nu=1.5, seed=0)
+    raw = train_map(xy, z, config=TrainConfig(**base), progress=False)
+    cal = train_map(xy, z, config=TrainConfig(**base, calibration_holdout=4, calibration_chunks=40,
+                                              calibration_noise_var_m2=0.05**2), progress=False)
+    new = np.column_stack([rng.uniform(0, 100, 400), rng.uniform(5, 95, 400)])
+    truth = relief(new)
+
+    def cov1(smap):
+        mu, var = smap.predict(new)
+        return float(np.mean(np.abs(mu - truth) <= np.sqrt(var)))
+
+    c = cal.metadata["calibration"]
+    assert cal.metadata["self_calibration"]["n_heldout"] == 10 * 60 and c["report"]["retrained_on_all"]
+    # The learned noise holds the unresolved 0.6 m relief (variance 0.18 m²); the sensor's 0.05 m
+    # replaces it and the calibration adds a model error of about that variance (measured 0.16 m²).
+    sc = cal.metadata["self_calibration"]
+    assert sc["learned_noise_var_m2"] > 0.05 and cal.noise == pytest.approx(0.05**2)
+    assert 0.08 < c["model_error_var_m2"] < 0.3
+    # Seabed inside the latent 1σ band at 400 fresh points: measured 0.21 raw, 0.56 calibrated
+    # (target 0.683; the held-out runs are whole stretches of line, the fresh points lie nearer data).
+    assert cov1(raw) < 0.35 and 0.5 < cov1(cal) < 0.85
+    # the same model parameters as the uncalibrated map: the retrain on all soundings is that map
+    for ta, tb in zip(raw.model.state_dict().values(), cal.model.state_dict().values()):
+        assert torch.equal(ta, tb)
+
+
+def test_cli_calibration_holdout_writes_a_calibrated_map(tmp_path, data):
+    xy, z = data
+    csv = tmp_path / "cloud.csv"
+    save_points_csv(csv, PointSet(xy, z))
+    out = tmp_path / "map.pt"
+    rc = cli(["train-map", str(csv), "--out", str(out), "--inducing", "16", "--steps", "20", "--batch", "100",
+              "--mode", "di", "--calibration-holdout", "4", "--calibration-chunks", "20",
+              "--calibration-noise-var", "0.0025", "--quiet"])
+    assert rc == 0
+    m = SVGPMap.load(out)
+    # 400 points in 20 runs of 20: runs 2, 6, 10, 14, 18 held out; the sensor noise is the map's
+    assert m.metadata["self_calibration"]["n_heldout"] == 100 and m.noise == pytest.approx(0.0025)
+    assert m.metadata["calibration"]["report"]["retrained_on_all"] is True
+    assert m.calibration.variance_scale > 0
