@@ -1,5 +1,6 @@
 """``GroundTruthPredictor``: the true terrain as an oracle map (bilinear true height, constant
-variance), the upper bound of what a filter can do with a perfect map.
+variance), the upper bound of what a filter can do with a perfect map; optionally only over
+previously surveyed discs, the prior elsewhere (a map of part of the area).
 
 Implements ``maps.predictor.MapPredictor`` (map frame, m; z up; variance in m²).
 """
@@ -26,8 +27,12 @@ class GroundTruthPredictor(QueryCounters):
         noise: variance added by ``include_noise=True`` (m²).
         prior_mean: answer outside the terrain (m); default the mean terrain height.
         prior_variance: variance outside the terrain (m²); default the terrain height variance.
+        surveyed: ``(K, 3)`` discs ``(x, y, radius)`` (map frame, m) where the map knows the seabed;
+            elsewhere it answers ``prior_mean`` / ``prior_variance`` as outside the terrain, as a
+            map from a survey of those patches only would. ``None``: the whole terrain.
 
-    Outside queries are counted in ``n_outside``; non-finite ones give NaN and ``n_nan``.
+    Outside queries (of the terrain, or of every surveyed disc) are counted in ``n_outside``;
+    non-finite ones give NaN and ``n_nan``.
     """
 
     def __init__(
@@ -37,9 +42,17 @@ class GroundTruthPredictor(QueryCounters):
         noise: float = 0.0,
         prior_mean: float | None = None,
         prior_variance: float | None = None,
+        surveyed: ArrayLike | None = None,
     ) -> None:
         if not (math.isfinite(variance) and variance >= 0) or not (math.isfinite(noise) and noise >= 0):
             raise ValueError(f"variance and noise must be finite and >= 0 m², got {variance}, {noise}")
+        self.surveyed: NDArray[np.float64] | None = None
+        if surveyed is not None:
+            d = np.asarray(surveyed, dtype=np.float64)
+            if d.ndim != 2 or d.shape[1] != 3 or d.shape[0] == 0 or not np.isfinite(d).all() or (d[:, 2] <= 0).any():
+                raise ValueError("surveyed must be a non-empty (K, 3) array of discs (x, y, radius > 0) in metres, "
+                                 f"got shape {d.shape}")
+            self.surveyed = d
         self.terrain = terrain
         x0, x1, y0, y1 = (float(v) for v in terrain.extent)
         self.extent: tuple[float, float, float, float] = (x0, x1, y0, y1)
@@ -58,6 +71,8 @@ class GroundTruthPredictor(QueryCounters):
         if ok.any():
             h[ok] = self.terrain.height(q[ok, 0], q[ok, 1])
         inside = ok & np.isfinite(h)
+        if self.surveyed is not None:
+            inside &= self.in_surveyed(q)
         mean = np.where(inside, h, self.prior_mean)
         var = np.where(inside, self.variance, self.prior_variance)
         mean[~ok] = np.nan
@@ -68,6 +83,17 @@ class GroundTruthPredictor(QueryCounters):
         self.n_nan += int(n - np.count_nonzero(ok))
         self.n_outside += int(np.count_nonzero(ok & ~inside))
         return mean.reshape(shape), var.reshape(shape)
+
+    def in_surveyed(self, xy: ArrayLike) -> NDArray[np.bool_]:
+        """Whether each point of ``xy`` ``(..., 2)`` (map frame, m) lies in a surveyed disc (all True
+        without discs)."""
+        q = np.asarray(xy, dtype=np.float64)
+        if self.surveyed is None:
+            return np.ones(q.shape[:-1], dtype=bool)
+        d = self.surveyed
+        dx = q[..., None, 0] - d[:, 0]
+        dy = q[..., None, 1] - d[:, 1]
+        return np.asarray((dx * dx + dy * dy <= d[:, 2] ** 2).any(axis=-1))
 
     def predict_covariance(self, xy: ArrayLike) -> NDArray[np.float64]:
         """Covariance ``(..., n, n)`` (m²) between the points of ``xy`` ``(..., n, 2)``: the oracle's

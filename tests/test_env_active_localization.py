@@ -8,6 +8,7 @@ import pytest
 from _env_helpers import FAST, equal, pickle_roundtrip_continues, rollout, run_checkers
 
 from auvgp_env.envs.active_localization import ActiveLocalizationEnv
+from auvgp_env.envs.config import ORACLE_VARIANCE
 
 ID = "auvgp_env/ActiveLocalization-v0"
 STRAIGHT = ActiveLocalizationEnv.straight_action()
@@ -247,3 +248,49 @@ def test_reward_scale_and_reward_m():
     for x, y in zip(a[1:], b[1:]):  # -v1 differs from -v0 only in the step knob: the same episode
         assert x[1] == x[4]["reward_m"] and y[1] == pytest.approx(0.1 * x[1], rel=1e-12)
         assert equal(x[0], y[0])
+
+
+PATCHES = {"count": 3, "radius_m": 60.0, "start_gap_m": (40.0, 120.0)}
+
+
+def test_surveyed_patches_map_and_starts():
+    """``surveyed_patches``: the map is the truth over fixed discs only, and every start lies
+    ``start_gap_m`` outside the nearest disc (20 resets), the same discs in every episode."""
+    env = gym.make("auvgp_env/ActiveLocalization-v1", **FAST, surveyed_patches=PATCHES)
+    u = env.unwrapped
+    d = u._discs
+    assert d.shape == (3, 3) and (d[:, 2] == 60.0).all()
+    x0, x1, y0, y1 = u.map_extent
+    assert ((d[:, 0] >= x0 + 60) & (d[:, 0] <= x1 - 60) & (d[:, 1] >= y0 + 60) & (d[:, 1] <= y1 - 60)).all()
+    for s in range(20):
+        _, info = env.reset(seed=s)
+        xy = info["pose_gt"][:2]
+        gap = (np.hypot(xy[0] - d[:, 0], xy[1] - d[:, 1]) - d[:, 2]).min()
+        assert 40.0 <= gap <= 120.0
+    mean, var = u.predictor.predict(d[:, :2])
+    assert (var == ORACLE_VARIANCE).all()  # the oracle map's variance over the discs
+    far = np.array([[xy[0], xy[1]]])  # the last start: outside every disc, the prior
+    assert u.predictor.predict(far)[0][0] == u.predictor.prior_mean
+    again = gym.make("auvgp_env/ActiveLocalization-v1", **FAST, surveyed_patches=PATCHES)
+    np.testing.assert_array_equal(again.unwrapped._discs, d)  # fixed per seabed
+    assert again.unwrapped.predictor is u.predictor  # one map object per seabed and disc set
+    o1, _ = env.reset(seed=5)
+    o2, _ = again.reset(seed=5)
+    np.testing.assert_array_equal(o1, o2)
+    other = gym.make("auvgp_env/ActiveLocalization-v1", **FAST, surveyed_patches={**PATCHES, "seed": 9})
+    assert not np.array_equal(other.unwrapped._discs, d)
+
+
+@pytest.mark.parametrize("patches, match", [
+    ({"count": 0}, "count"), ({"radius_m": -1.0}, "radius_m"), ({"start_gap_m": (50.0, 10.0)}, "start_gap_m"),
+    ({"radius": 5.0}, "unknown keys"), ("four", "dict"), ({"radius_m": 600.0}, "does not fit"),
+    ({"start_gap_m": (2000.0, 3000.0)}, "no start"),  # no point of a 1 km map is 2 km from a disc
+])
+def test_surveyed_patches_bad_values(patches, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make("auvgp_env/ActiveLocalization-v1", **FAST, surveyed_patches=patches).reset(seed=0)
+
+
+def test_surveyed_patches_need_the_oracle_map():
+    with pytest.raises(ValueError, match="map_path='oracle'"):
+        gym.make("auvgp_env/ActiveLocalization-v1", surveyed_patches=PATCHES)

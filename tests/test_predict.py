@@ -401,6 +401,26 @@ def test_ground_truth_predictor() -> None:
     assert isinstance(CompiledPredictor, type)
 
 
+def test_ground_truth_predictor_over_surveyed_discs_only() -> None:
+    """``surveyed``: the truth inside the discs, the prior (as outside the terrain) elsewhere."""
+    t = _terrain()
+    full = GroundTruthPredictor(t, variance=0.04)
+    gt = GroundTruthPredictor(t, variance=0.04, surveyed=[[20.0, 20.0, 10.0], [70.0, 60.0, 5.0]])
+    q = np.array([[20.0, 29.9], [26.0, 26.0], [70.0, 64.0], [50.0, 50.0], [200.0, 5.0]])
+    inside = np.array([True, True, True, False, False])  # |(6, 6)| = 8.49 < 10; (50, 50) in neither disc
+    np.testing.assert_array_equal(gt.in_surveyed(q), inside)
+    mean, var = gt.predict(q)
+    m_full, _ = full.predict(q)
+    np.testing.assert_array_equal(mean[inside], m_full[inside])  # the same bilinear truth
+    assert (mean[~inside] == gt.prior_mean).all() and (var[~inside] == gt.prior_variance).all()
+    assert (var[inside] == 0.04).all() and (gt.n_queries, gt.n_outside) == (5, 2)
+    cov = gt.predict_covariance(q[None, :4])
+    np.testing.assert_array_equal(cov[0], np.diag(var[:4]))  # independent errors, diagonal
+    for bad in ([], [[1.0, 2.0]], [[1.0, 2.0, 0.0]], [[np.nan, 1.0, 2.0]]):
+        with pytest.raises(ValueError, match="surveyed"):
+            GroundTruthPredictor(t, surveyed=bad)
+
+
 def test_raster_arrays_round_trip_and_checks(maps_by_nu, queries) -> None:
     """RasterPredictor.to_arrays / from_arrays (the raster cache's format, issue 16 defect 1): exact
     round trip, and every damaged field is a ValueError naming it."""

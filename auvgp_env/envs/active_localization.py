@@ -11,7 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from agents.localize import initial_pose_offset
 from auvgp_env.envs.base import AUVEnvBase
-from auvgp_env.envs.config import real_number
+from auvgp_env.envs.config import ORACLE_MAP, ORACLE_VARIANCE, real_number
 from auvgp_env.envs.episodes import child_seeds
 from auvgp_env.envs.features import (
     DIAG_HIGH,
@@ -28,8 +28,61 @@ from auvgp_env.sim.dead_reckoning import DRNoise, corrupt_step, propagate_poses
 from auvgp_env.sim.faults import FaultConfig, FaultCounts, inject_odometry_faults, inject_ping_faults, with_faults
 from auvgp_env.sim.sonar import SonarConfig, simulate_pings
 from auvgp_env.sim.vehicle import MIN_DEPTH, altitude_hold_depth, kinematic_step
+from maps.ground_truth import GroundTruthPredictor
 
-__all__ = ["ActiveLocalizationEnv", "ActiveLocalizationV1Env"]
+__all__ = ["ActiveLocalizationEnv", "ActiveLocalizationV1Env", "SurveyedPatches"]
+
+_PATCH_KEYS = ("count", "radius_m", "start_gap_m", "seed")
+_PATCH_MAPS: dict[tuple[Any, ...], GroundTruthPredictor] = {}  # one predictor per seabed and patch set
+
+
+class SurveyedPatches:
+    """The ``surveyed_patches`` option of ActiveLocalization: the map knows the true seabed only over
+    ``count`` discs of ``radius_m`` (a survey of those patches), the prior elsewhere; episodes start
+    ``start_gap_m = (lo, hi)`` metres outside the nearest disc, so that the known seabed is within
+    reach of the budget but must be sought.
+
+    The discs are fixed per seabed (drawn from ``seed``, default the terrain seed, uniformly inside
+    the extent shrunk by the radius): the same map in every episode, as a real prior survey.
+    """
+
+    def __init__(self, count: int = 4, radius_m: float = 75.0, start_gap_m: Any = (50.0, 150.0),
+                 seed: int | None = None) -> None:
+        check_count(count, "surveyed_patches count", 1)
+        real_number("surveyed_patches radius_m", radius_m, positive=True)
+        gap = np.asarray(start_gap_m, dtype=np.float64)
+        if gap.shape != (2,) or not np.isfinite(gap).all() or not (0.0 <= gap[0] < gap[1]):
+            raise ValueError(f"surveyed_patches start_gap_m must be (lo, hi) metres with 0 <= lo < hi, got {start_gap_m!r}")
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise ValueError(f"surveyed_patches seed must be an int >= 0 or None, got {seed!r}")
+        self.count, self.radius_m = int(count), float(radius_m)
+        self.start_gap_m = (float(gap[0]), float(gap[1]))
+        self.seed = None if seed is None else int(seed)
+
+    @classmethod
+    def parse(cls, value: Any) -> SurveyedPatches | None:
+        """``None``, a :class:`SurveyedPatches` or its dict (keys ``count``, ``radius_m``,
+        ``start_gap_m``, ``seed``; unknown keys refused by name)."""
+        if value is None or isinstance(value, SurveyedPatches):
+            return value
+        if not isinstance(value, dict):
+            raise ValueError(f"surveyed_patches must be None or a dict with keys {list(_PATCH_KEYS)}, got {value!r}")
+        unknown = sorted(set(value) - set(_PATCH_KEYS))
+        if unknown:
+            raise ValueError(f"surveyed_patches: unknown keys {unknown}; known: {list(_PATCH_KEYS)}")
+        return cls(**value)
+
+    def discs(self, extent: tuple[float, float, float, float], terrain_seed: int) -> NDArray[np.float64]:
+        """``(count, 3)`` discs ``(x, y, radius)`` (map frame, m) inside ``extent``."""
+        x0, x1, y0, y1 = extent
+        r = self.radius_m
+        if x1 - x0 <= 2 * r or y1 - y0 <= 2 * r:
+            raise ValueError(f"surveyed_patches radius_m {r} m does not fit the map extent {extent}; use a smaller radius")
+        rng = np.random.default_rng(np.random.SeedSequence([terrain_seed if self.seed is None else self.seed,
+                                                            self.count, 7219]))
+        c = np.stack([rng.uniform(x0 + r, x1 - r, self.count), rng.uniform(y0 + r, y1 - r, self.count)], axis=1)
+        return np.concatenate([c, np.full((self.count, 1), r)], axis=1)
+
 
 
 class ActiveLocalizationEnv(AUVEnvBase):
@@ -40,10 +93,10 @@ class ActiveLocalizationEnv(AUVEnvBase):
     | Observation | ``Box((73,), float32)``: filter diagnostics, 5×5 map patch (relative depth, log variance), estimate position and heading |
     | Action | ``Box(-1, 1, (1,), float32)``: turn rate ±6 deg/s (``(2,)`` with speed when ``control_speed``) |
     | Reward | ``-(min(position error, D) + 10 m/rad * |heading error|) - control_cost * a0²``, off-map penalty on leaving; in ``[-reward_bound, 0]``; times ``reward_scale`` (1) |
-    | Start state | random pose in the central half of the map, estimate 20 m off |
+    | Start state | random pose in the central half of the map (with ``surveyed_patches``: ``start_gap_m`` outside the nearest surveyed disc), estimate 20 m off |
     | Termination | the vehicle leaves the mapped area |
     | Truncation | ``episode_steps`` (200) time budget |
-    | Arguments | shared (``SharedConfig``), ``control_speed``, ``max_turn_rate_deg``, ``control_cost``, ``off_map_penalty_per_step``, ``patch_size``, ``patch_spacing_m``, ``faults``, ``render_mode`` |
+    | Arguments | shared (``SharedConfig``), ``control_speed``, ``max_turn_rate_deg``, ``control_cost``, ``off_map_penalty_per_step``, ``patch_size``, ``patch_spacing_m``, ``faults``, ``surveyed_patches``, ``render_mode`` |
     | Import | ``gym.make("auvgp_env/ActiveLocalization-v0")``; ``-v1`` (one episode-length knob): :class:`ActiveLocalizationV1Env` |
 
     Every step the vehicle moves for one ping period with the commanded turn rate (and optionally
@@ -96,7 +149,11 @@ class ActiveLocalizationEnv(AUVEnvBase):
     (an ``auvgp_env.sim.faults.FaultConfig`` or its dict, default none: ``inject_ping_faults`` on
     every simulated ping and ``inject_odometry_faults`` on every step's odometry, a gap being one
     step; a map of another area, ``map_offset_m``/``map_rotation_deg``, does not apply to a vehicle
-    flown live and is refused) and ``render_mode``.
+    flown live and is refused), ``surveyed_patches`` (None, or a :class:`SurveyedPatches` or its dict
+    ``{"count": 4, "radius_m": 75, "start_gap_m": (50, 150), "seed": None}``: with ``map_path="oracle"``,
+    the map knows the true seabed over ``count`` fixed discs only and answers the prior elsewhere, and
+    episodes start ``start_gap_m`` outside the nearest disc; see ``docs/environments.md`` for what
+    today's filters do on it) and ``render_mode``.
 
     ## Info
     ``pose_gt``, ``estimate``, ``position_error`` (m), ``heading_error`` (rad),
@@ -116,9 +173,23 @@ class ActiveLocalizationEnv(AUVEnvBase):
         patch_size: int = 5,
         patch_spacing_m: float = 10.0,
         faults: FaultConfig | dict[str, Any] | None = None,
+        surveyed_patches: SurveyedPatches | dict[str, Any] | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__(render_mode=render_mode, **kwargs)
+        self.surveyed_patches = SurveyedPatches.parse(surveyed_patches)
+        self._discs: NDArray[np.float64] | None = None
+        if self.surveyed_patches is not None:
+            if self.cfg.map_path != ORACLE_MAP:
+                raise ValueError("surveyed_patches makes the map the true seabed over the surveyed discs only, so it "
+                                 f"needs map_path='oracle', got map_path={self.cfg.map_path!r}")
+            self._discs = self.surveyed_patches.discs(self.map_extent, int(self.cfg.terrain_seed))
+            key = ("patches", str(self.cfg.terrain), int(self.cfg.terrain_seed), self._discs.tobytes())
+            pred = _PATCH_MAPS.get(key)
+            if pred is None:
+                pred = _PATCH_MAPS.setdefault(key, GroundTruthPredictor(self.terrain, variance=ORACLE_VARIANCE,
+                                                                        surveyed=self._discs))
+            self.predictor = pred
         self.faults = with_faults(faults)
         if self.faults.moves_map:
             raise ValueError("faults: map_offset_m / map_rotation_deg (a map of another area) apply to mission "
@@ -177,9 +248,7 @@ class ActiveLocalizationEnv(AUVEnvBase):
         if options:
             raise ValueError(f"unknown reset options {sorted(options)}; ActiveLocalization accepts none")
         rng = self.np_random
-        x0, x1, y0, y1 = self.map_extent
-        cx, cy, hx, hy = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 4, (y1 - y0) / 4
-        x, y = float(rng.uniform(cx - hx, cx + hx)), float(rng.uniform(cy - hy, cy + hy))
+        x, y = self._start_xy(rng)
         yaw = float(rng.uniform(-np.pi, np.pi))
         z = altitude_hold_depth(self.terrain, x, y, self.cfg.altitude, -MIN_DEPTH - self.cfg.altitude)
         self._pose = np.array([x, y, z, 0.0, 0.0, yaw])
@@ -200,6 +269,28 @@ class ActiveLocalizationEnv(AUVEnvBase):
         if self.render_mode == "human":
             self.render()
         return obs, info
+
+    def _start_xy(self, rng: np.random.Generator) -> tuple[float, float]:
+        """The true start (m): uniform in the central half of the map; with ``surveyed_patches``,
+        uniform in the central 80 % among the points ``start_gap_m`` outside the nearest disc."""
+        x0, x1, y0, y1 = self.map_extent
+        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+        if self._discs is None:
+            hx, hy = (x1 - x0) / 4, (y1 - y0) / 4
+            return float(rng.uniform(cx - hx, cx + hx)), float(rng.uniform(cy - hy, cy + hy))
+        assert self.surveyed_patches is not None
+        lo, hi = self.surveyed_patches.start_gap_m
+        hx, hy = 0.4 * (x1 - x0), 0.4 * (y1 - y0)
+        d = self._discs
+        for _ in range(64):  # vectorised rejection: 256 candidates per round
+            x = rng.uniform(cx - hx, cx + hx, 256)
+            y = rng.uniform(cy - hy, cy + hy, 256)
+            gap = (np.hypot(x[:, None] - d[:, 0], y[:, None] - d[:, 1]) - d[:, 2]).min(axis=1)
+            ok = np.flatnonzero((gap >= lo) & (gap <= hi))
+            if ok.size:
+                return float(x[ok[0]]), float(y[ok[0]])
+        raise ValueError(f"surveyed_patches: no start {lo}-{hi} m outside the discs in the central 80 % of the map "
+                         f"after 16384 tries; widen start_gap_m or change count / radius_m")
 
     def _observe(self, odometry: NDArray[np.float64], dt: float) -> NDArray[np.float32]:
         diag = filter_features(self.agent, odometry, dt, self.cfg.beams_per_ping)
