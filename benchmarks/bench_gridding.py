@@ -4,7 +4,12 @@ Methods (each fitted on the same training soundings, scored on the same held-out
 
 * SVGP: ``maps.train.train_map`` in DI mode (inputs standardised as train_map does, one σ for
   both axes), NGD (lr 1, decaying, τ 100) from the collapsed-bound start, a modest S so it runs
-  on a CPU; the paper's Matérn ν = 0.5 unless ``--nu``. Its predictive mean and variance.
+  on a CPU; the paper's Matérn ν = 0.5 unless ``--nu``. Its predictive mean and variance. With
+  ``--calibrate K`` the map calibrates its own variance (``TrainConfig.calibration_holdout``):
+  every K-th run of consecutive training soundings is held out (runs as long as the split's gaps,
+  ``--calibration-runs``), scored against the sensor's noise (the sonar's range noise; 0.5 % of
+  depth for the ship), and the map is retrained on all training soundings with that calibration.
+  The test split is never seen by it.
 * verde ``KNeighbors`` (k = 10, mean), ``Linear`` (Delaunay) and ``Spline`` (biharmonic
   Green's functions, small damping), each on block medians (``verde.BlockReduce(np.median,
   spacing)``): the usual verde recipe.
@@ -30,7 +35,10 @@ training hull) are left out of every method's score alike (the fraction is print
 The last line is one JSON object with the figures and ``svgp_over_best_verde`` (SVGP RMSE /
 best verde RMSE) per dataset.
 
-Usage: ``python benchmarks/bench_gridding.py [--quick]``.
+``--detrend-experiment`` (labelled EXPERIMENT in the output): the ship-track SVGP on the residuals
+of a regional spline, to measure what a mean function would give (the map format has a constant mean).
+
+Usage: ``python benchmarks/bench_gridding.py [--quick] [--calibrate 5] [--datasets ship --detrend-experiment]``.
 """
 
 from __future__ import annotations
@@ -166,17 +174,18 @@ def regional_trend(d: Dataset, block: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def svgp_prediction(d: Dataset, S: int, steps: int, nu: float, calibrate: int | None = None,
-                    noise_var: float | None = None, trend_block: float | None = None,
+                    noise_var: float | None = None, trend_block: float | None = None, chunks: int = 50,
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, dict]:
     """Train the SVGP map (DI, NGD) and predict: mean, latent variance, predictive variance, wall, metadata.
 
-    ``calibrate`` K: ``TrainConfig.calibration_holdout`` (every K-th of 50 runs of consecutive
+    ``calibrate`` K: ``TrainConfig.calibration_holdout`` (every K-th of ``chunks`` runs of consecutive
     training soundings held out to fit the variance calibration, then retrained on all), scored
     with the sensor noise ``noise_var`` (m²). ``trend_block``: the labelled detrending experiment.
     """
     cfg = TrainConfig(mode="di", num_inducing=S, batch_size=min(2000, d["z"].size), optimizer="ngd", ngd_lr=1.0,
                       ngd_decay_steps=100.0, hyper_init="collapsed", max_steps=steps, nu=nu, seed=0,
-                      calibration_holdout=calibrate, calibration_noise_var_m2=noise_var if calibrate else None)
+                      calibration_holdout=calibrate, calibration_noise_var_m2=noise_var if calibrate else None,
+                      calibration_chunks=chunks)
     t0 = time.perf_counter()
     z, trend_t = d["z"], np.zeros(d["xt"].shape[0])
     if trend_block is not None:
@@ -210,11 +219,12 @@ def coverage(pred: np.ndarray, var: np.ndarray, truth: np.ndarray) -> tuple[floa
 
 
 def run_dataset(label: str, d: Dataset, spacing: float, S: int, steps: int, nu: float, calibrate: int | None = None,
-                noise_var: float | None = None, trend_block: float | None = None) -> dict:
+                noise_var: float | None = None, trend_block: float | None = None, chunks: int = 50) -> dict:
     print(f"[{label}] train {d['z'].size} soundings, test {d['zt'].size}, block spacing {spacing:g} m, "
           f"test depth {-d['zt'].max():.0f}..{-d['zt'].min():.0f} m")
     vd_pred = verde_predictions(d, spacing)
-    mu, var, var_y, svgp_wall, md = svgp_prediction(d, S, steps, nu, calibrate, noise_var, trend_block)
+    mu, var, var_y, svgp_wall, md = svgp_prediction(d, S, steps, nu, calibrate, noise_var, trend_block,
+                                                     chunks)
     ok = np.isfinite(mu) & np.all([np.isfinite(p) for p, _ in vd_pred.values()], axis=0)
     res: dict = {"n_train": int(d["z"].size), "n_test": int(d["zt"].size), "block_spacing_m": spacing,
                  "scored_fraction": float(ok.mean())}
@@ -256,15 +266,20 @@ NOTES = {
             "gap the SVGP (constant mean, stationary Matérn; ν = 0.5 reverts to the mean within one lengthscale) "
             "flattens the sand waves / ridges that the biharmonic spline continues, and its band is too narrow "
             "there (lengthscale and noise fitted to the dense swaths; S inducing points smooth the metre-scale "
-            "relief). Fixes: a smoother kernel or a sum of kernels (ν = 2.5 long + ν = 0.5 short; ν = 2.5 alone "
-            "helps sand waves, hurts the trench: --nu), a trend/mean surface with the GP on the residuals, more "
-            "inducing points or local maps (tiles)."),
+            "relief; the learned noise, ~1 m against the sonar's 0.05 m, holds that relief: --calibrate moves it "
+            "into the band). Measured on terrain seed 1 (not the benchmark's): S = 800 lowers the near-data RMSE "
+            "(trench 1.73 -> 0.84 m) but not the gap RMSE (4.22 -> 4.30 m), at 26 -> 417 s (loaded machine); ν = 1.5 worse (sand "
+            "1.71 vs 1.50 m); training past 400 steps no better. Fixes beyond train_map's options: a sum of "
+            "kernels (ν = 2.5 long + ν = 0.5 short), a trend/mean surface with the GP on the residuals, or "
+            "local maps (tiles)."),
     "ship": ("Ship tracks: a stationary Matérn kernel over 200 km must fit both the 200 m shelf and the 4000 m "
              "plain with one lengthscale and one signal variance, and a constant noise while the sounding noise "
              "grows with depth (0.5 %); its variance is then too wide on the shelf and too narrow in deep water, and S inducing points "
              "over the area smooth the seamounts next to the tracks (the near-track RMSE, above). "
-             "Fixes: a trend / mean function (e.g. a smooth regional surface or a prior grid such as GEBCO), a sum "
-             "of kernels (long + short lengthscale), depth-dependent (heteroscedastic) noise, or local maps."),
+             "Measured on seabed seed 1: S = 1000 125.3 -> 121.7 m (spline 116.9), at 72 -> 492 s (loaded machine); ν = 1.5 / 2.5 "
+             "worse (131.2, 132.4 m); the GP on the residuals of a 10 or 20 km regional spline no better (125.2, "
+             "125.4 m; --detrend-experiment). Fixes: a sum of kernels (long + short lengthscale), depth-dependent "
+             "(heteroscedastic) noise, or local maps."),
 }
 
 
@@ -276,10 +291,15 @@ def main() -> int:
     ap.add_argument("--nu", type=float, default=0.5, help="Matérn smoothness of the SVGP (0.5, 1.5, 2.5)")
     ap.add_argument("--auv-split", choices=("segments", "centre"), default="segments",
                     help="AUV hold-out: every 5th 60-ping segment, or the centre lawnmower")
-    ap.add_argument("--calibrate", type=int, default=None, metavar="K",
-                    help="TrainConfig.calibration_holdout K: calibrate the SVGP's variance on every K-th of 50 runs "
-                    "of its own training soundings, with the sensor noise (AUV: the sonar's range noise; ship: "
-                    "(0.5 %% of depth)² averaged over the training soundings), then retrain on all")
+    ap.add_argument("--calibrate", type=int, default=5, metavar="K",
+                    help="TrainConfig.calibration_holdout K (default 5; 0: off, the raw variance): calibrate the "
+                    "SVGP's variance on every K-th run of consecutive training soundings, with the sensor noise "
+                    "(AUV: the sonar's range noise; ship: (0.5 %% of depth)² averaged over the training soundings), "
+                    "then retrain on all (twice the SVGP's wall time)")
+    ap.add_argument("--calibration-runs", choices=("default", "gap"), default="default",
+                    help="with --calibrate: TrainConfig's default 50 runs, or runs as long as the split's gaps (AUV: "
+                    "60 pings; ship: one track; measured: 1σ/2σ 0.61/0.86, 0.77/0.99, 0.68/0.91 against "
+                    "0.60/0.84, 0.71/0.98, 0.70/0.93 with the default)")
     ap.add_argument("--detrend-experiment", action="store_true",
                     help="EXPERIMENT, not a train_map option: ship tracks only, train the SVGP on the residuals of a "
                     "regional spline on 20 km block medians of the training soundings (what a mean function would give)")
@@ -287,6 +307,9 @@ def main() -> int:
                     help="comma-separated subset of sand_waves, trench_ridges, ship")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     args = ap.parse_args()
+    if args.calibrate is not None and args.calibrate < 0:
+        ap.error(f"--calibrate must be 0 (off) or K >= 2, got {args.calibrate}")
+    args.calibrate = args.calibrate or None
     todo = set(args.datasets.split(","))
     if not todo or todo - {"sand_waves", "trench_ridges", "ship"}:
         ap.error(f"--datasets takes sand_waves, trench_ridges, ship; got {args.datasets!r}")
@@ -300,20 +323,26 @@ def main() -> int:
     steps = int(args.steps or cfg["steps"])
     out: dict = {"bench": "gridding", "quick": bool(args.quick), "S": S, "max_steps": steps, "nu": args.nu,
                  "threads": args.threads, "calibrate": args.calibrate,
+                 "calibration_runs": args.calibration_runs if args.calibrate else None,
                  "detrend_experiment": bool(args.detrend_experiment),
                  "auv_split": args.auv_split, "datasets": {}}
     t0 = time.perf_counter()
     for name in [n for n in ("sand_waves", "trench_ridges") if n in todo]:
         d, spacing = auv_dataset(name, cfg["size"], int(cfg["beams"]), args.auv_split, cfg["spacing"])
         sonar_var = SonarConfig().range_noise_std ** 2  # the sonar's specification, as a user knows it
+        # validation runs as long as the gaps the map must fill: 60 pings of `beams` soundings
+        chunks = max(2, round(d["z"].size / (60 * int(cfg["beams"])))) if args.calibration_runs == "gap" else 50
         out["datasets"][f"auv_{name}"] = run_dataset(f"AUV {name}, {cfg['size']:.0f} m square", d, spacing, S, steps,
-                                                     args.nu, args.calibrate, sonar_var)
+                                                     args.nu, args.calibrate, sonar_var, chunks=chunks)
     if "ship" in todo:
-        d, spacing = ship_dataset(int(cfg["tracks"]), cfg["track_step"])
+        n_tracks = int(cfg["tracks"])
+        d, spacing = ship_dataset(n_tracks, cfg["track_step"])
         echo_var = float(np.mean((0.005 * d["z"]) ** 2))  # the echo sounder's 0.5 % of depth, one variance
         out["datasets"]["ship_tracks"] = run_dataset(f"ship tracks, {cfg['tracks']} tracks over 200 km", d, spacing,
                                                      S, steps, args.nu, args.calibrate, echo_var,
-                                                     20e3 if args.detrend_experiment else None)
+                                                     20e3 if args.detrend_experiment else None,
+                                                     # one run per training track (the test holds out whole tracks)
+                                                     chunks=n_tracks - n_tracks // 4 if args.calibration_runs == "gap" else 50)
     out["svgp_over_best_verde"] = {k: v["svgp_over_best_verde"] for k, v in out["datasets"].items()}
     out["svgp_wins"] = {k: bool(v <= 1.0) for k, v in out["svgp_over_best_verde"].items()}
     out["notes"] = {}
