@@ -3,8 +3,8 @@
 Methods (each fitted on the same training soundings, scored on the same held-out ones):
 
 * SVGP: ``maps.train.train_map`` in DI mode (inputs standardised as train_map does, one σ for
-  both axes), NGD (lr 1, decaying, τ 100) from the collapsed-bound start, a modest S so it runs
-  on a CPU; the paper's Matérn ν = 0.5 unless ``--nu``. Its predictive mean and variance. With
+  both axes), NGD (lr 1, decaying, τ 100) from the collapsed-bound start, k-means inducing start
+  (``--inducing-init``), a modest S so it runs on a CPU; the paper's Matérn ν = 0.5 unless ``--nu``. Its predictive mean and variance. With
   ``--calibrate K`` the map calibrates its own variance (``TrainConfig.calibration_holdout``):
   every K-th run of consecutive training soundings is held out (runs as long as the split's gaps,
   ``--calibration-runs``), scored against the sensor's noise (the sonar's range noise; 0.5 % of
@@ -175,7 +175,7 @@ def regional_trend(d: Dataset, block: float) -> tuple[np.ndarray, np.ndarray]:
 
 def svgp_prediction(d: Dataset, S: int, steps: int, nu: float, calibrate: int | None = None,
                     noise_var: float | None = None, trend_block: float | None = None, chunks: int = 50,
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, dict]:
+                    inducing_init: str = "kmeans") -> tuple[np.ndarray, np.ndarray, np.ndarray, float, dict]:
     """Train the SVGP map (DI, NGD) and predict: mean, latent variance, predictive variance, wall, metadata.
 
     ``calibrate`` K: ``TrainConfig.calibration_holdout`` (every K-th of ``chunks`` runs of consecutive
@@ -185,7 +185,7 @@ def svgp_prediction(d: Dataset, S: int, steps: int, nu: float, calibrate: int | 
     cfg = TrainConfig(mode="di", num_inducing=S, batch_size=min(2000, d["z"].size), optimizer="ngd", ngd_lr=1.0,
                       ngd_decay_steps=100.0, hyper_init="collapsed", max_steps=steps, nu=nu, seed=0,
                       calibration_holdout=calibrate, calibration_noise_var_m2=noise_var if calibrate else None,
-                      calibration_chunks=chunks)
+                      calibration_chunks=chunks, inducing_init=inducing_init)  # type: ignore[arg-type]
     t0 = time.perf_counter()
     z, trend_t = d["z"], np.zeros(d["xt"].shape[0])
     if trend_block is not None:
@@ -219,12 +219,13 @@ def coverage(pred: np.ndarray, var: np.ndarray, truth: np.ndarray) -> tuple[floa
 
 
 def run_dataset(label: str, d: Dataset, spacing: float, S: int, steps: int, nu: float, calibrate: int | None = None,
-                noise_var: float | None = None, trend_block: float | None = None, chunks: int = 50) -> dict:
+                noise_var: float | None = None, trend_block: float | None = None, chunks: int = 50,
+                inducing_init: str = "kmeans") -> dict:
     print(f"[{label}] train {d['z'].size} soundings, test {d['zt'].size}, block spacing {spacing:g} m, "
           f"test depth {-d['zt'].max():.0f}..{-d['zt'].min():.0f} m")
     vd_pred = verde_predictions(d, spacing)
     mu, var, var_y, svgp_wall, md = svgp_prediction(d, S, steps, nu, calibrate, noise_var, trend_block,
-                                                     chunks)
+                                                     chunks, inducing_init)
     ok = np.isfinite(mu) & np.all([np.isfinite(p) for p, _ in vd_pred.values()], axis=0)
     res: dict = {"n_train": int(d["z"].size), "n_test": int(d["zt"].size), "block_spacing_m": spacing,
                  "scored_fraction": float(ok.mean())}
@@ -266,8 +267,9 @@ NOTES = {
             "gap the SVGP (constant mean, stationary Matérn; ν = 0.5 reverts to the mean within one lengthscale) "
             "flattens the sand waves / ridges that the biharmonic spline continues, and its band is too narrow "
             "there (lengthscale and noise fitted to the dense swaths; S inducing points smooth the metre-scale "
-            "relief; the learned noise, ~1 m against the sonar's 0.05 m, holds that relief: --calibrate moves it "
-            "into the band). Measured on terrain seed 1 (not the benchmark's): S = 800 lowers the near-data RMSE "
+            "relief; the learned noise, ~1.5 m against the sonar's 0.05 m, holds that relief: --calibrate moves it "
+            "into the band). The k-means start (--inducing-init) helps trench_ridges. Measured on terrain seed 1 "
+            "(not the benchmark's): S = 800 lowers the near-data RMSE "
             "(trench 1.73 -> 0.84 m) but not the gap RMSE (4.22 -> 4.30 m), at 26 -> 417 s (loaded machine); ν = 1.5 worse (sand "
             "1.71 vs 1.50 m); training past 400 steps no better. Fixes beyond train_map's options: a sum of "
             "kernels (ν = 2.5 long + ν = 0.5 short), a trend/mean surface with the GP on the residuals, or "
@@ -289,6 +291,10 @@ def main() -> int:
     ap.add_argument("--inducing", type=int, default=None, help="SVGP inducing points S")
     ap.add_argument("--steps", type=int, default=None, help="cap on SVGP NGD steps")
     ap.add_argument("--nu", type=float, default=0.5, help="Matérn smoothness of the SVGP (0.5, 1.5, 2.5)")
+    ap.add_argument("--inducing-init", choices=("random", "kmeans", "greedy"), default="kmeans",
+                    help="SVGP inducing-point start (TrainConfig.inducing_init; default kmeans, chosen on terrain "
+                    "seeds 1-2, not the benchmark's: it lowered the worst SVGP/Spline ratio there, 1.15 -> 1.05 and "
+                    "1.42 -> 1.29)")
     ap.add_argument("--auv-split", choices=("segments", "centre"), default="segments",
                     help="AUV hold-out: every 5th 60-ping segment, or the centre lawnmower")
     ap.add_argument("--calibrate", type=int, default=5, metavar="K",
@@ -322,7 +328,7 @@ def main() -> int:
     S = int(args.inducing or cfg["S"])
     steps = int(args.steps or cfg["steps"])
     out: dict = {"bench": "gridding", "quick": bool(args.quick), "S": S, "max_steps": steps, "nu": args.nu,
-                 "threads": args.threads, "calibrate": args.calibrate,
+                 "threads": args.threads, "calibrate": args.calibrate, "inducing_init": args.inducing_init,
                  "calibration_runs": args.calibration_runs if args.calibrate else None,
                  "detrend_experiment": bool(args.detrend_experiment),
                  "auv_split": args.auv_split, "datasets": {}}
@@ -333,7 +339,8 @@ def main() -> int:
         # validation runs as long as the gaps the map must fill: 60 pings of `beams` soundings
         chunks = max(2, round(d["z"].size / (60 * int(cfg["beams"])))) if args.calibration_runs == "gap" else 50
         out["datasets"][f"auv_{name}"] = run_dataset(f"AUV {name}, {cfg['size']:.0f} m square", d, spacing, S, steps,
-                                                     args.nu, args.calibrate, sonar_var, chunks=chunks)
+                                                     args.nu, args.calibrate, sonar_var, chunks=chunks,
+                                                     inducing_init=args.inducing_init)
     if "ship" in todo:
         n_tracks = int(cfg["tracks"])
         d, spacing = ship_dataset(n_tracks, cfg["track_step"])
@@ -342,7 +349,8 @@ def main() -> int:
                                                      S, steps, args.nu, args.calibrate, echo_var,
                                                      20e3 if args.detrend_experiment else None,
                                                      # one run per training track (the test holds out whole tracks)
-                                                     chunks=n_tracks - n_tracks // 4 if args.calibration_runs == "gap" else 50)
+                                                     chunks=n_tracks - n_tracks // 4 if args.calibration_runs == "gap" else 50,
+                                                     inducing_init=args.inducing_init)
     out["svgp_over_best_verde"] = {k: v["svgp_over_best_verde"] for k, v in out["datasets"].items()}
     out["svgp_wins"] = {k: bool(v <= 1.0) for k, v in out["svgp_over_best_verde"].items()}
     out["notes"] = {}
