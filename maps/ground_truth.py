@@ -30,6 +30,9 @@ class GroundTruthPredictor(QueryCounters):
         surveyed: ``(K, 3)`` discs ``(x, y, radius)`` (map frame, m) where the map knows the seabed;
             elsewhere it answers ``prior_mean`` / ``prior_variance`` as outside the terrain, as a
             map from a survey of those patches only would. ``None``: the whole terrain.
+        prior_correlation_m: with ``surveyed``, the prior's errors outside the discs are one
+            smooth field, not independent per point: :meth:`predict_covariance` correlates them as
+            ``prior_variance · exp(-d / prior_correlation_m)`` (``None``: independent, diagonal).
 
     Outside queries (of the terrain, or of every surveyed disc) are counted in ``n_outside``;
     non-finite ones give NaN and ``n_nan``.
@@ -43,6 +46,7 @@ class GroundTruthPredictor(QueryCounters):
         prior_mean: float | None = None,
         prior_variance: float | None = None,
         surveyed: ArrayLike | None = None,
+        prior_correlation_m: float | None = None,
     ) -> None:
         if not (math.isfinite(variance) and variance >= 0) or not (math.isfinite(noise) and noise >= 0):
             raise ValueError(f"variance and noise must be finite and >= 0 m², got {variance}, {noise}")
@@ -53,6 +57,9 @@ class GroundTruthPredictor(QueryCounters):
                 raise ValueError("surveyed must be a non-empty (K, 3) array of discs (x, y, radius > 0) in metres, "
                                  f"got shape {d.shape}")
             self.surveyed = d
+        if prior_correlation_m is not None and not (math.isfinite(prior_correlation_m) and prior_correlation_m > 0):
+            raise ValueError(f"prior_correlation_m must be a positive length (m) or None, got {prior_correlation_m}")
+        self.prior_correlation_m = None if prior_correlation_m is None else float(prior_correlation_m)
         self.terrain = terrain
         x0, x1, y0, y1 = (float(v) for v in terrain.extent)
         self.extent: tuple[float, float, float, float] = (x0, x1, y0, y1)
@@ -84,6 +91,26 @@ class GroundTruthPredictor(QueryCounters):
         self.n_outside += int(np.count_nonzero(ok & ~inside))
         return mean.reshape(shape), var.reshape(shape)
 
+    @staticmethod
+    def correlation_length_m(terrain: Terrain) -> float:
+        """The lag (m) at which the terrain's height autocorrelation, averaged over the x and y grid
+        axes, first falls below 1/e (linear between lags; at most half the shorter side)."""
+        z = np.asarray(terrain.z, dtype=np.float64)
+        z = z - z.mean()
+        v = float((z * z).mean())
+        dx = float(terrain.x[1] - terrain.x[0])
+        n_max = max(1, min(z.shape) // 2)
+        if v <= 0:
+            return dx
+        prev_l, prev_a = 0.0, 1.0
+        for L in range(1, n_max + 1):
+            a = 0.5 * (float((z[:, :-L] * z[:, L:]).mean()) + float((z[:-L] * z[L:]).mean())) / v
+            if a < math.exp(-1.0):
+                t = (prev_a - math.exp(-1.0)) / (prev_a - a)
+                return dx * (prev_l + t * (L - prev_l))
+            prev_l, prev_a = float(L), a
+        return dx * n_max
+
     def in_surveyed(self, xy: ArrayLike) -> NDArray[np.bool_]:
         """Whether each point of ``xy`` ``(..., 2)`` (map frame, m) lies in a surveyed disc (all True
         without discs)."""
@@ -105,5 +132,16 @@ class GroundTruthPredictor(QueryCounters):
         var = self.predict(a)[1]
         self.n_queries, self.n_nan, self.n_outside = counts  # covariance queries are not depth queries
         n = a.shape[-2]
-        return var[..., :, None] * np.eye(n)
+        cov = var[..., :, None] * np.eye(n)
+        if self.surveyed is not None and self.prior_correlation_m is not None:
+            # Where the map is its prior, the errors are the seabed's own deviation from the prior
+            # mean: one smooth field, so two nearby beams share most of it.
+            h = self.terrain.height(a[..., 0], a[..., 1])
+            prior = np.isfinite(h) & ~self.in_surveyed(a)  # inside the terrain, outside every disc
+            d = np.sqrt(((a[..., :, None, :] - a[..., None, :, :]) ** 2).sum(-1))
+            both = prior[..., :, None] & prior[..., None, :]
+            with np.errstate(invalid="ignore"):
+                k = self.prior_variance * np.exp(-d / self.prior_correlation_m)
+            cov = np.where(both, k, cov)
+        return cov
 

@@ -421,6 +421,34 @@ def test_ground_truth_predictor_over_surveyed_discs_only() -> None:
             GroundTruthPredictor(t, surveyed=bad)
 
 
+def test_ground_truth_prior_correlation_outside_the_discs() -> None:
+    """With ``prior_correlation_m`` the prior's errors outside the discs are one field:
+    ``prior_variance · exp(-d / ℓ)`` between outside points, nothing across to a disc point."""
+    t = _terrain()
+    gt = GroundTruthPredictor(t, variance=0.04, surveyed=[[20.0, 20.0, 10.0]], prior_correlation_m=30.0)
+    q = np.array([[20.0, 20.0], [60.0, 60.0], [60.0, 90.0], [90.0, 60.0]])  # one in the disc, three out
+    cov = gt.predict_covariance(q)
+    pv = gt.prior_variance
+    want = np.diag([0.04, pv, pv, pv])
+    for i, j in ((1, 2), (1, 3), (2, 3)):
+        want[i, j] = want[j, i] = pv * np.exp(-np.hypot(*(q[i] - q[j])) / 30.0)
+    np.testing.assert_allclose(cov, want, rtol=1e-14, atol=0)
+    assert np.linalg.eigvalsh(cov).min() > 0  # an exponential kernel block and a diagonal: PSD
+    with pytest.raises(ValueError, match="prior_correlation_m"):
+        GroundTruthPredictor(t, surveyed=[[20.0, 20.0, 10.0]], prior_correlation_m=0.0)
+
+
+def test_ground_truth_correlation_length_of_a_known_field() -> None:
+    """cos(2πx/λ) + cos(2πy/λ): the autocorrelation along either axis is (1 + cos(2πL/λ)) / 2, below
+    1/e from L = λ · acos(2/e - 1) / 2π = 29.3 m for λ = 100 m (1 m cells, 1.5 m for the finite
+    grid's edge terms and the linear interpolation between lags)."""
+    x = np.arange(0.0, 401.0, 1.0)
+    X, Y = np.meshgrid(x, x)
+    t = Terrain(-30.0 + np.cos(2 * np.pi * X / 100.0) + np.cos(2 * np.pi * Y / 100.0), x, x, name="cosines")
+    want = 100.0 * np.arccos(2.0 / np.e - 1.0) / (2 * np.pi)
+    assert abs(GroundTruthPredictor.correlation_length_m(t) - want) < 1.5
+
+
 def test_raster_arrays_round_trip_and_checks(maps_by_nu, queries) -> None:
     """RasterPredictor.to_arrays / from_arrays (the raster cache's format, issue 16 defect 1): exact
     round trip, and every damaged field is a ValueError naming it."""

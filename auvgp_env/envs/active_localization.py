@@ -32,7 +32,7 @@ from maps.ground_truth import GroundTruthPredictor
 
 __all__ = ["ActiveLocalizationEnv", "ActiveLocalizationV1Env", "SurveyedPatches"]
 
-_PATCH_KEYS = ("count", "radius_m", "start_gap_m", "seed")
+_PATCH_KEYS = ("count", "radius_m", "start_gap_m", "seed", "prior_correlation_m")
 _PATCH_MAPS: dict[tuple[Any, ...], GroundTruthPredictor] = {}  # one predictor per seabed and patch set
 
 
@@ -44,10 +44,13 @@ class SurveyedPatches:
 
     The discs are fixed per seabed (drawn from ``seed``, default the terrain seed, uniformly inside
     the extent shrunk by the radius): the same map in every episode, as a real prior survey.
+    Outside them the map's errors are the seabed's deviation from its mean, correlated over
+    ``prior_correlation_m`` (None: the terrain's own 1/e autocorrelation length,
+    ``GroundTruthPredictor.correlation_length_m``; 0: independent per point).
     """
 
-    def __init__(self, count: int = 4, radius_m: float = 75.0, start_gap_m: Any = (50.0, 150.0),
-                 seed: int | None = None) -> None:
+    def __init__(self, count: int = 6, radius_m: float = 100.0, start_gap_m: Any = (30.0, 100.0),
+                 seed: int | None = None, prior_correlation_m: float | None = None) -> None:
         check_count(count, "surveyed_patches count", 1)
         real_number("surveyed_patches radius_m", radius_m, positive=True)
         gap = np.asarray(start_gap_m, dtype=np.float64)
@@ -55,6 +58,9 @@ class SurveyedPatches:
             raise ValueError(f"surveyed_patches start_gap_m must be (lo, hi) metres with 0 <= lo < hi, got {start_gap_m!r}")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
             raise ValueError(f"surveyed_patches seed must be an int >= 0 or None, got {seed!r}")
+        if prior_correlation_m is not None:
+            real_number("surveyed_patches prior_correlation_m", prior_correlation_m, positive=False)
+        self.prior_correlation_m = None if prior_correlation_m is None else float(prior_correlation_m)
         self.count, self.radius_m = int(count), float(radius_m)
         self.start_gap_m = (float(gap[0]), float(gap[1]))
         self.seed = None if seed is None else int(seed)
@@ -150,7 +156,8 @@ class ActiveLocalizationEnv(AUVEnvBase):
     every simulated ping and ``inject_odometry_faults`` on every step's odometry, a gap being one
     step; a map of another area, ``map_offset_m``/``map_rotation_deg``, does not apply to a vehicle
     flown live and is refused), ``surveyed_patches`` (None, or a :class:`SurveyedPatches` or its dict
-    ``{"count": 4, "radius_m": 75, "start_gap_m": (50, 150), "seed": None}``: with ``map_path="oracle"``,
+    ``{"count": 6, "radius_m": 100, "start_gap_m": (30, 100), "seed": None, "prior_correlation_m": None}``:
+    with ``map_path="oracle"``,
     the map knows the true seabed over ``count`` fixed discs only and answers the prior elsewhere, and
     episodes start ``start_gap_m`` outside the nearest disc; see ``docs/environments.md`` for what
     today's filters do on it) and ``render_mode``.
@@ -184,11 +191,15 @@ class ActiveLocalizationEnv(AUVEnvBase):
                 raise ValueError("surveyed_patches makes the map the true seabed over the surveyed discs only, so it "
                                  f"needs map_path='oracle', got map_path={self.cfg.map_path!r}")
             self._discs = self.surveyed_patches.discs(self.map_extent, int(self.cfg.terrain_seed))
-            key = ("patches", str(self.cfg.terrain), int(self.cfg.terrain_seed), self._discs.tobytes())
+            ell = self.surveyed_patches.prior_correlation_m
+            key = ("patches", str(self.cfg.terrain), int(self.cfg.terrain_seed), self._discs.tobytes(), ell)
             pred = _PATCH_MAPS.get(key)
             if pred is None:
-                pred = _PATCH_MAPS.setdefault(key, GroundTruthPredictor(self.terrain, variance=ORACLE_VARIANCE,
-                                                                        surveyed=self._discs))
+                if ell is None:
+                    ell = GroundTruthPredictor.correlation_length_m(self.terrain)
+                pred = _PATCH_MAPS.setdefault(key, GroundTruthPredictor(
+                    self.terrain, variance=ORACLE_VARIANCE, surveyed=self._discs,
+                    prior_correlation_m=ell if ell > 0 else None))
             self.predictor = pred
         self.faults = with_faults(faults)
         if self.faults.moves_map:
