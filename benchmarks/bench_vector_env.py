@@ -31,8 +31,9 @@ simulation, ray casting, initial cloud) and the map covariance builds of the cor
 ``shared`` is that time per transition and ``sync`` the whole, no vector env that keeps the rows
 equal to the single envs can exceed ``ceiling = sync / shared`` native/sync (Amdahl's bound with
 everything else free). The same timers in the native pass give the native env's own shared time
-(its covariance builds are stacked, so faster); the reported ceiling uses it, the generous bound,
-and ``budget_us_for_goal`` is what the rest of a native row-step may then cost for the goal.
+(its covariance builds are stacked, usually faster); the reported ceiling uses the smaller of the
+two shared times (the generous bound), and ``budget_us_for_goal`` is what the rest of a native
+row-step may then cost for the goal.
 
 Goals (issue 14): native/sync at E = 64 >= 10x for TerrainLocalization+PF and FilterTuning,
 >= 5x for ActiveLocalization; PPO native/dummy >= 3x. Last line: one JSON object (``ratios``
@@ -335,17 +336,17 @@ def main() -> int:
                      "ceiling_native_vs_sync": round(1.0 / (sps_s * sh_s), 2) if sh_s > 0 else float("inf")}
                 if r["native"] is not None:
                     sps_n, sh_n = shared_fraction(lambda: make_native(E), env_cls, "native" if pf else None, seconds)
-                    # The native env does the covariance builds stacked (one GEMM), faster than the
-                    # single envs: the bound with its own shared time is the generous one.
+                    # The native env does the covariance builds stacked (one GEMM), usually faster
+                    # than the single envs: the bound takes the smaller of the two shared times.
+                    sh = min(sh_n, sh_s)
                     c.update({"native_us_per_step": 1e6 / sps_n, "shared_us_per_step_native": 1e6 * sh_n,
-                              "ceiling_native_vs_sync": 1.0 / (sps_s * sh_n) if sh_n > 0 else float("inf"),
-                              "ceiling_with_sync_shared": c["ceiling_native_vs_sync"]})
+                              "ceiling_native_vs_sync": 1.0 / (sps_s * sh) if sh > 0 else float("inf")})
                     g = GOALS_NATIVE_VS_SYNC_E64.get(name)
                     if g:  # what the rest of the native step may cost for the goal (us per row-step)
-                        c["budget_us_for_goal"] = 1e6 / (sps_s * g) - 1e6 * sh_n
+                        c["budget_us_for_goal"] = 1e6 / (sps_s * g) - 1e6 * sh
                 ceiling[name][str(E)] = {k: round(v, 2) for k, v in c.items()}
                 print(f"      shared work {c['shared_us_per_step_sync']:.0f} of {c['sync_us_per_step']:.0f} us per "
-                      f"sync step: ceiling native/sync {c['ceiling_native_vs_sync']}x"
+                      f"sync step: ceiling native/sync {c['ceiling_native_vs_sync']:.2f}x"
                       + (f"; native {c['native_us_per_step']:.0f} us per step, {c['shared_us_per_step_native']:.0f} "
                          "of them shared" if "native_us_per_step" in c else "")
                       + (f"; the goal leaves {c['budget_us_for_goal']:.0f} us per step for the rest"
