@@ -7,6 +7,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from _rl_helpers import tiny_ppo_yaml
 
 from auvgp_env.cli import main
 from auvgp_env.experiments.rl_config import load_hyperparams, parse_policy_kwargs
@@ -14,16 +15,7 @@ from auvgp_env.experiments.rl_train import load_run, train_agent
 
 ENV = "auvgp_env/FilterTuning-v1"
 KW = '{"n_particles": 10, "beams_per_ping": 8, "episode_steps": 15}'
-TINY = f"""{ENV}:
-  n_timesteps: 64
-  policy: 'MlpPolicy'
-  normalize: true
-  n_envs: 1
-  n_steps: 32
-  batch_size: 16
-  n_epochs: 2
-  policy_kwargs: "dict(log_std_init=-1.0, net_arch=[8])"
-"""
+TINY = tiny_ppo_yaml(ENV)
 
 
 @pytest.fixture(scope="module")

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from _rl_helpers import tiny_ppo_yaml
 
 from auvgp_env.cli import main
 from auvgp_env.experiments.rl_sweep import _DIED, _run_process, expand_runs, load_sweep, run_sweep
@@ -19,16 +20,7 @@ from auvgp_env.experiments.rl_train import latest_checkpoint, train_or_resume
 ENV = "auvgp_env/FilterTuning-v1"
 # 16-step episodes and 32-step rollouts: every checkpoint (at a rollout start) is at an episode boundary
 KW = {"n_particles": 10, "beams_per_ping": 8, "episode_steps": 16}
-PPO = f"""{ENV}:
-  n_timesteps: 64
-  policy: 'MlpPolicy'
-  normalize: true
-  n_envs: 1
-  n_steps: 32
-  batch_size: 16
-  n_epochs: 2
-  policy_kwargs: "dict(log_std_init=-1.0, net_arch=[8])"
-"""
+PPO = tiny_ppo_yaml(ENV)
 SAC = f"""{ENV}:
   n_timesteps: 64
   policy: 'MlpPolicy'
