@@ -134,7 +134,9 @@ class ActiveLocalizationEnv(AUVEnvBase):
     - control_cost * a0²`` for the filter's estimate after the ping (m; 10 m/rad and 0 by default;
     ``D`` the diagonal of the map extent, so a lost filter costs at most ``D``); on the step that
     leaves the map, additionally ``- off_map_penalty_per_step`` (20 m) for every step left in the
-    budget, so leaving early never pays. Every reward lies in ``[-reward_bound, 0]``,
+    budget, so leaving early does not pay while the filter's error is below that penalty (a filter
+    lost by more than ~20 m loses about as much by staying: raise the penalty for such studies). Every
+    reward lies in ``[-reward_bound, 0]``,
     ``reward_bound = D + heading_weight_m_per_rad π + control_cost + off_map_penalty_per_step
     episode_steps`` (an attribute of the env, m); the bounded filter never raises mid-episode.
     ``reward_scale`` (default 1) multiplies the returned reward; ``info["reward_m"]`` is it in metres.
