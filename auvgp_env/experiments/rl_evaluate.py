@@ -226,7 +226,12 @@ def _figures(out: Path, tr: Traces, runs: list[str], maps_of: dict[int, tuple[An
         links.append(("learning_curves.png", "learning curves: validation and training returns vs timesteps"))
     save_figure(error_over_time_figure(tr), out / "error_over_time.png")
     links.append(("error_over_time.png", "position error over time: median and interquartile band per policy"))
-    label = "true seabed depth z (m), the oracle map" if maps == "oracle" else f"{maps.upper()} map mean depth z (m)"
+    if maps == "oracle" and kw.get("surveyed_patches") is not None:  # the truth over the discs, the prior elsewhere
+        label = "map depth z (m): true seabed over the surveyed discs, prior mean elsewhere"
+    elif maps == "oracle":
+        label = "true seabed depth z (m), the oracle map"
+    else:
+        label = f"{maps.upper()} map mean depth z (m)"
     backgrounds: list[Background | None] = []
     for e in example_episodes:
         m = maps_of.get(e)
