@@ -70,25 +70,32 @@ class GroundTruthPredictor(QueryCounters):
         self.prior_variance = float(z.var()) if prior_variance is None else float(prior_variance)
         self.reset_counters()
 
-    def predict(self, xy: ArrayLike, include_noise: bool = False) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """True height z (m) and the constant variance (m²) at ``xy`` ``(..., 2)`` (map frame, m)."""
+    def _lookup(self, xy: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_],
+                                              NDArray[np.bool_], NDArray[np.bool_], tuple[int, ...]]:
+        """``(mean, variance, finite, on the terrain, known, shape)`` of the flattened queries ``xy``
+        ``(..., 2)`` (map frame, m): the truth where known (on the terrain and, with discs, in a
+        surveyed one), the prior elsewhere, NaN for a non-finite query. Counters are the caller's."""
         q, shape, ok = as_queries(xy)
-        n = q.shape[0]
-        h = np.full(n, np.nan)
+        h = np.full(q.shape[0], np.nan)
         if ok.any():
             h[ok] = self.terrain.height(q[ok, 0], q[ok, 1])
-        inside = ok & np.isfinite(h)
-        if self.surveyed is not None:
-            inside &= self.in_surveyed(q)
-        mean = np.where(inside, h, self.prior_mean)
-        var = np.where(inside, self.variance, self.prior_variance)
+        on_terrain = ok & np.isfinite(h)
+        known = on_terrain & self.in_surveyed(q) if self.surveyed is not None else on_terrain
+        mean = np.where(known, h, self.prior_mean)
+        var = np.where(known, self.variance, self.prior_variance)
         mean[~ok] = np.nan
         var[~ok] = np.nan
+        return mean, var, ok, on_terrain, known, shape
+
+    def predict(self, xy: ArrayLike, include_noise: bool = False) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """True height z (m) and the constant variance (m²) at ``xy`` ``(..., 2)`` (map frame, m)."""
+        mean, var, ok, _, known, shape = self._lookup(xy)
+        n = ok.size
         if include_noise:
             var = var + self.noise
         self.n_queries += n
         self.n_nan += int(n - np.count_nonzero(ok))
-        self.n_outside += int(np.count_nonzero(ok & ~inside))
+        self.n_outside += int(np.count_nonzero(ok & ~known))
         return mean.reshape(shape), var.reshape(shape)
 
     @staticmethod
@@ -123,25 +130,25 @@ class GroundTruthPredictor(QueryCounters):
         return np.asarray((dx * dx + dy * dy <= d[:, 2] ** 2).any(axis=-1))
 
     def predict_covariance(self, xy: ArrayLike) -> NDArray[np.float64]:
-        """Covariance ``(..., n, n)`` (m²) between the points of ``xy`` ``(..., n, 2)``: the oracle's
-        errors are independent, so ``diag`` of its variance (``prior_variance`` outside the terrain)."""
+        """Covariance ``(..., n, n)`` (m²) between the points of ``xy`` ``(..., n, 2)``: ``diag`` of the
+        variance (the oracle's errors are independent; ``prior_variance`` outside the terrain), except
+        that with ``surveyed`` and ``prior_correlation_m`` two points on the terrain outside every disc
+        covary as ``prior_variance · exp(-d / prior_correlation_m)``. Not counted as depth queries."""
         a = np.asarray(xy, dtype=np.float64)
         if a.ndim < 2 or a.shape[-1] != 2:
             raise ValueError(f"predict_covariance needs points of shape (..., n, 2) = (x, y) in metres, got {a.shape}")
-        counts = (self.n_queries, self.n_nan, self.n_outside)
-        var = self.predict(a)[1]
-        self.n_queries, self.n_nan, self.n_outside = counts  # covariance queries are not depth queries
+        _, var, _, on_terrain, known, _ = self._lookup(a)
+        lead = a.shape[:-1]
+        var = var.reshape(lead)
         n = a.shape[-2]
         cov = var[..., :, None] * np.eye(n)
         if self.surveyed is not None and self.prior_correlation_m is not None:
             # Where the map is its prior, the errors are the seabed's own deviation from the prior
             # mean: one smooth field, so two nearby beams share most of it.
-            h = self.terrain.height(a[..., 0], a[..., 1])
-            prior = np.isfinite(h) & ~self.in_surveyed(a)  # inside the terrain, outside every disc
+            prior = (on_terrain & ~known).reshape(lead)
             d = np.sqrt(((a[..., :, None, :] - a[..., None, :, :]) ** 2).sum(-1))
             both = prior[..., :, None] & prior[..., None, :]
             with np.errstate(invalid="ignore"):
                 k = self.prior_variance * np.exp(-d / self.prior_correlation_m)
             cov = np.where(both, k, cov)
         return cov
-
