@@ -52,9 +52,9 @@ from auvgp_env.experiments.rl_figures import (
 )
 from auvgp_env.experiments.rl_knob_search import DEFAULT_GRID, search_constant_knobs
 from auvgp_env.experiments.rl_stats import iqm_bootstrap_ci, paired_difference
-from auvgp_env.experiments.rl_train import _json_kwargs, load_run
+from auvgp_env.experiments.rl_train import _json_kwargs, _read_manifest, load_run
 from auvgp_env.experiments.splits import MAP_SETTINGS
-from auvgp_env.fileio import ensure_output_dir, read_text, write_text
+from auvgp_env.fileio import ensure_output_dir, write_text
 from maps.figures import save_figure
 from maps.metrics import mean_ci95
 
@@ -150,9 +150,11 @@ def evaluate_agents(runs: list[str], out_dir: str, *, n_episodes: int = 20, whic
                          "(--n-episodes)")
     policies: list[tuple[str, Any, str]] = []
     settings = set()
+    manifests: list[tuple[Path, dict[str, Any]]] = []
     for i, run in enumerate(runs):
         pol = load_run(run, which)  # FileNotFoundError / ValueError with the reason
-        man = json.loads(read_text(Path(run) / "manifest.json", what="run manifest"))
+        man = _read_manifest(Path(run))
+        manifests.append((Path(run), man))
         settings.add((man["env_id"], man["maps"], json.dumps(man["env_kwargs"], sort_keys=True)))
         policies.append((f"{man['algo']}_seed{man['seed']}" + (f"_{i}" if len(runs) > 1 else ""), pol, man["env_id"]))
     if len(settings) > 1:
@@ -201,7 +203,7 @@ def evaluate_agents(runs: list[str], out_dir: str, *, n_episodes: int = 20, whic
     tr = Traces(names, [r["episode_seed"] for r in records[names[0]]], pad_traces([t.err for t in traced]),
                 pad_traces([t.gt for t in traced], 2), pad_traces([t.est for t in traced], 2))
     write_traces(out / "traces.npz", tr)
-    links = _figures(out, tr, runs, traced[0].maps_of, maps, kw, example_episodes) if figures else []
+    links = _figures(out, tr, manifests, traced[0].maps_of, maps, kw, example_episodes) if figures else []
     report = _markdown(env_id, maps, kw, n_episodes, summary, paired)
     if links:
         report += "\n## Figures\n\n" + "\n\n".join(f"![{what}]({name})" for name, what in links) + "\n"
@@ -209,15 +211,15 @@ def evaluate_agents(runs: list[str], out_dir: str, *, n_episodes: int = 20, whic
     return out
 
 
-def _figures(out: Path, tr: Traces, runs: list[str], maps_of: dict[int, tuple[Any, Any]], maps: str,
-             kw: dict[str, Any], example_episodes: tuple[int, ...]) -> list[tuple[str, str]]:
-    """Write the PNGs into ``out``; ``(file name, caption)`` of each written."""
+def _figures(out: Path, tr: Traces, manifests: list[tuple[Path, dict[str, Any]]], maps_of: dict[int, tuple[Any, Any]],
+             maps: str, kw: dict[str, Any], example_episodes: tuple[int, ...]) -> list[tuple[str, str]]:
+    """Write the PNGs into ``out`` (``manifests``: each run folder with its manifest); ``(file name,
+    caption)`` of each written."""
     links = []
     curves = []
-    for run in runs:
-        path = Path(run) / "learning_curve.csv"
+    for run, man in manifests:
+        path = run / "learning_curve.csv"
         if path.is_file():
-            man = json.loads(read_text(Path(run) / "manifest.json", what="run manifest"))
             curves.append(read_learning_curve(path, man["algo"], man["seed"]))
     if curves:
         scale = float(kw.get("reward_scale", 1.0))

@@ -243,13 +243,15 @@ def _read_manifest(run: Path) -> dict[str, Any]:
     return man
 
 
+def _finished(man: dict[str, Any], run: Path) -> bool:
+    """Whether the run of manifest ``man`` in ``run`` is complete (manifests older than resume: a ``model.zip``)."""
+    return bool(man["finished"]) if "finished" in man else (run / "model.zip").is_file()
+
+
 def run_finished(run_dir: str | os.PathLike[str]) -> bool:
     """Whether ``run_dir`` holds a finished ``train-agent`` run (manifests older than resume: a ``model.zip``)."""
     run = Path(run_dir)
-    if not (run / MANIFEST).is_file():
-        return False
-    man = _read_manifest(run)
-    return bool(man["finished"]) if "finished" in man else (run / "model.zip").is_file()
+    return (run / MANIFEST).is_file() and _finished(_read_manifest(run), run)
 
 
 def _check_same_run(old: dict[str, Any], new: dict[str, Any], run: Path) -> None:
@@ -355,7 +357,7 @@ def train_or_resume(algo: str, env_id: str, conf: str | os.PathLike[str], out_di
     if resume and (out / MANIFEST).is_file():
         old = _read_manifest(out)
         _check_same_run(old, manifest, out)
-        if run_finished(out):
+        if _finished(old, out):
             return out, "finished"
         ckpt = latest_checkpoint(out)
         resumed_from = [int(s) for s in old.get("resumed_from", [])] if ckpt is not None else []
