@@ -67,8 +67,8 @@ class SurveyedPatches:
 
     @classmethod
     def parse(cls, value: Any) -> SurveyedPatches | None:
-        """``None``, a :class:`SurveyedPatches` or its dict (keys ``count``, ``radius_m``,
-        ``start_gap_m``, ``seed``; unknown keys refused by name)."""
+        """``None``, a :class:`SurveyedPatches` or its dict (keys ``_PATCH_KEYS``: ``count``, ``radius_m``,
+        ``start_gap_m``, ``seed``, ``prior_correlation_m``; unknown keys refused by name)."""
         if value is None or isinstance(value, SurveyedPatches):
             return value
         if not isinstance(value, dict):

@@ -445,7 +445,6 @@ class RayCaster:
                 out[sel] = self._raycast_chunk(o[sel], d[sel], t0[sel].copy(), t1[sel].copy())
         return out
 
-
     def _raycast_dense_ragged(
             self, o: NDArray[np.float64], d: NDArray[np.float64], t0: NDArray[np.float64],
             span: NDArray[np.float64], step: NDArray[np.float64], kend: NDArray[np.int64],
