@@ -262,3 +262,12 @@ def test_ray_backend_runs_a_sweep(swept: Path, tmp_path: Path):
     run = tmp_path / "out" / "FilterTuning-v1" / "ppo" / "seed0"
     # the same run as the pool's: Ray only changes where it trains
     assert _policy(run) == _policy(swept / "out" / "FilterTuning-v1" / "ppo" / "seed0")
+
+
+def test_vec_env_choices_match_the_runner():
+    """rl_sweep keeps its own copy of the --vec-env choices (so that loading a sweep imports no
+    gymnasium); it must stay the runner's."""
+    from auvgp_env.experiments import rl_sweep
+    from auvgp_env.experiments.rl_vector import VEC_ENVS
+
+    assert tuple(rl_sweep._VEC_ENVS) == tuple(VEC_ENVS)
