@@ -23,6 +23,7 @@ from agents.motion_model import DEFAULT_ATTITUDE_NOISE_STD, DEFAULT_PROCESS_NOIS
 from agents.particle_filter import FilterConfig, ParticleFilter
 from agents.resampling import resampler_names
 from auvgp_env.sim.sonar import SonarConfig
+from maps.calibration import with_error_scale
 from maps.predictor import MapPredictor, predictor_names
 
 __all__ = ["LIKELIHOODS", "PROGRESSIVE_ESS", "add_likelihood_arguments", "likelihood_settings", "PFAgentConfig", "PFSettings", "SVGPPFAgent", "make_pf_agent"]
@@ -145,6 +146,10 @@ class PFSettings:
         progressive: progressive updates (``FilterConfig.progressive_ess`` = ``PROGRESSIVE_ESS``):
             a ping that would collapse the cloud is applied in stages with regularised
             resampling; False: the paper's single update per ping.
+        map_error_scale: the map's error (its calibrated variance and covariance) multiplied by
+            this (> 0; 1: as calibrated), for either likelihood (``maps.calibration.with_error_scale``):
+            a calibration on held-out survey lines measures the error where the map was surveyed,
+            and a filter flying over unsurveyed terrain may need more (Table II tunes it per map).
     """
 
     particles: int = 60
@@ -164,6 +169,7 @@ class PFSettings:
     model_error_std: float | None = None
     error_correlation_m: float | None = None
     progressive: bool = True
+    map_error_scale: float = 1.0
 
     def validate(self) -> None:
         """ValueError naming the first bad field."""
@@ -173,7 +179,7 @@ class PFSettings:
             raise ValueError(f"predictor must be one of {list(predictor_names())}, got {self.predictor!r}")
         if self.resampler not in resampler_names():
             raise ValueError(f"resampler must be one of {list(resampler_names())}, got {self.resampler!r}")
-        for name in ("measurement_noise_std", "raster_resolution", "init_std"):
+        for name in ("measurement_noise_std", "raster_resolution", "init_std", "map_error_scale"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive number, got {v}")
@@ -214,7 +220,8 @@ class PFSettings:
 
 
 def add_likelihood_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--likelihood``, ``--model-error-std`` and ``--error-correlation`` (shared by the PF CLIs)."""
+    """``--likelihood``, ``--model-error-std``, ``--error-correlation`` and ``--map-error-scale`` (shared by
+    the PF CLIs)."""
     parser.add_argument("--likelihood", choices=LIKELIHOODS, default="correlated",
                         help="map likelihood: correlated (joint Gaussian per ping with the map's error covariance, "
                         "tempered along the track; the default baseline) or paper (independent beams, the map's "
@@ -226,13 +233,18 @@ def add_likelihood_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--error-correlation", type=float, default=None, metavar="M",
                         help="correlated likelihood: correlation length of the map error (m); default: from the map "
                         "(calibration, else its inducing-point spacing)")
+    parser.add_argument("--map-error-scale", type=float, default=1.0, metavar="K",
+                        help="multiply the map's calibrated error (variance and covariance) by K > 0 for either "
+                        "likelihood (default 1: as calibrated); a map calibrated on its own survey lines may need "
+                        "K > 1 over terrain it never surveyed")
 
 
 def likelihood_settings(args: argparse.Namespace) -> dict[str, Any]:
     """The ``PFSettings`` fields of :func:`add_likelihood_arguments`' options."""
     return {"likelihood": getattr(args, "likelihood", "correlated"),
             "model_error_std": getattr(args, "model_error_std", None),
-            "error_correlation_m": getattr(args, "error_correlation", None)}
+            "error_correlation_m": getattr(args, "error_correlation", None),
+            "map_error_scale": float(getattr(args, "map_error_scale", 1.0))}
 
 
 def make_pf_agent(predictor: MapPredictor, settings: PFSettings, sonar: SonarConfig) -> SVGPPFAgent:
@@ -243,6 +255,7 @@ def make_pf_agent(predictor: MapPredictor, settings: PFSettings, sonar: SonarCon
     Raises ValueError on invalid settings.
     """
     settings.validate()
+    predictor = with_error_scale(predictor, float(settings.map_error_scale))
     cfg = PFAgentConfig.from_sonar(
         sonar,
         filter=FilterConfig(n_particles=int(settings.particles), resampler=settings.resampler,

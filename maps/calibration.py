@@ -26,6 +26,7 @@ This module depends on numpy and scipy only (the predictors import it).
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -35,7 +36,7 @@ import numpy as np
 import scipy.optimize
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["MapCalibration", "IDENTITY", "zscores", "coverage_report", "residual_autocorrelation",
+__all__ = ["MapCalibration", "IDENTITY", "with_error_scale", "zscores", "coverage_report", "residual_autocorrelation",
            "fit_correlation_length", "fit_calibration", "MODEL_ERRORS", "COVERAGE_1SIGMA", "COVERAGE_2SIGMA"]
 
 # Fractions of a standard normal within 1σ and 2σ: the targets of a calibrated map.
@@ -84,6 +85,14 @@ class MapCalibration:
     def is_identity(self) -> bool:
         """True when :meth:`variance` and :meth:`covariance` return their input unchanged."""
         return self.variance_scale == 1.0 and self.model_error_var_m2 == 0.0
+
+    def scaled(self, factor: float) -> MapCalibration:
+        """This calibration with the whole map error multiplied by ``factor`` (> 0): ``(k s, k τ², ℓ)``,
+        so that :meth:`variance` and :meth:`covariance` return ``factor`` times theirs."""
+        k = _nonneg_finite("error scale", factor)
+        if k <= 0:
+            raise ValueError(f"a map error scale must be > 0, got {k}")
+        return MapCalibration(k * self.variance_scale, k * self.model_error_var_m2, self.error_correlation_m)
 
     def variance(self, var: ArrayLike) -> NDArray[np.float64]:
         """``s · var + τ²`` elementwise (m²), any shape; NaN stays NaN."""
@@ -349,3 +358,37 @@ def fit_calibration(
     info["after"] = coverage_report(zscores(z, mu, v, nz, cal))
     info["calibration"] = cal.to_json()
     return cal, info
+
+
+def with_error_scale(predictor: Any, factor: float) -> Any:
+    """A shallow copy of ``predictor`` whose map error (calibrated variance and covariance) is
+    ``factor`` times the original's; ``predictor`` itself is unchanged. ``factor == 1`` returns it.
+
+    For a filter that flies where the map's calibration did not look: a calibration fitted on held-out
+    survey *lines* measures the map's error where it was surveyed, and over unsurveyed terrain the
+    error is larger (docs/particle-filter.md, "map error scale"). The means, grids and caches are
+    shared with the original (nothing is recomputed). ``predictor`` must carry a ``calibration``
+    (:class:`MapCalibration`: the compiled and raster predictors of an SVGP map); its
+    ``covariance_source``, when it has one, gets the same scaled calibration.
+    """
+    k = float(factor)
+    if k == 1.0:
+        return predictor
+    cal = getattr(predictor, "calibration", None)
+    if not isinstance(cal, MapCalibration):
+        raise ValueError(f"a map error scale needs a predictor that carries a map calibration (an SVGP map's "
+                         f"'compiled' or 'raster' predictor); {type(predictor).__name__} has none: use "
+                         f"map_error_scale=1")
+    out = copy.copy(predictor)
+    try:
+        out.calibration = cal.scaled(k)
+    except AttributeError:  # e.g. an SVGPMap, whose calibration is its file's metadata
+        raise ValueError(f"a map error scale needs a predictor whose calibration can be set; build a 'compiled' or "
+                         f"'raster' predictor of this {type(predictor).__name__} (maps.predictor.make_predictor)") from None
+    src = getattr(predictor, "covariance_source", None)
+    if src is not None:
+        src_cal = getattr(src, "calibration", None)
+        src_copy = copy.copy(src)
+        src_copy.calibration = (src_cal if isinstance(src_cal, MapCalibration) else cal).scaled(k)
+        out.covariance_source = src_copy
+    return out

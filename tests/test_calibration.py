@@ -22,6 +22,7 @@ from maps.calibration import (
     fit_calibration,
     fit_correlation_length,
     residual_autocorrelation,
+    with_error_scale,
     zscores,
 )
 from maps.map_products import predict_points
@@ -223,6 +224,42 @@ def test_every_predictor_applies_the_calibration(small_map, tmp_path):
     # The file keeps it.
     cmap.save(tmp_path / "c.map")
     assert SVGPMap.load(tmp_path / "c.map").calibration == cal
+
+
+def test_scaled_multiplies_the_whole_error():
+    c = MapCalibration(3.0, 0.25, 20.0)
+    k2 = c.scaled(2.0)
+    assert k2 == MapCalibration(6.0, 0.5, 20.0)
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(0, 50, size=(5, 2))
+    A = rng.standard_normal((5, 5))
+    cov = A @ A.T
+    np.testing.assert_allclose(k2.covariance(cov, xy), 2.0 * c.covariance(cov, xy), rtol=1e-12)
+    np.testing.assert_allclose(IDENTITY.scaled(4.0).variance([1.0, 2.0]), [4.0, 8.0])
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="scale"):
+            c.scaled(bad)
+
+
+def test_with_error_scale_on_raster_and_compiled(small_map):
+    cmap = calibrated_copy(small_map, MapCalibration(3.0, 0.25, 20.0), {})
+    q = np.array([[10.0, 20.0], [55.0, 70.0], [99.0, 1.0], [300.0, 300.0]])  # last: off the map (prior)
+    for pred in (cmap.raster(resolution_m=2.0), cmap.compiled()):
+        mu0, v0 = pred.predict(q)
+        cov0 = pred.predict_covariance(q[:3])
+        s = with_error_scale(pred, 2.5)
+        assert s is not pred and with_error_scale(pred, 1.0) is pred
+        mu, v = s.predict(q)
+        np.testing.assert_array_equal(mu, mu0)  # the mean is the map's: only its error is scaled
+        # Exactly 2.5 times: both terms of the calibration scale (up to one rounding of each product).
+        np.testing.assert_allclose(v, 2.5 * v0, rtol=1e-12)
+        np.testing.assert_allclose(s.predict_covariance(q[:3]), 2.5 * cov0, rtol=1e-12)
+        np.testing.assert_array_equal(pred.predict(q)[1], v0)  # the original is untouched
+        assert pred.calibration == MapCalibration(3.0, 0.25, 20.0)
+    with pytest.raises(ValueError, match="compiled' or 'raster"):
+        with_error_scale(cmap, 2.0)  # an SVGPMap's calibration is its file's metadata
+    with pytest.raises(ValueError, match="carries a map calibration"):
+        with_error_scale(object(), 2.0)  # e.g. a user's own predictor, or the true seabed
 
 
 def test_a_bad_calibration_in_a_map_file_is_refused(small_map):

@@ -8,6 +8,7 @@ from agents.base import OBSERVATION_KEYS, Agent, observations_from_mission, swat
 from agents.particle_filter import FilterConfig
 from agents.pf_agent import PROGRESSIVE_ESS, PFAgentConfig, PFSettings, SVGPPFAgent, make_pf_agent
 from agents.resampling import resampler_names
+from maps.calibration import MapCalibration
 from maps.predictor import predictor_names
 
 
@@ -101,6 +102,27 @@ def test_make_pf_agent_builds_the_documented_config_from_settings(world):
     assert agent.config.mount_xyz == (0.4, 0.0, -0.3)
 
 
+def test_map_error_scale_reaches_the_filter_through_a_scaled_copy_of_the_map(world):
+    ter, m = world
+    raster = FakeRaster(ter)
+    agent = make_pf_agent(raster, PFSettings(particles=10, map_error_scale=3.0), m.sonar)
+    assert agent.predictor is not raster and agent.filter.measurement_model.predictor is agent.predictor
+    cal = agent.predictor.calibration
+    assert (cal.variance_scale, cal.model_error_var_m2) == (6.0, pytest.approx(0.3, rel=1e-15))  # (3 · 2, 3 · 0.1)
+    assert raster.calibration == MapCalibration(2.0, 0.1)
+    assert make_pf_agent(raster, PFSettings(particles=10), m.sonar).predictor is raster  # 1: the map as it is
+    with pytest.raises(ValueError, match="map calibration"):  # a predictor without one cannot be scaled
+        make_pf_agent(FakePredictor(ter), PFSettings(particles=10, map_error_scale=2.0), m.sonar)
+
+
+class FakeRaster(FakePredictor):
+    """A FakePredictor that carries a map calibration, as the SVGP raster and compiled predictors do."""
+
+    def __init__(self, terrain) -> None:
+        super().__init__(terrain)
+        self.calibration = MapCalibration(2.0, 0.1)
+
+
 def test_pf_settings_defaults_are_the_agent_defaults_and_initial_std_overrides():
     d = PFSettings()
     assert d.process_noise() == PFAgentConfig().process_noise_std
@@ -114,6 +136,7 @@ def test_pf_settings_defaults_are_the_agent_defaults_and_initial_std_overrides()
     ({"particles": 0}, "particles"), ({"predictor": "gpu"}, "predictor"), ({"resampler": "best"}, "resampler"),
     ({"measurement_noise_std": 0.0}, "measurement_noise_std"), ({"beams_per_ping": 0}, "beams_per_ping"),
     ({"depth_bias_std": -1.0}, "depth_bias_std"), ({"initial_std": (1.0, 2.0)}, "initial_std"),
+    ({"map_error_scale": 0.0}, "map_error_scale"), ({"map_error_scale": float("nan")}, "map_error_scale"),
 ])
 def test_pf_settings_validate_names_the_bad_field(kw, word):
     with pytest.raises(ValueError, match=word):

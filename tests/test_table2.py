@@ -112,6 +112,32 @@ def test_joint_tuning_picks_the_best_combination_for_both_maps(trained, tmp_path
     assert json.loads((tmp_path / "table2.json").read_text())["settings"]["yaw_noise"] == st.yaw_noise
 
 
+def test_map_error_scale_is_tuned_per_kind_and_applied_to_the_correlated_rows(trained, tmp_path):
+    res, out = trained
+    Table1Result([], [1e-3], {"survey": TINY.to_dict(), "centre_extent": res.config["centre_extent"]}).save(out)
+    kw = dict(from_dir=out, map_seeds=1, pf_seeds=1, settings=PFSettings(particles=20, beams_per_ping=8,
+              raster_resolution=2.0), likelihoods=("correlated",), figures=False, progress=False)
+    r = table2(tune_map_error_scale=(1.0, 8.0), out_dir=tmp_path / "a", **kw)
+    scores = r.config["tuning_by_likelihood"]["correlated"]["map_error_scale"]
+    for kind in ("DI", "UI"):
+        by_k = scores[kind]
+        assert set(by_k) == {"1", "8"}
+        ok = [k for k, sc in by_k.items() if sc["coverage95"] >= 0.8]
+        best = min(ok, key=lambda k: by_k[k]["rmse_xyz"]) if ok else max(by_k, key=lambda k: by_k[k]["coverage95"])
+        assert r.config["map_error_scale"][kind] == float(best)
+    # The chosen scale is the one the table's rows fly with: a table with that single candidate
+    # gives the same runs (the tuning transects are separate from the evaluation ones).
+    fixed = table2(tune_map_error_scale=(r.config["map_error_scale"]["UI"],), out_dir=tmp_path / "b", **kw)
+    ui = [x["rmse_xyz"] for x in r.runs if x["method"] == "UI SVGP-PF"]
+    assert ui == [x["rmse_xyz"] for x in fixed.runs if x["method"] == "UI SVGP-PF"]
+    # A larger map error makes the filter trust the map less: its cloud cannot be narrower.
+    at = {float(k): table2(tune_map_error_scale=(float(k),), out_dir=tmp_path / f"k{k}", **kw) for k in ("1", "8")}
+    cov = {k: np.mean([x["coverage95"] for x in t.runs if x["method"].endswith("SVGP-PF")]) for k, t in at.items()}
+    assert cov[8.0] >= cov[1.0] - 0.05  # 5 %: two 1-seed runs of a 20-particle filter (resampling noise)
+    with pytest.raises(ValueError, match="map error scale"):
+        table2(tune_map_error_scale=(0.0,), out_dir=tmp_path / "c", **kw)
+
+
 def test_transect_geometry_centred_on_the_centre_and_capped():
     start, heading, length = transect_geometry((100.0, 500.0, 200.0, 600.0), 500.0)
     end = start + length * np.array([np.cos(heading), np.sin(heading)])

@@ -24,7 +24,10 @@ Rows:
 
 Filter settings: ``agents.pf_agent.PFSettings``; the tuned ones (measurement noise, process noises) are chosen
 once from candidate grids on separate tuning seeds by the mean RMSE_xyz over DI *and* UI maps
-together, then kept for both (see docs/results.md).
+together, then kept for both (see docs/results.md). With ``tune_map_error_scale`` the SVGP-PF
+rows then get a map error scale per map kind (``maps.calibration.with_error_scale``), chosen on
+the same tuning seeds by the same rule: a calibration on held-out survey lines measures the map's
+error where it was surveyed, and the transects fly over the unsurveyed centre.
 """
 
 from __future__ import annotations
@@ -66,6 +69,7 @@ from auvgp_env.fileio import ensure_output_dir, write_text
 from auvgp_env.sim.mission import Mission
 from auvgp_env.sim.simulate import simulate_transect
 from auvgp_env.sim.terrain import Terrain
+from maps.calibration import with_error_scale
 from maps.ground_truth import GroundTruthPredictor
 from maps.metrics import mean_ci95
 from maps.predictor import MapPredictor, make_predictor, predictor_names
@@ -137,8 +141,8 @@ def _run_all(map_seeds: Sequence[int], preds: dict[tuple[Any, ...], MapPredictor
              oracle: MapPredictor | None = None) -> list[dict[str, Any]]:
     """Every (map seed, filter seed, method) run → list of row dicts (+ trajectories under ``_res``).
 
-    ``preds[(map seed, "DI" | "UI")]`` is the filter's map; ``preds[(map seed, kind, "calibrated")]``,
-    when present, the calibrated one the correlated likelihood uses. ``settings``: one ``PFSettings`` (its
+    ``preds[(map seed, "DI" | "UI")]`` is the paper PF's map; ``preds[(map seed, kind, "calibrated")]``,
+    when present, the one the correlated likelihood uses (calibrated, and error-scaled when tuned). ``settings``: one ``PFSettings`` (its
     ``likelihood`` decides the rows) or one per likelihood (``"paper"``, ``"correlated"``).
     ``oracle``: a predictor of the true seabed; adds one "PF on true seabed" run per filter seed
     (``map_seed`` −1) with the first settings, the filter's upper bound with a perfect map.
@@ -159,7 +163,7 @@ def _run_all(map_seeds: Sequence[int], preds: dict[tuple[Any, ...], MapPredictor
             rows.append(_row(ms, int(r), "DR (true start)", dr.dr_rmse_xyz, dr.dr_rmse_heading,
                              float(dr.dr_position_error[-1]), 0.0, None))
             for (lik, st), kind in itertools.product(by_lik.items(), ("DI", "UI")):
-                pred = preds.get((ms, kind, "calibrated"), preds[(ms, kind)]) if lik == "correlated" else preds[(ms, kind)]
+                pred = preds[_correlated_key(preds, ms, kind)] if lik == "correlated" else preds[(ms, kind)]
                 res = run_localization(mission, make_pf_agent(pred, st, mission.sonar),
                                        init_offset=init_offset, seed=int(r))
                 rows.append(_row(ms, int(r), PF_METHODS[(kind, lik)], res.rmse_xyz, res.rmse_heading,
@@ -230,6 +234,11 @@ class Table2Result:
         lines += ["", "95 % coverage: fraction of pings whose true x, y lie inside the filter's 95 % covariance "
                       "ellipse (consistent: 0.95); NEES: the median over the runs of the mean normalised x, y error "
                       "squared (consistent: 2).", ""]
+        scale = self.config.get("map_error_scale")
+        if isinstance(scale, dict) and any(float(v) != 1.0 for v in scale.values()):
+            lines += ["The SVGP-PF rows fly on the maps with their calibrated error scaled by "
+                      + ", ".join(f"{k} {float(v):g}" for k, v in scale.items())
+                      + " (tuned per map kind on the tuning seeds; the paper PF rows: as calibrated).", ""]
         for first, second, label in (("UI SVGP-PF", "DI SVGP-PF", "UI − DI (SVGP-PF)"), ("DI SVGP-PF", "DR", "DI SVGP-PF − DR"),
                             ("UI SVGP-PF", "DR", "UI SVGP-PF − DR"), ("UI paper PF", "DI paper PF", "UI − DI (paper PF)"),
                             ("DI SVGP-PF", "DI paper PF", "DI SVGP-PF − DI paper PF"),
@@ -382,6 +391,53 @@ def _tune(map_seeds: list[int], preds: dict[tuple[Any, ...], MapPredictor], tran
     return cands[best_key], tuning, coverage
 
 
+def _correlated_key(preds: dict[tuple[Any, ...], MapPredictor], ms: int, kind: str) -> tuple[Any, ...]:
+    """The key of the predictor the correlated rows of (map seed, kind) fly on: calibrated when there is one."""
+    return (ms, kind, "calibrated") if (ms, kind, "calibrated") in preds else (ms, kind)
+
+
+def _tune_map_error_scale(map_seeds: list[int], preds: dict[tuple[Any, ...], MapPredictor],
+                          missions: list[Mission], seeds: list[int], settings: PFSettings,
+                          candidates: Sequence[float], init_offset: float, progress: bool,
+                          min_coverage: float = MIN_TUNING_COVERAGE) -> tuple[dict[str, float], dict[str, Any]]:
+    """The map error scale of the correlated rows, chosen per map kind on the tuning ``missions``.
+
+    For every candidate ``k`` (> 0) the correlated filter (``settings``, already tuned) flies on
+    every map's predictor with its error scaled by ``k`` (``maps.calibration.with_error_scale``);
+    per kind, the ``k`` with the lowest mean RMSE_xyz among those whose mean 95 % coverage is at
+    least ``min_coverage`` is kept, else the most consistent one, as in :func:`_tune`. Each run
+    depends on its own map only, so one pass per ``k`` serves both kinds.
+    → ``({"DI": k, "UI": k}, {kind: {str(k): {"rmse_xyz": m, "coverage95": c}}})``.
+    """
+    ks = [float(v) for v in candidates]
+    for k in ks:
+        if not (math.isfinite(k) and k > 0):
+            raise ValueError(f"map error scale candidates must be > 0, got {k}")
+    scores: dict[str, dict[str, dict[str, float]]] = {"DI": {}, "UI": {}}
+    for k in ks:
+        scaled = {**preds, **{(ms, kind, "calibrated"): with_error_scale(preds[_correlated_key(preds, ms, kind)], k)
+                              for ms in map_seeds for kind in ("DI", "UI")}}
+        rows = _run_all(map_seeds, scaled, missions, seeds, settings, init_offset)
+        for kind in ("DI", "UI"):
+            rs = [r for r in rows if r["method"] == PF_METHODS[(kind, "correlated")]]
+            scores[kind][f"{k:g}"] = {"rmse_xyz": float(np.mean([r["rmse_xyz"] for r in rs])),
+                                      "coverage95": float(np.mean([r["coverage95"] for r in rs]))}
+            if progress:
+                sc = scores[kind][f"{k:g}"]
+                print(f"[table2] tuning the map error scale of {kind} maps, k = {k:g}: mean RMSE_xyz "
+                      f"{sc['rmse_xyz']:.3f} m, 95 % coverage {sc['coverage95']:.2f}", flush=True)
+    chosen: dict[str, float] = {}
+    for kind, by_k in scores.items():
+        ok = [key for key, sc in by_k.items() if sc["coverage95"] >= min_coverage]
+        best = (min(ok, key=lambda key: by_k[key]["rmse_xyz"]) if ok
+                else max(by_k, key=lambda key: by_k[key]["coverage95"]))
+        chosen[kind] = float(best)
+        if progress:
+            why = "" if ok else f" (no candidate reached {min_coverage:.0%} coverage: the most consistent one)"
+            print(f"[table2] tuned the map error scale of {kind} maps: k = {best}{why}", flush=True)
+    return chosen, scores
+
+
 def _seeds(n_or_list: int | Sequence[int]) -> list[int]:
     """``0 … n−1`` for a count, else the given seeds."""
     return list(range(int(n_or_list))) if isinstance(n_or_list, (int, np.integer)) else [int(s) for s in n_or_list]
@@ -414,6 +470,7 @@ def table2(
     tune_measurement_noise: Sequence[float] = (),
     tune_yaw_noise: Sequence[float] = (),
     tune_xy_noise: Sequence[float] = (),
+    tune_map_error_scale: Sequence[float] = (),
     tune_seeds: int = 1,
     out_dir: str | Path | None = None,
     figures: bool = True,
@@ -446,6 +503,10 @@ def table2(
             ``tune_seeds`` separate transects/filter seeds, is used for both maps; a combination
             whose 95 % coverage is below ``MIN_TUNING_COVERAGE`` is never chosen while another
             reaches it.
+        tune_map_error_scale: candidate map error scales (> 0; ``maps.calibration.with_error_scale``)
+            for the correlated rows, tuned after the noises and *per map kind* (the DI and UI maps'
+            calibrations differ) on the same tuning transects with the same coverage rule; the
+            paper's rows keep the map as it is. Empty: every map as calibrated (scale 1).
         out_dir: writes table2.md/.csv/.json and trajectory.png there.
         figures: write the trajectory figure (first map seed and filter seed).
         progress: print progress lines.
@@ -488,6 +549,12 @@ def table2(
                               (tune_measurement_noise, tune_yaw_noise, tune_xy_noise), init_offset, progress)
         by_lik[lik] = s_lik
         tuned[lik] = {"rmse_xyz": rm, "coverage95": cv}
+    error_scale = {"DI": 1.0, "UI": 1.0}
+    if tune_map_error_scale and "correlated" in by_lik:
+        error_scale, tuned["correlated"]["map_error_scale"] = _tune_map_error_scale(
+            list(maps), preds, transects(), tseeds, by_lik["correlated"], tune_map_error_scale, init_offset, progress)
+        preds.update({(ms, kind, "calibrated"): with_error_scale(preds[_correlated_key(preds, ms, kind)], k)
+                      for ms in maps for kind, k in error_scale.items()})
     # The baseline's settings and tuning are the table's (the oracle row uses them too).
     base = "correlated" if "correlated" in by_lik else next(iter(by_lik))
     by_lik = {base: by_lik[base], **{k: v for k, v in by_lik.items() if k != base}}
@@ -508,6 +575,7 @@ def table2(
         "init_offset_m": float(init_offset), "centre_extent": centre, "tuning_seeds": tseeds if tuning else [],
         "likelihoods": list(by_lik), "tuning_by_likelihood": tuned, "min_tuning_coverage": MIN_TUNING_COVERAGE,
         "calibrated_map_seeds": sorted(cal_maps),
+        "map_error_scale": error_scale,
         "calibration": {str(s): {k: m.metadata.get("calibration", {}) for k, m in zip(("di", "ui"), pair)}
                         for s, pair in cal_maps.items()},
     }
@@ -552,6 +620,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
                         help="correlated likelihood: std of the map's correlated model error (m); default: from the map")
     parser.add_argument("--error-correlation", type=float, default=None, metavar="M",
                         help="correlated likelihood: correlation length of the map error (m); default: from the map")
+    parser.add_argument("--tune-map-error-scale", type=float, nargs="+", default=[], metavar="K",
+                        help="candidate map error scales (> 0) for the correlated rows, tuned per map kind after the "
+                        "noises on the tuning seeds (default: none, every map as calibrated)")
     parser.add_argument("--predictor", choices=predictor_names(), default=d.predictor, help="map query path")
     parser.add_argument("--resampler", choices=resampler_names(), default=d.resampler,
                         help="particle resampling scheme (the paper's: residual)")
@@ -582,6 +653,7 @@ def cli_main(args: argparse.Namespace) -> int:
         tune_measurement_noise=args.measurement_noise if len(args.measurement_noise) > 1 else (),
         tune_yaw_noise=args.yaw_process_noise if len(args.yaw_process_noise) > 1 else (),
         tune_xy_noise=args.xy_noise if len(args.xy_noise) > 1 else (),
+        tune_map_error_scale=tuple(args.tune_map_error_scale),
         tune_seeds=args.tune_seeds, out_dir=args.out, figures=not args.no_figures, progress=not args.quiet,
     )
     print(res.to_markdown())
@@ -589,5 +661,8 @@ def cli_main(args: argparse.Namespace) -> int:
         st = res.settings
         print(f"tuned over {len(res.tuning)} settings -> sqrt(Q_z) {st.measurement_noise_std:g} m, yaw process noise "
               f"{st.yaw_noise:g} rad/sqrt(s), xy process noise {st.xy_noise:g} m/sqrt(s)")
+    if args.tune_map_error_scale:
+        k = res.config.get("map_error_scale", {})
+        print(f"tuned map error scale of the correlated rows: DI {k.get('DI', 1.0):g}, UI {k.get('UI', 1.0):g}")
     print(f"wrote {Path(args.out) / 'table2.md'}, table2.csv, table2.json ({res.seconds:.1f} s)", file=sys.stderr)
     return 0
