@@ -99,10 +99,13 @@ def test_rows_equal_single_env_across_autoresets(extra):
         assert seen["faults"] > 0 and seen["delegated"] > 0
 
 
-def test_leaving_the_map_terminates_with_the_penalty_as_the_single_env():
-    """Seed 25 flown straight at full speed leaves the 1 km map at step 114 (budget 120: off-map
-    penalty 20 m x 6 steps); seed 46 stays on it and is truncated; then both autoreset."""
-    kw = {"n_particles": 8, "episode_steps": 120, "control_speed": True, "map_path": "oracle"}
+@pytest.mark.parametrize("charge", [None, "penalty"])
+def test_leaving_the_map_terminates_with_the_penalty_as_the_single_env(charge):
+    """Seed 25 flown straight at full speed leaves the 1 km map at step 114 (budget 120: 6 steps
+    charged, by -v1's default the error plus 20 m each, or 20 m each); seed 46 stays on it and is
+    truncated; then both autoreset."""
+    kw = {"n_particles": 8, "episode_steps": 120, "control_speed": True, "map_path": "oracle",
+          **({} if charge is None else {"off_map_charge": charge})}
     actions = np.tile(np.array([0.0, 1.0], dtype=np.float32), (122, 2, 1))
     seen = _lockstep(kw, [25, 46], actions)
     assert seen["terminated"] == 1 and seen["truncated"] == 1 and seen["autoresets"] == 2

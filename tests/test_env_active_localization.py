@@ -194,6 +194,29 @@ class _DeeperMap:
         return getattr(self.inner, name)
 
 
+def test_v1_charges_the_error_it_leaves_with():
+    """-v1: leaving costs every step left its own cost plus 20 m, so a lost filter cannot escape its
+    error by leaving; "penalty" gives -v0's charge back; a bad choice is a clear error."""
+    kw = dict(episode_steps=1000, n_particles=20, **FAST)
+    e = gym.make("auvgp_env/ActiveLocalization-v1", **kw)
+    assert e.unwrapped.off_map_charge == "error"
+    x0, x1, y0, y1 = e.unwrapped.map_extent
+    step = math.hypot(x1 - x0, y1 - y0) + 10.0 * math.pi
+    assert e.unwrapped.reward_bound == pytest.approx(step + (step + 20.0) * 1000)
+    last = rollout(e, 0, lambda o: STRAIGHT, 1000)[-1]
+    assert last[2] is True and last[4]["off_map"] is True
+    k = last[4]["step"]
+    base = -(last[4]["position_error"] + 10.0 * last[4]["heading_error"])
+    assert last[1] == pytest.approx(base - (20.0 - base) * (1000 - k), abs=1e-6)
+    assert last[1] <= base * (1001 - k)  # at least as bad as staying at that error to the end
+    old = gym.make("auvgp_env/ActiveLocalization-v1", off_map_charge="penalty", **kw)
+    last = rollout(old, 0, lambda o: STRAIGHT, 1000)[-1]
+    base = -(last[4]["position_error"] + 10.0 * last[4]["heading_error"])
+    assert last[1] == pytest.approx(base - 20.0 * (1000 - last[4]["step"]), abs=1e-6)
+    with pytest.raises(ValueError, match="off_map_charge"):
+        gym.make(ID, off_map_charge="free", **FAST)
+
+
 def test_200_steps_with_a_map_that_explains_nothing_stay_bounded():
     """Issue 16 defect 5: a filter that cannot explain its pings re-spread x3 each time (rewards to
     -1.9e19, then a ValueError mid-episode). Now: capped re-spreads, lost, DR fallback; every

@@ -30,7 +30,24 @@ from auvgp_env.sim.sonar import SonarConfig, simulate_pings
 from auvgp_env.sim.vehicle import MIN_DEPTH, altitude_hold_depth, kinematic_step
 from maps.ground_truth import GroundTruthPredictor
 
-__all__ = ["ActiveLocalizationEnv", "ActiveLocalizationV1Env", "SurveyedPatches"]
+__all__ = ["ActiveLocalizationEnv", "ActiveLocalizationV1Env", "OFF_MAP_CHARGES", "SurveyedPatches", "off_map_reward"]
+
+# How the step that leaves the map is charged for the budget it leaves unused (``off_map_reward``).
+OFF_MAP_CHARGES = ("error", "penalty")
+
+
+def off_map_reward(reward: Any, steps_left: Any, penalty_per_step: float, charge: str) -> Any:
+    """The reward (m, <= 0) of the step that leaves the map, from its own ``reward`` (m, <= 0).
+
+    ``"penalty"``: ``reward - penalty_per_step · steps_left``. ``"error"``: every step left costs
+    this step's cost plus the penalty, ``reward - (penalty_per_step - reward) · steps_left``, as if
+    the vehicle had stayed with the error it had, plus ``penalty_per_step``: a lost filter cannot
+    escape its error by leaving. Scalars or arrays (the vector env scores rows with it).
+    """
+    if charge == "error":
+        return reward - (penalty_per_step - reward) * steps_left
+    return reward - penalty_per_step * steps_left
+
 
 _PATCH_KEYS = ("count", "radius_m", "start_gap_m", "seed", "prior_correlation_m")
 _PATCH_MAPS: dict[tuple[Any, ...], GroundTruthPredictor] = {}  # one predictor per seabed and patch set
@@ -102,7 +119,7 @@ class ActiveLocalizationEnv(AUVEnvBase):
     | Start state | random pose in the central half of the map (with ``surveyed_patches``: ``start_gap_m`` outside the nearest surveyed disc), estimate 20 m off |
     | Termination | the vehicle leaves the mapped area |
     | Truncation | ``episode_steps`` (200) time budget |
-    | Arguments | shared (``SharedConfig``), ``control_speed``, ``max_turn_rate_deg``, ``control_cost``, ``off_map_penalty_per_step``, ``patch_size``, ``patch_spacing_m``, ``faults``, ``surveyed_patches``, ``render_mode`` |
+    | Arguments | shared (``SharedConfig``), ``control_speed``, ``max_turn_rate_deg``, ``control_cost``, ``off_map_penalty_per_step``, ``off_map_charge``, ``patch_size``, ``patch_spacing_m``, ``faults``, ``surveyed_patches``, ``render_mode`` |
     | Import | ``gym.make("auvgp_env/ActiveLocalization-v0")``; ``-v1`` (one episode-length knob): :class:`ActiveLocalizationV1Env` |
 
     Every step the vehicle moves for one ping period with the commanded turn rate (and optionally
@@ -134,11 +151,14 @@ class ActiveLocalizationEnv(AUVEnvBase):
     - control_cost * a0²`` for the filter's estimate after the ping (m; 10 m/rad and 0 by default;
     ``D`` the diagonal of the map extent, so a lost filter costs at most ``D``); on the step that
     leaves the map, additionally ``- off_map_penalty_per_step`` (20 m) for every step left in the
-    budget, so leaving early does not pay while the filter's error is below that penalty (a filter
-    lost by more than ~20 m loses about as much by staying: raise the penalty for such studies). Every
-    reward lies in ``[-reward_bound, 0]``,
-    ``reward_bound = D + heading_weight_m_per_rad π + control_cost + off_map_penalty_per_step
-    episode_steps`` (an attribute of the env, m); the bounded filter never raises mid-episode.
+    budget (``off_map_charge="penalty"``, this id's default), so leaving early does not pay while
+    the filter's error is below that penalty; a filter lost by more than ~20 m loses about as much
+    by staying (PPO learned to leave, docs/experiments.md). ``off_map_charge="error"`` (``-v1``'s
+    default, :func:`off_map_reward`) charges every step left that step's own cost plus the
+    penalty instead, so leaving never pays. Every reward lies in ``[-reward_bound, 0]``,
+    ``reward_bound = S + off_map_penalty_per_step episode_steps`` with ``S = D +
+    heading_weight_m_per_rad π + control_cost`` (``"error"``: ``S + (S + off_map_penalty_per_step)
+    episode_steps``; an attribute of the env, m); the bounded filter never raises mid-episode.
     ``reward_scale`` (default 1) multiplies the returned reward; ``info["reward_m"]`` is it in metres.
 
     ## Starting State
@@ -153,7 +173,8 @@ class ActiveLocalizationEnv(AUVEnvBase):
     ## Arguments
     The shared arguments (:class:`auvgp_env.envs.config.SharedConfig`; ``mission_length_m`` is
     unused) plus ``control_speed`` (False), ``max_turn_rate_deg`` (6), ``control_cost`` (0),
-    ``off_map_penalty_per_step`` (20 m), ``patch_size`` (5), ``patch_spacing_m`` (10), ``faults``
+    ``off_map_penalty_per_step`` (20 m), ``off_map_charge`` (None: the id's, ``"penalty"`` here and
+    ``"error"`` for ``-v1``; see Rewards), ``patch_size`` (5), ``patch_spacing_m`` (10), ``faults``
     (an ``auvgp_env.sim.faults.FaultConfig`` or its dict, default none: ``inject_ping_faults`` on
     every simulated ping and ``inject_odometry_faults`` on every step's odometry, a gap being one
     step; a map of another area, ``map_offset_m``/``map_rotation_deg``, does not apply to a vehicle
@@ -172,6 +193,8 @@ class ActiveLocalizationEnv(AUVEnvBase):
     ``n_obs_clipped``, ``step``.
     """
 
+    default_off_map_charge = "penalty"  # -v0's; -v1 charges the error (ActiveLocalizationV1Env)
+
     def __init__(
         self,
         render_mode: str | None = None,
@@ -179,6 +202,7 @@ class ActiveLocalizationEnv(AUVEnvBase):
         max_turn_rate_deg: float = 6.0,
         control_cost: float = 0.0,
         off_map_penalty_per_step: float = 20.0,
+        off_map_charge: str | None = None,
         patch_size: int = 5,
         patch_spacing_m: float = 10.0,
         faults: FaultConfig | dict[str, Any] | None = None,
@@ -221,6 +245,11 @@ class ActiveLocalizationEnv(AUVEnvBase):
         self.max_turn_rate = math.radians(float(max_turn_rate_deg))
         self.control_cost = float(control_cost)
         self.off_map_penalty_per_step = float(off_map_penalty_per_step)
+        charge = self.default_off_map_charge if off_map_charge is None else off_map_charge
+        if charge not in OFF_MAP_CHARGES:
+            raise ValueError(f"off_map_charge must be one of {list(OFF_MAP_CHARGES)} (or None: the id's default), "
+                             f"got {off_map_charge!r}")
+        self.off_map_charge = charge
         self._pos_cap = position_error_cap(self.map_extent)
         self._on_budget()
         P = int(patch_size)
@@ -241,9 +270,10 @@ class ActiveLocalizationEnv(AUVEnvBase):
         self._pose: NDArray[np.float64] | None = None
 
     def _on_budget(self) -> None:
-        """The reward bound (m) depends on the budget through the off-map penalty."""
-        self.reward_bound = (self._pos_cap + self.cfg.heading_weight_m_per_rad * math.pi + self.control_cost
-                             + self.off_map_penalty_per_step * self.cfg.episode_steps)
+        """The reward bound (m) depends on the budget through the off-map charge."""
+        step = self._pos_cap + self.cfg.heading_weight_m_per_rad * math.pi + self.control_cost
+        per_step_left = self.off_map_penalty_per_step + (step if self.off_map_charge == "error" else 0.0)
+        self.reward_bound = step + per_step_left * self.cfg.episode_steps
 
     @staticmethod
     def straight_action(control_speed: bool = False) -> NDArray[np.float32]:
@@ -358,7 +388,8 @@ class ActiveLocalizationEnv(AUVEnvBase):
         self._steps = self._k
         off_map = not self._inside(pose)
         if off_map:
-            reward -= self.off_map_penalty_per_step * (self.cfg.episode_steps - self._k)
+            reward = off_map_reward(reward, self.cfg.episode_steps - self._k, self.off_map_penalty_per_step,
+                                    self.off_map_charge)
         if not math.isfinite(reward):  # documented fail-safe; the bounded filter never gets here
             reward = -self.reward_bound
         self._record(pose, self._dr, est, f.particles)
@@ -374,13 +405,16 @@ class ActiveLocalizationEnv(AUVEnvBase):
 
 
 class ActiveLocalizationV1Env(ActiveLocalizationEnv):
-    """``auvgp_env/ActiveLocalization-v1``: ``-v0`` with one episode-length knob.
+    """``auvgp_env/ActiveLocalization-v1``: ``-v0`` with one episode-length knob, and leaving the map
+    charged at the error the filter had.
 
     | | |
     |---|---|
     | Truncation | after ``episode_steps`` steps: ``gym.make(id, max_episode_steps=n)`` and ``episode_steps=n`` both set that budget (and ``reward_bound``'s off-map term); no separate ``TimeLimit`` of 200 is registered |
+    | Off-map charge | ``off_map_charge="error"``: on the step that leaves the map, every step left in the budget costs that step's own cost plus ``off_map_penalty_per_step`` (20 m), so leaving never pays unless staying would cost more than 20 m per step on top of the present error; ``reward_bound = S + (S + 20 m) episode_steps`` with ``S = D + heading_weight_m_per_rad π + control_cost``. ``"penalty"`` is ``-v0``'s charge (since 2026-12-16; before, ``-v1`` charged ``-v0``'s) |
 
     Everything else is :class:`ActiveLocalizationEnv`'s.
     """
 
     one_step_knob = True
+    default_off_map_charge = "error"

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.batched_particle_filter import BatchedParticleFilter
-from auvgp_env.envs.active_localization import ActiveLocalizationV1Env
+from auvgp_env.envs.active_localization import ActiveLocalizationV1Env, off_map_reward
 from auvgp_env.envs.features import filter_features_batch, filter_info_batch
 from auvgp_env.envs.scoring import pose_error_rows
 from auvgp_env.envs.vector_env import AUVVectorEnv, clip_obs_rows
@@ -150,7 +150,8 @@ class ActiveLocalizationVectorEnv(AUVVectorEnv):
         ep, eh, reward = pose_error_rows(est[:, [0, 1, 5]], pose, e0._pos_cap, e0.cfg.heading_weight_m_per_rad)
         reward = reward - e0.control_cost * a0 ** 2
         off_map = ~self._inside(pose)
-        reward = np.where(off_map, reward - e0.off_map_penalty_per_step * (e0.cfg.episode_steps - k), reward)
+        reward = np.where(off_map, off_map_reward(reward, e0.cfg.episode_steps - k, e0.off_map_penalty_per_step,
+                                                  e0.off_map_charge), reward)
         reward = np.where(np.isfinite(reward), reward, -e0.reward_bound)  # the single env's fail-safe
         return reward, ep, eh, off_map
 
