@@ -58,6 +58,22 @@ def test_beam_likelihood_reaches_the_env_filter_and_is_validated():
     assert e.unwrapped.agent.filter.measurement_model.beam_likelihood == "outlier_mixture"
 
 
+def test_map_error_scale_reaches_the_env_filter_and_is_validated():
+    """Issue 12: the PF's map error scale is a gym.make kwarg (SharedConfig.map_error_scale)."""
+    base = gym.make("auvgp_env/FilterTuning-v1", n_particles=10).unwrapped
+    e = gym.make("auvgp_env/FilterTuning-v1", n_particles=10, map_error_scale=3.0).unwrapped
+    base.reset(seed=0)
+    e.reset(seed=0)
+    c0, c = base.agent.predictor.calibration, e.agent.predictor.calibration
+    assert c.variance_scale == 3.0 * c0.variance_scale and c.model_error_var_m2 == 3.0 * c0.model_error_var_m2
+    assert e.predictor.calibration == c0  # the env's (cached, shared) map is left as it is
+    assert features.pf_settings(SharedConfig()).map_error_scale == 1.0
+    with pytest.raises(ValueError, match="map_error_scale"):
+        SharedConfig(map_error_scale=0.0)
+    with pytest.raises(ValueError, match="oracle map"):  # the true seabed has no error to scale
+        gym.make("auvgp_env/FilterTuning-v1", map_path="oracle", map_error_scale=2.0)
+
+
 def test_filter_info_and_position_error_cap():
     assert features.position_error_cap((0.0, 300.0, 0.0, 400.0)) == pytest.approx(500.0)
     d = FilterDiagnostics(n_failed_updates=7, n_offmap_updates=3, lost=1, n_lost=2)

@@ -74,6 +74,9 @@ class SharedConfig:
         likelihood: the PF's map likelihood, ``"correlated"`` (default: joint Gaussian per ping
             with the map's error covariance, tempered along the track) or ``"paper"`` (independent
             beams, the paper's); ``agents.pf_agent.LIKELIHOODS``.
+        map_error_scale: the PF flies on the map with its calibrated error times this (> 0; 1: as
+            calibrated; ``agents.pf_agent.PFSettings.map_error_scale``), for terrain the map's
+            calibration lines never saw; the oracle map (no calibration) takes only 1.
         max_memory: memory limit for the filter and the missions (bytes or a size such as
             ``"8G"``); None: ``$AUVGP_MAX_MEMORY`` or half the RAM (``auvgp_env.limits``).
     """
@@ -97,6 +100,7 @@ class SharedConfig:
     measurement_noise_std: float = 0.5
     beam_likelihood: str = "gaussian"
     likelihood: str = "correlated"
+    map_error_scale: float = 1.0
     max_memory: int | str | None = None
 
     def __post_init__(self) -> None:
@@ -118,8 +122,11 @@ class SharedConfig:
         for name, lo in (("n_particles", 1), ("beams_per_ping", 1), ("episode_steps", 1), ("terrain_seed", 0)):
             object.__setattr__(self, name, check_count(getattr(self, name), name, lo))
         for name in ("mission_length_m", "raster_resolution_m", "speed", "altitude", "measurement_noise_std",
-                     "reward_scale"):
+                     "reward_scale", "map_error_scale"):
             object.__setattr__(self, name, real_number(name, getattr(self, name), positive=True))
+        if self.map_path == "oracle" and self.map_error_scale != 1.0:
+            raise ValueError(f"map_error_scale={self.map_error_scale} scales a learned map's calibrated error; the "
+                             "oracle map (the true seabed) has none: use map_error_scale=1 with map_path='oracle'")
         for name in ("init_offset_m", "heading_weight_m_per_rad", "yaw_rate_std"):
             object.__setattr__(self, name, real_number(name, getattr(self, name), positive=False))
         if self.max_memory is not None:
