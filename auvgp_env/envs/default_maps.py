@@ -125,19 +125,23 @@ def build_default_maps(
     config: DefaultMapsConfig = DefaultMapsConfig(),
     kinds: tuple[str, ...] = MAP_KINDS,
     progress: bool = False,
+    terrain: str = "default",
 ) -> dict[str, Path]:
     """Simulate, propagate, train and save the default maps; returns ``{kind: path}``.
 
     ``out_dir`` defaults to the package's ``data`` directory. Same config → identical files.
+    ``terrain``: the generator family (``auvgp_env.sim.terrain_gen``) of the seabed, seed
+    ``config.terrain_seed``; another family than ``"default"`` gives that seabed's maps by the same
+    recipe (``auvgp_env.experiments.split_maps``: the RL splits' per-terrain maps).
     """
     for k in kinds:
         if k not in MAP_KINDS:
             raise ValueError(f"map kind must be 'di' or 'ui', got {k!r}")
     out = Path(out_dir) if out_dir is not None else _data_dir()
     out.mkdir(parents=True, exist_ok=True)
-    terrain = make_terrain("default", seed=config.terrain_seed)
+    seabed = make_terrain(terrain, seed=config.terrain_seed)
     mission = simulate_survey(
-        terrain, seed=config.survey_seed, yaw_rate_std=config.yaw_rate_std,
+        seabed, seed=config.survey_seed, yaw_rate_std=config.yaw_rate_std,
         sonar=SonarConfig(n_beams=config.n_beams), progress=progress,
     )
     ui = propagate_mission(mission)
@@ -145,7 +149,7 @@ def build_default_maps(
     paths: dict[str, Path] = {}
     provenance: dict[str, Any] = {
         "default_maps_config": asdict(config),
-        "terrain": {"name": "default", "seed": config.terrain_seed, "extent": list(terrain.extent)},
+        "terrain": {"name": terrain, "seed": config.terrain_seed, "extent": list(seabed.extent)},
         "mission_pings": mission.n_pings,
         "n_training_beams": int(rows.size),
         "n_heldout_beams": int(held_rows.size),
@@ -154,7 +158,7 @@ def build_default_maps(
     torch.set_num_threads(1)  # the same floating-point results on any machine, and fair to shared CPUs
     try:
         for kind in kinds:
-            paths[kind] = _train_one(kind, ui, rows, held_rows, holdout, config, out, provenance, terrain.extent,
+            paths[kind] = _train_one(kind, ui, rows, held_rows, holdout, config, out, provenance, seabed.extent,
                                      progress)
     finally:
         torch.set_num_threads(threads)

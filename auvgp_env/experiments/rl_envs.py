@@ -15,6 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from auvgp_env.experiments.split_maps import SPLIT_MAP_SETTINGS, ensure_split_maps
 from auvgp_env.experiments.splits import Episode, split_episode
 
 __all__ = ["SplitEnv", "SPLIT_KEYS"]
@@ -29,7 +30,8 @@ class SplitEnv(gym.Env):
     Args:
         env_id: a registered id (``"auvgp_env/FilterTuning-v1"``).
         split: ``"train"``, ``"validation"`` or ``"test"``.
-        maps: the split's map setting (``"oracle"``, ``"ui"``, ``"di"``).
+        maps: the split's map setting (``splits.MAP_SETTINGS``: ``"oracle"``, ``"ui"``, ``"di"``,
+            ``"terrain-ui"``, ``"terrain-di"``).
         env_kwargs: the other ``gym.make`` arguments (not terrain/map: the split sets those).
         start, stride: the first episode index and the step between episodes (vector env
             worker ``i`` of ``n`` uses ``start + i``, stride ``n``, so workers never share an episode).
@@ -42,7 +44,7 @@ class SplitEnv(gym.Env):
         clash = sorted(set(kw) & set(SPLIT_KEYS))
         if clash:
             raise ValueError(f"env_kwargs {clash} are set by the split; choose the map setting with maps= "
-                             "('oracle', 'ui', 'di') instead")
+                             "(splits.MAP_SETTINGS) instead")
         if stride < 1 or start < 0 or (n_episodes is not None and n_episodes < 1):
             raise ValueError(f"need start >= 0, stride >= 1, n_episodes >= 1 or None; got {start}, {stride}, {n_episodes}")
         self.env_id, self.split, self.maps, self.kwargs = env_id, split, maps, kw
@@ -58,6 +60,8 @@ class SplitEnv(gym.Env):
     def _env_for(self, ep: Episode) -> gym.Env:
         key = (ep.terrain, ep.terrain_seed)
         if key not in self._envs:
+            if self.maps in SPLIT_MAP_SETTINGS:  # the seabed's learned maps, built on first use
+                ensure_split_maps(ep.terrain, ep.terrain_seed)
             self._envs[key] = gym.make(self.env_id, **self.kwargs, **ep.env_kwargs())
         return self._envs[key]
 

@@ -98,7 +98,7 @@ def make_training_vec_env(env_id: str, maps: str, env_kwargs: dict[str, Any], n:
     clash = sorted(set(kw) & set(SPLIT_KEYS))
     if clash:
         raise ValueError(f"env_kwargs {clash} are set by the split; choose the map setting with maps= "
-                         "('oracle', 'ui', 'di') instead")
+                         "(splits.MAP_SETTINGS) instead")
     if kind == "native":
         first = split_episode("train", start, maps)
         venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kw, **first.env_kwargs())

@@ -10,8 +10,10 @@ Two map settings (``maps=``):
 * ``"oracle"`` — terrain variety: every terrain family of ``auvgp_env.sim.terrain_gen``
   (``FAMILIES``) with split-specific generator seeds (``TERRAIN_SEEDS``; seed 0, the bundled
   maps' seabed, is in no split), and the true terrain as the map (``map_path="oracle"``).
-  Trained DI/UI maps per terrain are not made here: ``auvgp default-maps`` takes ~85 s per
-  seabed on this machine, so per-terrain SVGP maps are left for later.
+* ``"terrain-ui"`` / ``"terrain-di"`` — the same seabeds as ``"oracle"``, each on its own
+  *learned* map of that kind, trained by the bundled maps' recipe on a survey of that seabed
+  (``auvgp_env.experiments.split_maps``, cached on disk, built on first use or ahead of time by
+  ``auvgp split-maps``): terrain variety and map error together.
 * ``"ui"`` / ``"di"`` — the bundled default map of that kind (``map_path=None``). Those maps
   cover one seabed (``terrain="default"``, seed 0), so only the episode seeds are held out.
 
@@ -25,6 +27,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Any
+
+from auvgp_env.experiments.split_maps import SPLIT_MAP_SETTINGS, split_map_path
 
 __all__ = [
     "SPLITS",
@@ -41,7 +45,7 @@ __all__ = [
 ]
 
 SPLITS = ("train", "validation", "test")
-MAP_SETTINGS = ("oracle", "ui", "di")
+MAP_SETTINGS = ("oracle", "ui", "di", *SPLIT_MAP_SETTINGS)
 FAMILIES = ("hills_and_ridges", "rolling_hills", "sand_waves", "trench_ridges")
 # Generator seeds per split (disjoint; 0 is the bundled maps' seabed and stays out of every split).
 TERRAIN_SEEDS: dict[str, tuple[int, ...]] = {"train": (1, 2, 3), "validation": (101,), "test": (201, 202)}
@@ -73,13 +77,14 @@ def check_split(split: str, maps: str = "oracle") -> None:
         raise ValueError(f"unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
     if maps not in MAP_SETTINGS:
         raise ValueError(f"unknown map setting {maps!r}; valid: {', '.join(MAP_SETTINGS)} "
-                         "('oracle': several terrains, the true seabed as map; 'ui'/'di': the bundled map's seabed)")
+                         "('oracle': several terrains, the true seabed as map; 'terrain-ui'/'terrain-di': the same "
+                         "terrains, each on its own learned map; 'ui'/'di': the bundled map's seabed)")
 
 
 def split_terrains(split: str, maps: str = "oracle") -> list[tuple[str, int]]:
     """The ``(terrain family, generator seed)`` pairs of ``split``, in episode order."""
     check_split(split, maps)
-    if maps != "oracle":
+    if maps in ("ui", "di"):
         return [("default", 0)]
     return [(fam, s) for s in TERRAIN_SEEDS[split] for fam in FAMILIES]
 
@@ -91,9 +96,13 @@ def split_episode(split: str, index: int, maps: str = "oracle") -> Episode:
         raise ValueError(f"episode index must be an integer in [0, {EPISODE_SEED_SPAN}), got {index!r}")
     terrains = split_terrains(split, maps)
     terrain, tseed = terrains[index % len(terrains)]
+    if maps in SPLIT_MAP_SETTINGS:
+        kind = SPLIT_MAP_SETTINGS[maps]
+        map_path: str | None = str(split_map_path(terrain, tseed, kind))
+    else:
+        kind, map_path = ("ui", "oracle") if maps == "oracle" else (maps, None)
     return Episode(split=split, index=index, seed=EPISODE_SEED_BASE[split] + index, terrain=terrain,
-                   terrain_seed=tseed, map_path="oracle" if maps == "oracle" else None,
-                   map_kind="ui" if maps == "oracle" else maps)
+                   terrain_seed=tseed, map_path=map_path, map_kind=kind)
 
 
 def split_episodes(split: str, n: int, maps: str = "oracle", start: int = 0) -> list[Episode]:

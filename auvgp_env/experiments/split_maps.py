@@ -1,0 +1,125 @@
+"""Per-terrain DI and UI maps of the RL splits' seabeds; ``auvgp split-maps``.
+
+The split map settings ``"terrain-ui"`` and ``"terrain-di"`` (``auvgp_env.experiments.splits``)
+fly every episode of a split over its own seabed (the terrain families and seeds of the
+``"oracle"`` setting) on a map *learned* from a simulated survey of that seabed, as a user's
+vehicle would, instead of on the true seabed. Each seabed's two maps are made by the bundled
+maps' recipe (``auvgp_env.envs.default_maps.build_default_maps``: survey, uncertainty
+propagation, DI and UI SVGP training, calibration on held-out lines) once, on first use, and
+kept in the on-disk cache (``$AUVGP_CACHE_DIR``, else ``~/.cache/auvgp_env``) under a folder named
+by the seabed, the recipe's hash and the package version, so a changed recipe or an upgrade never
+reads a stale map. The same recipe gives the same files, so processes that build the same seabed at
+once only repeat work (every file goes through the atomic writer). ``auvgp split-maps`` builds a
+split's maps ahead of time in a process pool: about 85 s per seabed on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import multiprocessing as mp
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict
+from pathlib import Path
+
+from auvgp_env.envs.assets import raster_cache_dir
+from auvgp_env.envs.default_maps import DefaultMapsConfig, build_default_maps
+from auvgp_env.version import __version__
+
+__all__ = [
+    "SPLIT_MAP_SETTINGS",
+    "SPLIT_MAPS_CONFIG",
+    "split_map_path",
+    "ensure_split_maps",
+    "build_split_maps",
+    "add_cli_arguments",
+    "cli_main",
+]
+
+# Split map setting -> map kind.
+SPLIT_MAP_SETTINGS = {"terrain-ui": "ui", "terrain-di": "di"}
+# The recipe: the bundled maps' (``terrain_seed`` is set per seabed).
+SPLIT_MAPS_CONFIG = DefaultMapsConfig()
+
+
+def _folder(terrain: str, terrain_seed: int, config: DefaultMapsConfig) -> Path:
+    recipe = {k: v for k, v in asdict(config).items() if k != "terrain_seed"}
+    digest = hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:16]
+    return Path(raster_cache_dir()) / "split-maps" / f"{terrain}-{int(terrain_seed)}-{digest}-v{__version__}"
+
+
+def split_map_path(terrain: str, terrain_seed: int, kind: str, config: DefaultMapsConfig | None = None) -> Path:
+    """Where the ``kind`` (``"di"`` or ``"ui"``) map of seabed (``terrain``, ``terrain_seed``) is
+    cached by ``config`` (None: :data:`SPLIT_MAPS_CONFIG`); the file may not exist yet
+    (:func:`ensure_split_maps` makes it)."""
+    if kind not in ("di", "ui"):
+        raise ValueError(f"map kind must be 'di' or 'ui', got {kind!r}")
+    cfg = SPLIT_MAPS_CONFIG if config is None else config
+    return _folder(terrain, terrain_seed, cfg) / f"default_{kind}.map"
+
+
+def ensure_split_maps(terrain: str, terrain_seed: int, config: DefaultMapsConfig | None = None,
+                      progress: bool = False) -> dict[str, Path]:
+    """Both maps of seabed (``terrain``, ``terrain_seed``), built now if either is missing
+    (one survey serves both) → ``{"di": path, "ui": path}``."""
+    cfg = SPLIT_MAPS_CONFIG if config is None else config
+    paths = {k: split_map_path(terrain, terrain_seed, k, cfg) for k in ("di", "ui")}
+    if all(p.is_file() for p in paths.values()):
+        return paths
+    seeded = DefaultMapsConfig(**{**asdict(cfg), "terrain_seed": int(terrain_seed)})
+    built = build_default_maps(paths["di"].parent, seeded, progress=progress, terrain=terrain)
+    return {k: Path(v) for k, v in built.items()}
+
+
+def _build_one(job: tuple[str, int, DefaultMapsConfig]) -> tuple[str, int, float]:
+    import torch  # a spawned worker: one thread each, as build_default_maps trains
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    ensure_split_maps(job[0], job[1], job[2])
+    return job[0], job[1], time.perf_counter() - t0
+
+
+def build_split_maps(splits: Sequence[str] = ("train", "validation", "test"), workers: int = 1,
+                     config: DefaultMapsConfig | None = None, progress: bool = True) -> list[tuple[str, int]]:
+    """Build the maps of every seabed of ``splits`` (``"oracle"``'s terrains) that are not cached,
+    with ``workers`` processes (spawned) → the seabeds, in split order."""
+    from auvgp_env.experiments.splits import split_terrains  # splits imports this module
+
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    cfg = SPLIT_MAPS_CONFIG if config is None else config
+    seabeds = [t for s in splits for t in split_terrains(s, "terrain-ui")]
+    todo = [(t, int(s), cfg) for t, s in dict.fromkeys(seabeds)
+            if not all(split_map_path(t, s, k, cfg).is_file() for k in ("di", "ui"))]
+    if progress:
+        print(f"[split-maps] {len(seabeds)} seabeds, {len(todo)} to build with {workers} worker(s)", flush=True)
+    if workers == 1 or len(todo) <= 1:
+        done = [_build_one(j) for j in todo]
+    else:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            done = list(pool.map(_build_one, todo))
+    if progress:
+        for t, s, sec in done:
+            print(f"[split-maps] built {t} seed {s} in {sec:.0f} s: {split_map_path(t, s, 'ui', cfg).parent}",
+                  flush=True)
+    return seabeds
+
+
+def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``auvgp split-maps``."""
+    parser.add_argument("--splits", nargs="+", choices=("train", "validation", "test"),
+                        default=["train", "validation", "test"], help="the splits whose seabeds get maps")
+    parser.add_argument("--workers", type=int, default=1, help="processes (one torch thread each)")
+
+
+def cli_main(args: argparse.Namespace) -> int:
+    """Run ``auvgp split-maps``: build and cache the per-terrain maps of the splits."""
+    t0 = time.perf_counter()
+    seabeds = build_split_maps(tuple(args.splits), workers=args.workers)
+    print(f"{len(seabeds)} seabeds' DI and UI maps cached under {Path(raster_cache_dir()) / 'split-maps'} "
+          f"({time.perf_counter() - t0:.0f} s)")
+    return 0
