@@ -97,15 +97,19 @@ def build_split_maps(splits: Sequence[str] = ("train", "validation", "test"), wo
             if not all(split_map_path(t, s, k, cfg).is_file() for k in ("di", "ui"))]
     if progress:
         print(f"[split-maps] {len(seabeds)} seabeds, {len(todo)} to build with {workers} worker(s)", flush=True)
-    if workers == 1 or len(todo) <= 1:
-        done = [_build_one(j) for j in todo]
-    else:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-            done = list(pool.map(_build_one, todo))
-    if progress:
-        for t, s, sec in done:
+    def report(done: tuple[str, int, float]) -> None:
+        if progress:
+            t, s, sec = done
             print(f"[split-maps] built {t} seed {s} in {sec:.0f} s: {split_map_path(t, s, 'ui', cfg).parent}",
                   flush=True)
+
+    if workers == 1 or len(todo) <= 1:
+        for j in todo:
+            report(_build_one(j))
+    else:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            for done in pool.map(_build_one, todo):
+                report(done)
     return seabeds
 
 
