@@ -153,7 +153,8 @@ class ActiveLocalizationEnv(AUVEnvBase):
     leaves the map, additionally ``- off_map_penalty_per_step`` (20 m) for every step left in the
     budget (``off_map_charge="penalty"``, this id's default), so leaving early does not pay while
     the filter's error is below that penalty; a filter lost by more than ~20 m loses about as much
-    by staying (PPO learned to leave, docs/experiments.md). ``off_map_charge="error"`` (``-v1``'s
+    by staying (PPO left the map in 4–11 % of test episodes under it, and in 5–10 % under ``"error"``:
+    a lost filter does not know it is leaving; docs/experiments.md). ``off_map_charge="error"`` (``-v1``'s
     default, :func:`off_map_reward`) charges every step left that step's own cost plus the
     penalty instead, so leaving never pays. Every reward lies in ``[-reward_bound, 0]``,
     ``reward_bound = S + off_map_penalty_per_step episode_steps`` with ``S = D +
