@@ -1,5 +1,7 @@
 """auvgp_env.envs.budget: one episode-length knob for the -v1 ids (issue 13)."""
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -61,7 +63,12 @@ def test_disagreeing_knobs_are_a_clear_error():
 def test_active_localization_reward_bound_follows_the_budget():
     a = gym.make("auvgp_env/ActiveLocalization-v1", **CHEAP).unwrapped
     b = gym.make("auvgp_env/ActiveLocalization-v1", max_episode_steps=400, **CHEAP).unwrapped
-    # The off-map penalty (20 m per step left) is the only budget-dependent term of the bound.
+    # The off-map charge is the only budget-dependent term of the bound: -v1 charges each step
+    # left the worst step cost S plus 20 m, the "penalty" charge 20 m alone.
+    S = a._pos_cap + 10.0 * math.pi
+    assert b.reward_bound - a.reward_bound == pytest.approx((S + 20.0) * 200)
+    a = gym.make("auvgp_env/ActiveLocalization-v1", off_map_charge="penalty", **CHEAP).unwrapped
+    b = gym.make("auvgp_env/ActiveLocalization-v1", off_map_charge="penalty", max_episode_steps=400, **CHEAP).unwrapped
     assert b.reward_bound - a.reward_bound == pytest.approx(20.0 * 200)
 
 
