@@ -154,6 +154,8 @@ def test_bad_input_is_a_clear_error(tmp_path):
         PFSettings(predictor="gpu").validate()
     assert main(["table2", "--from", str(tmp_path / "nope"), "--out", str(tmp_path)]) == 2
     assert main(["table2", "--pf-seeds", "0", "--out", str(tmp_path)]) == 2
+    # A bad map error scale is refused before any map is trained (the survey would take minutes).
+    assert main(["table2", "--tune-map-error-scale", "1", "-2", "--out", str(tmp_path / "k")]) == 2
     with pytest.raises(FileNotFoundError, match="no DI map"):
         Table1Result([], [1e-3], {"survey": TINY.to_dict(), "centre_extent": [0, 1, 0, 1]}).save(tmp_path)
         table2(from_dir=tmp_path, map_seeds=1, pf_seeds=1, progress=False)

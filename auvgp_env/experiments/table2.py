@@ -396,6 +396,15 @@ def _correlated_key(preds: dict[tuple[Any, ...], MapPredictor], ms: int, kind: s
     return (ms, kind, "calibrated") if (ms, kind, "calibrated") in preds else (ms, kind)
 
 
+def _checked_scales(candidates: Sequence[float]) -> list[float]:
+    """The map error scale candidates as floats; ValueError unless each is finite and > 0."""
+    ks = [float(v) for v in candidates]
+    for k in ks:
+        if not (math.isfinite(k) and k > 0):
+            raise ValueError(f"map error scale candidates must be finite and > 0, got {k}")
+    return ks
+
+
 def _tune_map_error_scale(map_seeds: list[int], preds: dict[tuple[Any, ...], MapPredictor],
                           missions: list[Mission], seeds: list[int], settings: PFSettings,
                           candidates: Sequence[float], init_offset: float, progress: bool,
@@ -409,10 +418,7 @@ def _tune_map_error_scale(map_seeds: list[int], preds: dict[tuple[Any, ...], Map
     depends on its own map only, so one pass per ``k`` serves both kinds.
     → ``({"DI": k, "UI": k}, {kind: {str(k): {"rmse_xyz": m, "coverage95": c}}})``.
     """
-    ks = [float(v) for v in candidates]
-    for k in ks:
-        if not (math.isfinite(k) and k > 0):
-            raise ValueError(f"map error scale candidates must be > 0, got {k}")
+    ks = _checked_scales(candidates)
     scores: dict[str, dict[str, dict[str, float]]] = {"DI": {}, "UI": {}}
     for k in ks:
         scaled = {**preds, **{(ms, kind, "calibrated"): with_error_scale(preds[_correlated_key(preds, ms, kind)], k)
@@ -514,6 +520,7 @@ def table2(
     t_start = time.perf_counter()
     st = settings if settings is not None else PFSettings()
     ms_list, pf_list = _checked_inputs(st, map_seeds, pf_seeds, init_offset)
+    _checked_scales(tune_map_error_scale)  # before any map is trained
     if from_dir is not None:
         opts = SurveyOptions.from_dict(Table1Result.load(from_dir).config["survey"])
     else:
