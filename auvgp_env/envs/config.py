@@ -124,7 +124,7 @@ class SharedConfig:
         for name in ("mission_length_m", "raster_resolution_m", "speed", "altitude", "measurement_noise_std",
                      "reward_scale", "map_error_scale"):
             object.__setattr__(self, name, real_number(name, getattr(self, name), positive=True))
-        if self.map_path == "oracle" and self.map_error_scale != 1.0:
+        if self.map_path == ORACLE_MAP and self.map_error_scale != 1.0:
             raise ValueError(f"map_error_scale={self.map_error_scale} scales a learned map's calibrated error; the "
                              "oracle map (the true seabed) has none: use map_error_scale=1 with map_path='oracle'")
         for name in ("init_offset_m", "heading_weight_m_per_rad", "yaw_rate_std"):
