@@ -271,10 +271,11 @@ class ActiveLocalizationEnv(AUVEnvBase):
         self._pose: NDArray[np.float64] | None = None
 
     def _on_budget(self) -> None:
-        """The reward bound (m) depends on the budget through the off-map charge."""
-        step = self._pos_cap + self.cfg.heading_weight_m_per_rad * math.pi + self.control_cost
-        per_step_left = self.off_map_penalty_per_step + (step if self.off_map_charge == "error" else 0.0)
-        self.reward_bound = step + per_step_left * self.cfg.episode_steps
+        """The reward bound (m) depends on the budget through the off-map charge: the worst step,
+        leaving the map on the first step (``off_map_reward`` of the worst step reward)."""
+        worst = -(self._pos_cap + self.cfg.heading_weight_m_per_rad * math.pi + self.control_cost)
+        self.reward_bound = -off_map_reward(worst, self.cfg.episode_steps, self.off_map_penalty_per_step,
+                                            self.off_map_charge)
 
     @staticmethod
     def straight_action(control_speed: bool = False) -> NDArray[np.float32]:
