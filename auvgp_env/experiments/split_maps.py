@@ -22,7 +22,7 @@ import multiprocessing as mp
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from auvgp_env.envs.assets import raster_cache_dir
@@ -66,18 +66,24 @@ def ensure_split_maps(terrain: str, terrain_seed: int, config: DefaultMapsConfig
     """Both maps of seabed (``terrain``, ``terrain_seed``), built now if either is missing
     (one survey serves both) → ``{"di": path, "ui": path}``."""
     cfg = SPLIT_MAPS_CONFIG if config is None else config
-    paths = {k: split_map_path(terrain, terrain_seed, k, cfg) for k in ("di", "ui")}
-    if all(p.is_file() for p in paths.values()):
+    paths = _paths(terrain, terrain_seed, cfg)
+    if _built(paths):
         return paths
-    seeded = DefaultMapsConfig(**{**asdict(cfg), "terrain_seed": int(terrain_seed)})
-    built = build_default_maps(paths["di"].parent, seeded, progress=progress, terrain=terrain)
+    built = build_default_maps(paths["di"].parent, replace(cfg, terrain_seed=int(terrain_seed)), progress=progress,
+                               terrain=terrain)
     return {k: Path(v) for k, v in built.items()}
 
 
-def _build_one(job: tuple[str, int, DefaultMapsConfig]) -> tuple[str, int, float]:
-    import torch  # a spawned worker: one thread each, as build_default_maps trains
+def _paths(terrain: str, terrain_seed: int, cfg: DefaultMapsConfig) -> dict[str, Path]:
+    return {k: split_map_path(terrain, terrain_seed, k, cfg) for k in ("di", "ui")}
 
-    torch.set_num_threads(1)
+
+def _built(paths: dict[str, Path]) -> bool:
+    return all(p.is_file() for p in paths.values())
+
+
+def _build_one(job: tuple[str, int, DefaultMapsConfig]) -> tuple[str, int, float]:
+    # build_default_maps trains with one torch thread itself, so a worker needs no set-up.
     t0 = time.perf_counter()
     ensure_split_maps(job[0], job[1], job[2])
     return job[0], job[1], time.perf_counter() - t0
@@ -93,8 +99,7 @@ def build_split_maps(splits: Sequence[str] = ("train", "validation", "test"), wo
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     cfg = SPLIT_MAPS_CONFIG if config is None else config
     seabeds = [t for s in splits for t in split_terrains(s, "terrain-ui")]
-    todo = [(t, int(s), cfg) for t, s in dict.fromkeys(seabeds)
-            if not all(split_map_path(t, s, k, cfg).is_file() for k in ("di", "ui"))]
+    todo = [(t, int(s), cfg) for t, s in dict.fromkeys(seabeds) if not _built(_paths(t, s, cfg))]
     if progress:
         print(f"[split-maps] {len(seabeds)} seabeds, {len(todo)} to build with {workers} worker(s)", flush=True)
     def report(done: tuple[str, int, float]) -> None:
