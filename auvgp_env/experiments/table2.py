@@ -396,6 +396,14 @@ def _correlated_key(preds: dict[tuple[Any, ...], MapPredictor], ms: int, kind: s
     return (ms, kind, "calibrated") if (ms, kind, "calibrated") in preds else (ms, kind)
 
 
+def _with_scales(preds: dict[tuple[Any, ...], MapPredictor], map_seeds: Sequence[int],
+                 scales: dict[str, float]) -> dict[tuple[Any, ...], MapPredictor]:
+    """``preds`` with the correlated rows' predictor of every map seed and kind error-scaled by
+    ``scales[kind]`` (``maps.calibration.with_error_scale``; the paper rows' maps unchanged)."""
+    return {**preds, **{(ms, kind, "calibrated"): with_error_scale(preds[_correlated_key(preds, ms, kind)], k)
+                        for ms in map_seeds for kind, k in scales.items()}}
+
+
 def _checked_scales(candidates: Sequence[float]) -> list[float]:
     """The map error scale candidates as floats; ValueError unless each is finite and > 0."""
     ks = [float(v) for v in candidates]
@@ -421,9 +429,8 @@ def _tune_map_error_scale(map_seeds: list[int], preds: dict[tuple[Any, ...], Map
     ks = _checked_scales(candidates)
     scores: dict[str, dict[str, dict[str, float]]] = {"DI": {}, "UI": {}}
     for k in ks:
-        scaled = {**preds, **{(ms, kind, "calibrated"): with_error_scale(preds[_correlated_key(preds, ms, kind)], k)
-                              for ms in map_seeds for kind in ("DI", "UI")}}
-        rows = _run_all(map_seeds, scaled, missions, seeds, settings, init_offset)
+        rows = _run_all(map_seeds, _with_scales(preds, map_seeds, {"DI": k, "UI": k}), missions, seeds, settings,
+                        init_offset)
         for kind in ("DI", "UI"):
             rs = [r for r in rows if r["method"] == PF_METHODS[(kind, "correlated")]]
             scores[kind][f"{k:g}"] = {"rmse_xyz": float(np.mean([r["rmse_xyz"] for r in rs])),
@@ -560,8 +567,7 @@ def table2(
     if tune_map_error_scale and "correlated" in by_lik:
         error_scale, tuned["correlated"]["map_error_scale"] = _tune_map_error_scale(
             list(maps), preds, transects(), tseeds, by_lik["correlated"], tune_map_error_scale, init_offset, progress)
-        preds.update({(ms, kind, "calibrated"): with_error_scale(preds[_correlated_key(preds, ms, kind)], k)
-                      for ms in maps for kind, k in error_scale.items()})
+        preds = _with_scales(preds, list(maps), error_scale)
     # The baseline's settings and tuning are the table's (the oracle row uses them too).
     base = "correlated" if "correlated" in by_lik else next(iter(by_lik))
     by_lik = {base: by_lik[base], **{k: v for k, v in by_lik.items() if k != base}}
