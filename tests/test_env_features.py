@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from agents.diagnostics import FilterDiagnostics
+from agents.motion_model import DEFAULT_PROCESS_NOISE_STD
 from agents.particle_filter import FilterConfig
 from agents.pf_agent import PROGRESSIVE_ESS, PFAgentConfig
 from auvgp_env.envs import assets, features
@@ -72,6 +73,17 @@ def test_map_error_scale_reaches_the_env_filter_and_is_validated():
         SharedConfig(map_error_scale=0.0)
     with pytest.raises(ValueError, match="oracle map"):  # the true seabed has no error to scale
         gym.make("auvgp_env/FilterTuning-v1", map_path="oracle", map_error_scale=2.0)
+
+
+def test_process_noise_reaches_the_env_filter_and_is_validated():
+    """The PF's process noise is a gym.make kwarg (SharedConfig.xy_process_noise / yaw_process_noise)."""
+    assert features.pf_settings(SharedConfig()).process_noise() == DEFAULT_PROCESS_NOISE_STD  # the agent's default
+    e = gym.make("auvgp_env/ActiveLocalization-v1", n_particles=10, yaw_process_noise=0.002,
+                 xy_process_noise=0.05).unwrapped
+    np.testing.assert_array_equal(e.agent.filter.motion_model.process_noise_std, [0.05, 0.05, 0, 0, 0, 0.002])
+    for name in ("yaw_process_noise", "xy_process_noise"):
+        with pytest.raises(ValueError, match=name):
+            SharedConfig(**{name: -1e-3})
 
 
 def test_filter_info_and_position_error_cap():

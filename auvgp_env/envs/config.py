@@ -9,6 +9,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 from agents.measurement_model import BEAM_LIKELIHOODS
+from agents.motion_model import DEFAULT_PROCESS_NOISE_STD
 from agents.particle_filter import check_filter_memory
 from agents.pf_agent import LIKELIHOODS
 from auvgp_env.limits import check_count, check_memory, parse_size
@@ -74,6 +75,11 @@ class SharedConfig:
         likelihood: the PF's map likelihood, ``"correlated"`` (default: joint Gaussian per ping
             with the map's error covariance, tempered along the track) or ``"paper"`` (independent
             beams, the paper's); ``agents.pf_agent.LIKELIHOODS``.
+        xy_process_noise: the PF's x/y random-walk process noise std (m/√s; the agent's default 0.1).
+        yaw_process_noise: the PF's yaw random-walk process noise std (rad/√s; the agent's default
+            0.01, ten times the default missions' gyro noise ``yaw_rate_std``). Lower values keep the
+            filter's heading near the odometry's where the map would pull it away (docs/environments.md,
+            surveyed patches); FilterTuning's ``process_noise_scale`` multiplies both.
         map_error_scale: the PF flies on the map with its calibrated error times this (> 0; 1: as
             calibrated; ``agents.pf_agent.PFSettings.map_error_scale``), for terrain the map's
             calibration lines never saw; the oracle map (no calibration) takes only 1.
@@ -102,6 +108,8 @@ class SharedConfig:
     likelihood: str = "correlated"
     map_error_scale: float = 1.0
     max_memory: int | str | None = None
+    xy_process_noise: float = DEFAULT_PROCESS_NOISE_STD[0]
+    yaw_process_noise: float = DEFAULT_PROCESS_NOISE_STD[5]
 
     def __post_init__(self) -> None:
         if self.map_path is not None and not isinstance(self.map_path, (str, os.PathLike)):
@@ -127,7 +135,8 @@ class SharedConfig:
         if self.map_path == ORACLE_MAP and self.map_error_scale != 1.0:
             raise ValueError(f"map_error_scale={self.map_error_scale} scales a learned map's calibrated error; the "
                              "oracle map (the true seabed) has none: use map_error_scale=1 with map_path='oracle'")
-        for name in ("init_offset_m", "heading_weight_m_per_rad", "yaw_rate_std"):
+        for name in ("init_offset_m", "heading_weight_m_per_rad", "yaw_rate_std", "xy_process_noise",
+                     "yaw_process_noise"):
             object.__setattr__(self, name, real_number(name, getattr(self, name), positive=False))
         if self.max_memory is not None:
             object.__setattr__(self, "max_memory", parse_size(self.max_memory, "max_memory"))

@@ -21,13 +21,14 @@ __all__ = ["make_pf_agent", "pf_settings", "DIAG_NAMES", "DIAG_LOW", "DIAG_HIGH"
 
 def pf_settings(cfg: SharedConfig) -> PFSettings:
     """The env's filter as ``agents.pf_agent.PFSettings``: ``n_particles``, ``beams_per_ping`` and
-    ``measurement_noise_std``, ``beam_likelihood``, ``likelihood``, ``map_error_scale`` from ``cfg``; the agent's default
-    process noise and initial cloud (15 m in x, y; 0.05 rad in yaw), residual resampling."""
+    ``measurement_noise_std``, ``beam_likelihood``, ``likelihood``, ``map_error_scale`` and the process noise
+    (``xy_process_noise``, ``yaw_process_noise``) from ``cfg``; the agent's initial cloud (15 m in x, y;
+    0.05 rad in yaw), residual resampling."""
     return PFSettings(
         particles=cfg.n_particles, measurement_noise_std=cfg.measurement_noise_std,
         beams_per_ping=cfg.beams_per_ping, predictor=cfg.predictor, raster_resolution=cfg.raster_resolution_m,
         initial_std=PFAgentConfig.initial_std, beam_likelihood=cfg.beam_likelihood, likelihood=cfg.likelihood,
-        map_error_scale=cfg.map_error_scale,
+        map_error_scale=cfg.map_error_scale, xy_noise=cfg.xy_process_noise, yaw_noise=cfg.yaw_process_noise,
     )
 
 
