@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import json
+import warnings
 import zipfile
 from pathlib import Path
 
@@ -107,6 +109,19 @@ def test_same_seed_trains_the_same_model(run_dir: Path, tmp_path: Path):
         with zipfile.ZipFile(run_dir / name) as a, zipfile.ZipFile(tmp_path / "again" / name) as b:
             assert a.read("policy.pth") == b.read("policy.pth"), name
     assert (run_dir / "learning_curve.csv").read_text() == (tmp_path / "again" / "learning_curve.csv").read_text()
+
+
+def test_loading_a_multi_env_run_does_not_warn_about_its_minibatch(tmp_path: Path):
+    """A run trained on 2 envs (rollout 2 x 16 = 32 = one minibatch) is rebuilt on one env to predict:
+    SB3's minibatch-vs-rollout warning is about training and must not fire on every load."""
+    conf = tmp_path / "two.yml"
+    conf.write_text(TINY.replace("n_envs: 1", "n_envs: 2").replace("n_steps: 32", "n_steps: 16")
+                    .replace("batch_size: 16", "batch_size: 32"))
+    train_agent("ppo", ENV, conf, tmp_path / "run", env_kwargs=json.loads(KW), eval_freq=32, n_eval_episodes=1)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message="You have specified a mini-batch size")
+        pol = load_run(tmp_path / "run")
+    assert pol.model.n_steps == 16 and pol.model.batch_size == 32
 
 
 def test_dict_observations_train_normalise_and_evaluate(tmp_path: Path):

@@ -151,8 +151,12 @@ def load_run(run_dir: str | os.PathLike[str], which: str = "best") -> ModelPolic
         raise FileNotFoundError(f"model file not found: {zpath} (the run did not finish; re-run auvgp train-agent)")
     env = SplitEnv(man["env_id"], "validation", man["maps"], man["env_kwargs"])
     cls = algo_class(man["algo"])
-    model = cls(man["policy"], env, policy_kwargs=parse_policy_kwargs(man["policy_kwargs"] or None),
-                device="cpu", seed=man["seed"], **_constructor_only(man))
+    with warnings.catch_warnings():
+        # The policy is rebuilt on one env to predict, never to train: PPO's check of the mini-batch
+        # against the rollout buffer (n_steps x 1 env) does not apply and would warn on every load.
+        warnings.filterwarnings("ignore", message="You have specified a mini-batch size", category=UserWarning)
+        model = cls(man["policy"], env, policy_kwargs=parse_policy_kwargs(man["policy_kwargs"] or None),
+                    device="cpu", seed=man["seed"], **_constructor_only(man))
     try:
         model.set_parameters(str(zpath), exact_match=True, device="cpu")
     except (zipfile.BadZipFile, KeyError, RuntimeError, EOFError, ValueError) as exc:
