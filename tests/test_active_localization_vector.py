@@ -84,7 +84,8 @@ def _lockstep(kwargs: dict[str, Any], seeds: list[int], actions: np.ndarray) -> 
 
 @pytest.mark.parametrize("extra", [{}, {"control_speed": True, "control_cost": 0.5, "faults": {
     "nan_beam_rate": 0.05, "outlier_beam_rate": 0.05, "drop_ping_rate": 0.2, "odometry_gap_rate": 0.2,
-    "odometry_spike_rate": 0.2}}, {"map_path": "oracle", "surveyed_patches": {"count": 3, "radius_m": 60.0}}],
+    "odometry_spike_rate": 0.2}}, {"map_path": "oracle", "surveyed_patches": {"count": 3, "radius_m": 60.0},
+    "patch_spacing_m": 50.0, "yaw_process_noise": 0.001, "xy_process_noise": 0.05}],
     ids=["default", "speed-and-faults", "surveyed-patches"])
 def test_rows_equal_single_env_across_autoresets(extra):
     """Three rows, 15 random actions (some out of bounds: clipped and counted), episodes of 6 steps:
