@@ -138,6 +138,34 @@ def test_map_error_scale_is_tuned_per_kind_and_applied_to_the_correlated_rows(tr
         table2(tune_map_error_scale=(0.0,), out_dir=tmp_path / "c", **kw)
 
 
+def test_calibration_on_the_centre_lines_adds_them_to_the_calibration_only(trained, tmp_path):
+    """calibrate_on_centre: the survey's centre beams join the held-out lines in the calibration;
+    the maps train on the same beams as without it, and the table records and says it."""
+    from auvgp_env.experiments.calibrated_maps import heldout_beams
+    from auvgp_env.experiments.survey import build_terrain, simulate_survey_data
+
+    data = simulate_survey_data(build_terrain(TINY), 1e-3, 0, TINY)
+    ring, lines = heldout_beams(data)
+    both, lines2 = heldout_beams(data, centre=True)
+    np.testing.assert_array_equal(both, ring | ~data.train)
+    np.testing.assert_array_equal(lines, lines2)
+    assert (~data.train).sum() > 0 and not (ring & ~data.train).any()
+    np.testing.assert_array_equal(data.train & ~both, data.train & ~ring)  # the training beams are unchanged
+    res0, _ = trained
+    res = table2(survey=TINY, train_config=TINY_TRAIN, map_seeds=1, pf_seeds=1, length_m=500.0,
+                 settings=PFSettings(particles=30, beams_per_ping=8, raster_resolution=2.0), likelihoods=("correlated",),
+                 calibrate_on_centre=True, out_dir=tmp_path, figures=False, progress=False)
+    assert res.config["calibrate_on_centre"] is True and res0.config["calibrate_on_centre"] is False
+    for kind in ("di", "ui"):
+        rep, rep0 = res.config["calibration"]["0"][kind]["report"], res0.config["calibration"]["0"][kind]["report"]
+        assert rep["n_centre_beams"] == int((~data.train).sum()) and rep0["n_centre_beams"] == 0
+        assert rep["n_heldout_beams"] == rep0["n_heldout_beams"] + rep["n_centre_beams"]
+    assert "calibrated on their held-out survey lines and on the survey's centre lines" in res.to_markdown()
+    for bad in ({"from_dir": tmp_path}, {"calibrate": False}):
+        with pytest.raises(ValueError, match="calibrate_on_centre"):
+            table2(calibrate_on_centre=True, map_seeds=1, pf_seeds=1, progress=False, **bad)
+
+
 def test_transect_geometry_centred_on_the_centre_and_capped():
     start, heading, length = transect_geometry((100.0, 500.0, 200.0, 600.0), 500.0)
     end = start + length * np.array([np.cos(heading), np.sin(heading)])

@@ -239,6 +239,9 @@ class Table2Result:
             lines += ["The SVGP-PF rows fly on the maps with their calibrated error scaled by "
                       + ", ".join(f"{k} {float(v):g}" for k, v in scale.items())
                       + " (tuned per map kind on the tuning seeds; the paper PF rows: as calibrated).", ""]
+        if self.config.get("calibrate_on_centre"):
+            lines += ["The maps were calibrated on their held-out survey lines and on the survey's centre lines "
+                      "(never trained on).", ""]
         for first, second, label in (("UI SVGP-PF", "DI SVGP-PF", "UI − DI (SVGP-PF)"), ("DI SVGP-PF", "DR", "DI SVGP-PF − DR"),
                             ("UI SVGP-PF", "DR", "UI SVGP-PF − DR"), ("UI paper PF", "DI paper PF", "UI − DI (paper PF)"),
                             ("DI SVGP-PF", "DI paper PF", "DI SVGP-PF − DI paper PF"),
@@ -288,10 +291,12 @@ def calibrated_filename(kind: str, yaw_noise: float, seed: int) -> str:
 
 def _load_or_train_maps(from_dir: str | Path | None, terrain: Terrain, survey: SurveyOptions, train_config: TrainConfig,
                         map_seeds: Sequence[int], yaw_noise: float, out: Path | None,
-                        progress: bool, calibrate: bool = True) -> tuple[MapPairs, MapPairs, list[float]]:
+                        progress: bool, calibrate: bool = True,
+                        calibrate_on_centre: bool = False) -> tuple[MapPairs, MapPairs, list[float]]:
     """``(raw map pairs, calibrated map pairs, centre extent)`` by seed: read from a table1 folder
     or trained here. Trained here with ``calibrate``: every 4th survey line held out and each map
-    calibrated on them (``auvgp_env.experiments.calibrated_maps``); read from a folder: the
+    calibrated on them (and on the survey's centre lines with ``calibrate_on_centre``;
+    ``auvgp_env.experiments.calibrated_maps``); read from a folder: the
     ``*_calibrated.map`` files next to the raw ones when present. Seeds without calibrated maps
     are absent from the second dict (their correlated rows use the raw maps)."""
     maps: MapPairs = {}
@@ -322,7 +327,7 @@ def _load_or_train_maps(from_dir: str | Path | None, terrain: Terrain, survey: S
             centre = list(data.centre_extent)
             cfg_s = replace(train_config, seed=int(s))
             if calibrate:
-                (di, ui), cal_pair, _ = train_calibrated_pair(data, cfg_s)
+                (di, ui), cal_pair, _ = train_calibrated_pair(data, cfg_s, calibrate_on_centre=calibrate_on_centre)
                 cal_maps[int(s)] = cal_pair
             else:
                 di, ui = train_pair(data, cfg_s, progress=False)
@@ -480,6 +485,7 @@ def table2(
     settings: PFSettings | None = None,
     likelihoods: Sequence[str] = ("paper", "correlated"),
     calibrate: bool = True,
+    calibrate_on_centre: bool = False,
     tune_measurement_noise: Sequence[float] = (),
     tune_yaw_noise: Sequence[float] = (),
     tune_xy_noise: Sequence[float] = (),
@@ -509,6 +515,9 @@ def table2(
         calibrate: when training the maps here, hold out every 4th survey line and calibrate each
             map on them (``auvgp_env.experiments.calibrated_maps``); with ``from_dir``, calibrated
             maps are used when the folder has them (``*_calibrated.map``).
+        calibrate_on_centre: calibrate each map on the survey's centre lines too (no map is trained
+            on them): soundings across the area the transects fly, as a user would fly a few
+            calibration lines over the area to be navigated. Needs maps trained here with ``calibrate``.
         tune_measurement_noise: candidate sqrt(Q_z) values (m).
         tune_yaw_noise: candidate yaw process-noise stds (rad/√s).
         tune_xy_noise: candidate x/y process-noise stds (m/√s). The combination (Cartesian
@@ -528,6 +537,9 @@ def table2(
     st = settings if settings is not None else PFSettings()
     ms_list, pf_list = _checked_inputs(st, map_seeds, pf_seeds, init_offset)
     _checked_scales(tune_map_error_scale)  # before any map is trained
+    if calibrate_on_centre and (from_dir is not None or not calibrate):
+        raise ValueError("calibrate_on_centre calibrates maps trained here: drop from_dir (--from) and keep "
+                         "calibrate on (no --no-calibrate), or drop calibrate_on_centre (--calibrate-on-centre)")
     if from_dir is not None:
         opts = SurveyOptions.from_dict(Table1Result.load(from_dir).config["survey"])
     else:
@@ -537,7 +549,7 @@ def table2(
     out = ensure_output_dir(out_dir) if out_dir is not None else None
     cfg = train_config if train_config is not None else TrainConfig()
     maps, cal_maps, centre = _load_or_train_maps(from_dir, ter, opts, cfg, ms_list, yaw_noise, out, progress,
-                                                 calibrate=calibrate)
+                                                 calibrate=calibrate, calibrate_on_centre=calibrate_on_centre)
     t0 = time.perf_counter()
     preds: dict[tuple[Any, ...], MapPredictor] = {
         (s, kind): make_predictor(st.predictor, m, resolution_m=st.raster_resolution)
@@ -588,6 +600,7 @@ def table2(
         "init_offset_m": float(init_offset), "centre_extent": centre, "tuning_seeds": tseeds if tuning else [],
         "likelihoods": list(by_lik), "tuning_by_likelihood": tuned, "min_tuning_coverage": MIN_TUNING_COVERAGE,
         "calibrated_map_seeds": sorted(cal_maps),
+        "calibrate_on_centre": bool(calibrate_on_centre),
         "map_error_scale": error_scale,
         "calibration": {str(s): {k: m.metadata.get("calibration", {}) for k, m in zip(("di", "ui"), pair)}
                         for s, pair in cal_maps.items()},
@@ -633,6 +646,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
                         help="correlated likelihood: std of the map's correlated model error (m); default: from the map")
     parser.add_argument("--error-correlation", type=float, default=None, metavar="M",
                         help="correlated likelihood: correlation length of the map error (m); default: from the map")
+    parser.add_argument("--calibrate-on-centre", action="store_true",
+                        help="calibrate each map on the survey's centre lines too (never trained on), "
+                        "i.e. on soundings across the area the transects fly")
     parser.add_argument("--tune-map-error-scale", type=float, nargs="+", default=[], metavar="K",
                         help="candidate map error scales (> 0) for the correlated rows, tuned per map kind after the "
                         "noises on the tuning seeds (default: none, every map as calibrated)")
@@ -662,7 +678,7 @@ def cli_main(args: argparse.Namespace) -> int:
         from_dir=args.from_dir, survey=survey_from_args(args), train_config=train_config_from_args(args),
         map_seeds=args.seeds, pf_seeds=args.pf_seeds, yaw_noise=args.yaw_noise, length_m=args.length,
         init_offset=args.init_offset, settings=st, likelihoods=tuple(args.likelihoods),
-        calibrate=not args.no_calibrate,
+        calibrate=not args.no_calibrate, calibrate_on_centre=args.calibrate_on_centre,
         tune_measurement_noise=args.measurement_noise if len(args.measurement_noise) > 1 else (),
         tune_yaw_noise=args.yaw_process_noise if len(args.yaw_process_noise) > 1 else (),
         tune_xy_noise=args.xy_noise if len(args.xy_noise) > 1 else (),
