@@ -91,6 +91,8 @@ METHODS = ("DR", "DR (true start)", "DI paper PF", "UI paper PF", "DI SVGP-PF", 
 PF_METHODS = {("DI", "paper"): "DI paper PF", ("UI", "paper"): "UI paper PF",
               ("DI", "correlated"): "DI SVGP-PF", ("UI", "correlated"): "UI SVGP-PF"}
 MIN_TUNING_COVERAGE = 0.8  # tuning never selects settings whose 95 % ellipse covers the truth less often
+COVERAGE_TARGET = 0.95  # a consistent filter's 95 % ellipse covers the truth on 95 % of pings
+SCALE_RULES = ("rmse", "coverage")  # how the map error scale is picked among the candidates (_pick_scale)
 TUNE_SEED_OFFSET = 1000  # tuning filter/transect seeds are disjoint from the evaluation seeds
 TRANSECT_SEED_OFFSET = 10_000
 
@@ -238,7 +240,9 @@ class Table2Result:
         if isinstance(scale, dict) and any(float(v) != 1.0 for v in scale.values()):
             lines += ["The SVGP-PF rows fly on the maps with their calibrated error scaled by "
                       + ", ".join(f"{k} {float(v):g}" for k, v in scale.items())
-                      + " (tuned per map kind on the tuning seeds; the paper PF rows: as calibrated).", ""]
+                      + " (tuned per map kind on the tuning seeds"
+                      + (", coverage nearest 0.95" if self.config.get("map_error_scale_rule") == "coverage" else "")
+                      + "; the paper PF rows: as calibrated).", ""]
         if self.config.get("calibrate_on_centre"):
             lines += ["The maps were calibrated on their held-out survey lines and on the survey's centre lines "
                       "(never trained on).", ""]
@@ -421,13 +425,15 @@ def _checked_scales(candidates: Sequence[float]) -> list[float]:
 def _tune_map_error_scale(map_seeds: list[int], preds: dict[tuple[Any, ...], MapPredictor],
                           missions: list[Mission], seeds: list[int], settings: PFSettings,
                           candidates: Sequence[float], init_offset: float, progress: bool,
-                          min_coverage: float = MIN_TUNING_COVERAGE) -> tuple[dict[str, float], dict[str, Any]]:
+                          min_coverage: float = MIN_TUNING_COVERAGE,
+                          rule: str = "rmse") -> tuple[dict[str, float], dict[str, Any]]:
     """The map error scale of the correlated rows, chosen per map kind on the tuning ``missions``.
 
     For every candidate ``k`` (> 0) the correlated filter (``settings``, already tuned) flies on
     every map's predictor with its error scaled by ``k`` (``maps.calibration.with_error_scale``);
-    per kind, the ``k`` with the lowest mean RMSE_xyz among those whose mean 95 % coverage is at
-    least ``min_coverage`` is kept, else the most consistent one, as in :func:`_tune`. Each run
+    per kind, the ``k`` with the lowest mean RMSE_xyz (``rule="rmse"``; ``"coverage"``: the coverage
+    nearest 0.95, :func:`_pick_scale`) among those whose mean 95 % coverage is at least
+    ``min_coverage`` is kept, else the most consistent one, as in :func:`_tune`. Each run
     depends on its own map only, so one pass per ``k`` serves both kinds.
     → ``({"DI": k, "UI": k}, {kind: {str(k): {"rmse_xyz": m, "coverage95": c}}})``.
     """
@@ -446,14 +452,32 @@ def _tune_map_error_scale(map_seeds: list[int], preds: dict[tuple[Any, ...], Map
                       f"{sc['rmse_xyz']:.3f} m, 95 % coverage {sc['coverage95']:.2f}", flush=True)
     chosen: dict[str, float] = {}
     for kind, by_k in scores.items():
-        ok = [key for key, sc in by_k.items() if sc["coverage95"] >= min_coverage]
-        best = (min(ok, key=lambda key: by_k[key]["rmse_xyz"]) if ok
-                else max(by_k, key=lambda key: by_k[key]["coverage95"]))
+        best, reached = _pick_scale(by_k, rule, min_coverage)
         chosen[kind] = float(best)
         if progress:
-            why = "" if ok else f" (no candidate reached {min_coverage:.0%} coverage: the most consistent one)"
+            why = "" if reached else f" (no candidate reached {min_coverage:.0%} coverage: the most consistent one)"
             print(f"[table2] tuned the map error scale of {kind} maps: k = {best}{why}", flush=True)
     return chosen, scores
+
+
+def _pick_scale(by_k: dict[str, dict[str, float]], rule: str = "rmse",
+                min_coverage: float = MIN_TUNING_COVERAGE) -> tuple[str, bool]:
+    """``(chosen key, whether any candidate reached min_coverage)`` among ``{k: {"rmse_xyz", "coverage95"}}``.
+
+    Only candidates with coverage ≥ ``min_coverage`` are eligible (none: the most consistent one).
+    ``"rmse"``: the lowest RMSE. ``"coverage"``: the coverage nearest :data:`COVERAGE_TARGET`
+    (distances compared at the 0.01 the coverage is reported to), ties broken by the lower RMSE —
+    for a user who wants the filter's ellipse to mean what it says more than the last metre.
+    """
+    if rule not in SCALE_RULES:
+        raise ValueError(f"map error scale rule must be one of {list(SCALE_RULES)}, got {rule!r}")
+    ok = [key for key, sc in by_k.items() if sc["coverage95"] >= min_coverage]
+    if not ok:
+        return max(by_k, key=lambda key: by_k[key]["coverage95"]), False
+    if rule == "rmse":
+        return min(ok, key=lambda key: by_k[key]["rmse_xyz"]), True
+    return min(ok, key=lambda key: (round(abs(by_k[key]["coverage95"] - COVERAGE_TARGET), 2),
+                                    by_k[key]["rmse_xyz"])), True
 
 
 def _seeds(n_or_list: int | Sequence[int]) -> list[int]:
@@ -490,6 +514,7 @@ def table2(
     tune_yaw_noise: Sequence[float] = (),
     tune_xy_noise: Sequence[float] = (),
     tune_map_error_scale: Sequence[float] = (),
+    map_error_scale_rule: str = "rmse",
     tune_seeds: int = 1,
     out_dir: str | Path | None = None,
     figures: bool = True,
@@ -529,6 +554,9 @@ def table2(
             for the correlated rows, tuned after the noises and *per map kind* (the DI and UI maps'
             calibrations differ) on the same tuning transects with the same coverage rule; the
             paper's rows keep the map as it is. Empty: every map as calibrated (scale 1).
+        map_error_scale_rule: how that scale is picked (``SCALE_RULES``): ``"rmse"`` (the lowest
+            RMSE, as the other knobs) or ``"coverage"`` (the 95 % coverage nearest 0.95, ties by
+            RMSE); both only among candidates with ≥ ``MIN_TUNING_COVERAGE`` coverage.
         out_dir: writes table2.md/.csv/.json and trajectory.png there.
         figures: write the trajectory figure (first map seed and filter seed).
         progress: print progress lines.
@@ -537,6 +565,8 @@ def table2(
     st = settings if settings is not None else PFSettings()
     ms_list, pf_list = _checked_inputs(st, map_seeds, pf_seeds, init_offset)
     _checked_scales(tune_map_error_scale)  # before any map is trained
+    if map_error_scale_rule not in SCALE_RULES:
+        raise ValueError(f"map_error_scale_rule must be one of {list(SCALE_RULES)}, got {map_error_scale_rule!r}")
     if calibrate_on_centre and (from_dir is not None or not calibrate):
         raise ValueError("calibrate_on_centre calibrates maps trained here: drop from_dir (--from) and keep "
                          "calibrate on (no --no-calibrate), or drop calibrate_on_centre (--calibrate-on-centre)")
@@ -578,7 +608,8 @@ def table2(
     error_scale = {"DI": 1.0, "UI": 1.0}
     if tune_map_error_scale and "correlated" in by_lik:
         error_scale, tuned["correlated"]["map_error_scale"] = _tune_map_error_scale(
-            list(maps), preds, transects(), tseeds, by_lik["correlated"], tune_map_error_scale, init_offset, progress)
+            list(maps), preds, transects(), tseeds, by_lik["correlated"], tune_map_error_scale, init_offset, progress,
+            rule=map_error_scale_rule)
         preds = _with_scales(preds, list(maps), error_scale)
     # The baseline's settings and tuning are the table's (the oracle row uses them too).
     base = "correlated" if "correlated" in by_lik else next(iter(by_lik))
@@ -602,6 +633,7 @@ def table2(
         "calibrated_map_seeds": sorted(cal_maps),
         "calibrate_on_centre": bool(calibrate_on_centre),
         "map_error_scale": error_scale,
+        "map_error_scale_rule": map_error_scale_rule,
         "calibration": {str(s): {k: m.metadata.get("calibration", {}) for k, m in zip(("di", "ui"), pair)}
                         for s, pair in cal_maps.items()},
     }
@@ -652,6 +684,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tune-map-error-scale", type=float, nargs="+", default=[], metavar="K",
                         help="candidate map error scales (> 0) for the correlated rows, tuned per map kind after the "
                         "noises on the tuning seeds (default: none, every map as calibrated)")
+    parser.add_argument("--map-error-scale-rule", choices=SCALE_RULES, default="rmse",
+                        help="how --tune-map-error-scale picks: the lowest RMSE, or the 95 %% coverage nearest 0.95 "
+                        "(both among candidates with >= 80 %% coverage)")
     parser.add_argument("--predictor", choices=predictor_names(), default=d.predictor, help="map query path")
     parser.add_argument("--resampler", choices=resampler_names(), default=d.resampler,
                         help="particle resampling scheme (the paper's: residual)")
@@ -679,6 +714,7 @@ def cli_main(args: argparse.Namespace) -> int:
         map_seeds=args.seeds, pf_seeds=args.pf_seeds, yaw_noise=args.yaw_noise, length_m=args.length,
         init_offset=args.init_offset, settings=st, likelihoods=tuple(args.likelihoods),
         calibrate=not args.no_calibrate, calibrate_on_centre=args.calibrate_on_centre,
+        map_error_scale_rule=args.map_error_scale_rule,
         tune_measurement_noise=args.measurement_noise if len(args.measurement_noise) > 1 else (),
         tune_yaw_noise=args.yaw_process_noise if len(args.yaw_process_noise) > 1 else (),
         tune_xy_noise=args.xy_noise if len(args.xy_noise) > 1 else (),
