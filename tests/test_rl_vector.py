@@ -26,6 +26,17 @@ def test_resolve_picks_native_only_where_one_batched_filter_serves_every_row():
         resolve_vec_env("subproc", ENV, "ui")
 
 
+@pytest.mark.parametrize("vec_env", ["native", "dummy"])
+def test_split_arguments_in_env_kwargs_are_refused_by_name(vec_env: str):
+    """Both vec env kinds and SplitEnv refuse a seabed or map argument: the map setting sets those."""
+    from auvgp_env.experiments.rl_envs import SplitEnv
+
+    with pytest.raises(ValueError, match=r"\['map_path', 'terrain'\] are set by the split"):
+        make_training_vec_env("auvgp_env/FilterTuning-v1", "ui", {"terrain": "x", "map_path": "y"}, 2, 0, vec_env)
+    with pytest.raises(ValueError, match=r"\['terrain_seed'\] are set by the split"):
+        SplitEnv("auvgp_env/FilterTuning-v1", "train", "ui", {"terrain_seed": 3})
+
+
 def test_native_rows_play_the_split_episodes_of_the_dummy_workers():
     n, start = 3, 7
     native, kind = make_training_vec_env(ENV, "ui", KW, n, start, "native")

@@ -18,10 +18,21 @@ import numpy as np
 from auvgp_env.experiments.split_maps import SPLIT_MAP_SETTINGS, ensure_split_maps
 from auvgp_env.experiments.splits import Episode, split_episode
 
-__all__ = ["SplitEnv", "SPLIT_KEYS"]
+__all__ = ["SplitEnv", "SPLIT_KEYS", "split_env_kwargs"]
 
 # Env kwargs that the split sets; a user's env_kwargs may not set them too.
 SPLIT_KEYS = ("terrain", "terrain_seed", "map_path", "map_kind")
+
+
+def split_env_kwargs(env_kwargs: dict[str, Any] | None) -> dict[str, Any]:
+    """A copy of the ``gym.make`` arguments a split env adds its episodes' to; ValueError when one of
+    them is a split's own (``SPLIT_KEYS``: the seabed and its map come from the map setting)."""
+    kw = dict(env_kwargs or {})
+    clash = sorted(set(kw) & set(SPLIT_KEYS))
+    if clash:
+        raise ValueError(f"env_kwargs {clash} are set by the split; choose the map setting with maps= "
+                         "(splits.MAP_SETTINGS) instead")
+    return kw
 
 
 class SplitEnv(gym.Env):
@@ -40,11 +51,7 @@ class SplitEnv(gym.Env):
 
     def __init__(self, env_id: str, split: str, maps: str = "oracle", env_kwargs: dict[str, Any] | None = None,
                  start: int = 0, stride: int = 1, n_episodes: int | None = None) -> None:
-        kw = dict(env_kwargs or {})
-        clash = sorted(set(kw) & set(SPLIT_KEYS))
-        if clash:
-            raise ValueError(f"env_kwargs {clash} are set by the split; choose the map setting with maps= "
-                             "(splits.MAP_SETTINGS) instead")
+        kw = split_env_kwargs(env_kwargs)
         if stride < 1 or start < 0 or (n_episodes is not None and n_episodes < 1):
             raise ValueError(f"need start >= 0, stride >= 1, n_episodes >= 1 or None; got {start}, {stride}, {n_episodes}")
         self.env_id, self.split, self.maps, self.kwargs = env_id, split, maps, kw

@@ -21,7 +21,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from auvgp_env.experiments.rl_envs import SPLIT_KEYS, SplitEnv
+from auvgp_env.experiments.rl_envs import SplitEnv, split_env_kwargs
 from auvgp_env.experiments.splits import split_episode, split_terrains
 
 __all__ = ["VEC_ENVS", "SplitVectorEnv", "resolve_vec_env", "make_training_vec_env"]
@@ -94,11 +94,7 @@ def make_training_vec_env(env_id: str, maps: str, env_kwargs: dict[str, Any], n:
     from auvgp_env.envs.sb3_vec_env import SB3VecEnv
 
     kind = resolve_vec_env(vec_env, env_id, maps)
-    kw = dict(env_kwargs)
-    clash = sorted(set(kw) & set(SPLIT_KEYS))
-    if clash:
-        raise ValueError(f"env_kwargs {clash} are set by the split; choose the map setting with maps= "
-                         "(splits.MAP_SETTINGS) instead")
+    kw = split_env_kwargs(env_kwargs)
     if kind == "native":
         first = split_episode("train", start, maps)
         venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kw, **first.env_kwargs())
