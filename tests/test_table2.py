@@ -167,19 +167,19 @@ def test_calibration_on_the_centre_lines_adds_them_to_the_calibration_only(train
 
 
 def test_scale_rules_pick_by_rmse_or_by_coverage_nearest_the_target():
-    from auvgp_env.experiments.table2 import _pick_scale
+    from auvgp_env.experiments.table2 import _pick_candidate
 
     by_k = {"1": {"rmse_xyz": 14.0, "coverage95": 0.71}, "2": {"rmse_xyz": 14.5, "coverage95": 0.93},
             "4": {"rmse_xyz": 13.9, "coverage95": 1.00}, "8": {"rmse_xyz": 15.0, "coverage95": 0.97}}
-    assert _pick_scale(by_k, "rmse") == ("4", True)  # lowest RMSE among coverage >= 0.8 ("1" is excluded)
-    assert _pick_scale(by_k, "coverage") == ("2", True)  # 0.93 and 0.97 both 0.02 away: the lower RMSE
+    assert _pick_candidate(by_k, "rmse") == ("4", True)  # lowest RMSE among coverage >= 0.8 ("1" is excluded)
+    assert _pick_candidate(by_k, "coverage") == ("2", True)  # 0.93 and 0.97 both 0.02 away: the lower RMSE
     # The distances are compared at the reported 0.01: 0.90 and 1.00 tie, and the RMSE decides.
     tie = {"8": {"rmse_xyz": 22.1, "coverage95": 0.90}, "16": {"rmse_xyz": 19.9, "coverage95": 1.00}}
-    assert _pick_scale(tie, "coverage") == ("16", True)
+    assert _pick_candidate(tie, "coverage") == ("16", True)
     low = {"1": {"rmse_xyz": 9.0, "coverage95": 0.4}, "2": {"rmse_xyz": 12.0, "coverage95": 0.6}}
-    assert _pick_scale(low, "coverage") == ("2", False)  # none reaches 0.8: the most consistent one
+    assert _pick_candidate(low, "coverage") == ("2", False)  # none reaches 0.8: the most consistent one
     with pytest.raises(ValueError, match="rule"):
-        _pick_scale(by_k, "nees")
+        _pick_candidate(by_k, "nees")
     with pytest.raises(ValueError, match="map_error_scale_rule"):
         table2(map_error_scale_rule="best", progress=False)
 

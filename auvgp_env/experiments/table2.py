@@ -92,7 +92,7 @@ PF_METHODS = {("DI", "paper"): "DI paper PF", ("UI", "paper"): "UI paper PF",
               ("DI", "correlated"): "DI SVGP-PF", ("UI", "correlated"): "UI SVGP-PF"}
 MIN_TUNING_COVERAGE = 0.8  # tuning never selects settings whose 95 % ellipse covers the truth less often
 COVERAGE_TARGET = 0.95  # a consistent filter's 95 % ellipse covers the truth on 95 % of pings
-SCALE_RULES = ("rmse", "coverage")  # how the map error scale is picked among the candidates (_pick_scale)
+SCALE_RULES = ("rmse", "coverage")  # how the map error scale is picked among the candidates (_pick_candidate)
 TUNE_SEED_OFFSET = 1000  # tuning filter/transect seeds are disjoint from the evaluation seeds
 TRANSECT_SEED_OFFSET = 10_000
 
@@ -392,10 +392,10 @@ def _tune(map_seeds: list[int], preds: dict[tuple[Any, ...], MapPredictor], tran
         if progress:
             print(f"[table2] tuning {settings.likelihood} {key}: mean RMSE_xyz over DI+UI {tuning[key]:.3f} m, "
                   f"95 % coverage {coverage[key]:.2f}", flush=True)
-    ok = [k for k in tuning if coverage[k] >= min_coverage]
-    best_key = min(ok, key=tuning.__getitem__) if ok else max(coverage, key=coverage.__getitem__)
+    best_key, reached = _pick_candidate({k: {"rmse_xyz": tuning[k], "coverage95": coverage[k]} for k in tuning},
+                                        "rmse", min_coverage)
     if progress:
-        why = "" if ok else f" (no candidate reached {min_coverage:.0%} coverage: the most consistent one)"
+        why = "" if reached else f" (no candidate reached {min_coverage:.0%} coverage: the most consistent one)"
         print(f"[table2] tuned {settings.likelihood}: {best_key}{why} (kept for DI and UI)", flush=True)
     return cands[best_key], tuning, coverage
 
@@ -432,7 +432,7 @@ def _tune_map_error_scale(map_seeds: list[int], preds: dict[tuple[Any, ...], Map
     For every candidate ``k`` (> 0) the correlated filter (``settings``, already tuned) flies on
     every map's predictor with its error scaled by ``k`` (``maps.calibration.with_error_scale``);
     per kind, the ``k`` with the lowest mean RMSE_xyz (``rule="rmse"``; ``"coverage"``: the coverage
-    nearest 0.95, :func:`_pick_scale`) among those whose mean 95 % coverage is at least
+    nearest 0.95, :func:`_pick_candidate`) among those whose mean 95 % coverage is at least
     ``min_coverage`` is kept, else the most consistent one, as in :func:`_tune`. Each run
     depends on its own map only, so one pass per ``k`` serves both kinds.
     → ``({"DI": k, "UI": k}, {kind: {str(k): {"rmse_xyz": m, "coverage95": c}}})``.
@@ -452,7 +452,7 @@ def _tune_map_error_scale(map_seeds: list[int], preds: dict[tuple[Any, ...], Map
                       f"{sc['rmse_xyz']:.3f} m, 95 % coverage {sc['coverage95']:.2f}", flush=True)
     chosen: dict[str, float] = {}
     for kind, by_k in scores.items():
-        best, reached = _pick_scale(by_k, rule, min_coverage)
+        best, reached = _pick_candidate(by_k, rule, min_coverage)
         chosen[kind] = float(best)
         if progress:
             why = "" if reached else f" (no candidate reached {min_coverage:.0%} coverage: the most consistent one)"
@@ -460,17 +460,23 @@ def _tune_map_error_scale(map_seeds: list[int], preds: dict[tuple[Any, ...], Map
     return chosen, scores
 
 
-def _pick_scale(by_k: dict[str, dict[str, float]], rule: str = "rmse",
-                min_coverage: float = MIN_TUNING_COVERAGE) -> tuple[str, bool]:
-    """``(chosen key, whether any candidate reached min_coverage)`` among ``{k: {"rmse_xyz", "coverage95"}}``.
+def _checked_rule(rule: str) -> None:
+    """ValueError unless ``rule`` is one of ``SCALE_RULES``."""
+    if rule not in SCALE_RULES:
+        raise ValueError(f"map_error_scale_rule must be one of {list(SCALE_RULES)}, got {rule!r}")
+
+
+def _pick_candidate(by_k: dict[str, dict[str, float]], rule: str = "rmse",
+                    min_coverage: float = MIN_TUNING_COVERAGE) -> tuple[str, bool]:
+    """``(chosen key, whether any candidate reached min_coverage)`` among ``{k: {"rmse_xyz", "coverage95"}}``:
+    the one selection rule of the noise tuning (:func:`_tune`, always ``"rmse"``) and the map error scale's.
 
     Only candidates with coverage ≥ ``min_coverage`` are eligible (none: the most consistent one).
     ``"rmse"``: the lowest RMSE. ``"coverage"``: the coverage nearest :data:`COVERAGE_TARGET`
     (distances compared at the 0.01 the coverage is reported to), ties broken by the lower RMSE —
     for a user who wants the filter's ellipse to mean what it says more than the last metre.
     """
-    if rule not in SCALE_RULES:
-        raise ValueError(f"map error scale rule must be one of {list(SCALE_RULES)}, got {rule!r}")
+    _checked_rule(rule)
     ok = [key for key, sc in by_k.items() if sc["coverage95"] >= min_coverage]
     if not ok:
         return max(by_k, key=lambda key: by_k[key]["coverage95"]), False
@@ -565,8 +571,7 @@ def table2(
     st = settings if settings is not None else PFSettings()
     ms_list, pf_list = _checked_inputs(st, map_seeds, pf_seeds, init_offset)
     _checked_scales(tune_map_error_scale)  # before any map is trained
-    if map_error_scale_rule not in SCALE_RULES:
-        raise ValueError(f"map_error_scale_rule must be one of {list(SCALE_RULES)}, got {map_error_scale_rule!r}")
+    _checked_rule(map_error_scale_rule)
     if calibrate_on_centre and (from_dir is not None or not calibrate):
         raise ValueError("calibrate_on_centre calibrates maps trained here: drop from_dir (--from) and keep "
                          "calibrate on (no --no-calibrate), or drop calibrate_on_centre (--calibrate-on-centre)")
