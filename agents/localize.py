@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -40,6 +41,7 @@ __all__ = [
     "CHI2_2DOF_95",
     "consistency",
     "initial_pose_offset",
+    "initial_pose_from_prior",
     "offmap_pings",
     "run_localization",
     "add_cli_arguments",
@@ -195,6 +197,22 @@ def initial_pose_offset(pose_gt: ArrayLike, offset_m: float, rng: np.random.Gene
     p = np.asarray(pose_gt, dtype=np.float64).copy()
     a = rng.uniform(0.0, 2.0 * np.pi)
     p[:2] += float(offset_m) * np.array([np.cos(a), np.sin(a)])
+    return p
+
+
+def initial_pose_from_prior(pose_gt: ArrayLike, std_m: float, rng: np.random.Generator) -> NDArray[np.float64]:
+    """``pose_gt`` ``(6,)`` with an x, y error drawn from ``N(0, std_m² I)`` (m, map frame); the rest unchanged.
+
+    The start of a consistency check: when ``std_m`` is the filter's own initial spread
+    (``PFSettings.init_std``), the truth lies inside the first ping's 95 % ellipse on 95 % of the
+    draws. A fixed offset (:func:`initial_pose_offset`) cannot test that: 20 m against a 15 m
+    spread is always inside (NEES 1.8 < 5.99). Draws exactly one ``rng.standard_normal(2)``.
+    """
+    s = float(std_m)
+    if not (math.isfinite(s) and s >= 0):
+        raise ValueError(f"the initial x, y error std must be a finite distance >= 0 (m), got {std_m}")
+    p = np.asarray(pose_gt, dtype=np.float64).copy()
+    p[:2] += s * rng.standard_normal(2)
     return p
 
 

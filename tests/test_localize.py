@@ -13,6 +13,7 @@ from agents.localize import (
     CHI2_2DOF_95,
     add_cli_arguments,
     consistency,
+    initial_pose_from_prior,
     initial_pose_offset,
     run_localization,
     settings_from_args,
@@ -147,6 +148,27 @@ def test_initial_pose_offset_is_one_uniform_draw_of_the_direction():
     expected[:2] += 20.0 * np.array([np.cos(a), np.sin(a)])
     np.testing.assert_array_equal(p, expected)
     assert rng_a.random() == rng_b.random()  # both generators are at the same state
+
+
+def test_initial_pose_from_prior_draws_a_gaussian_xy_error_and_nothing_else():
+    gt = np.array([10.0, -5.0, -20.0, 0.01, 0.02, 0.3])
+    rng = np.random.default_rng(3)
+    draws = np.stack([initial_pose_from_prior(gt, 15.0, rng) for _ in range(4000)])
+    np.testing.assert_array_equal(draws[:, 2:], np.broadcast_to(gt[2:], (4000, 4)))  # only x, y move
+    e = (draws[:, :2] - gt[:2]) / 15.0
+    # q = |e|² is chi-square with 2 dof (mean 2, sd 2): the mean of 4000 has sd 0.032, so ±0.15 is ~5 sd.
+    q = (e ** 2).sum(1)
+    assert abs(q.mean() - 2.0) < 0.15
+    # 95 % of the draws lie inside the 95 % ellipse of the cloud (binomial sd 0.0034 at n = 4000).
+    assert abs(np.mean(q <= CHI2_2DOF_95) - 0.95) < 0.015
+    a, b = np.random.default_rng(7), np.random.default_rng(7)
+    p = initial_pose_from_prior(gt, 2.0, a)
+    np.testing.assert_array_equal(p[:2], gt[:2] + 2.0 * b.standard_normal(2))  # one draw of two normals
+    assert a.random() == b.random()
+    np.testing.assert_array_equal(initial_pose_from_prior(gt, 0.0, a), gt)
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="initial x, y error std"):
+            initial_pose_from_prior(gt, bad, a)
 
 
 def test_transect_off_the_map_warns_and_falls_back_to_dead_reckoning(world, capsys):

@@ -15,7 +15,15 @@ from auvgp_env.cli import main
 from auvgp_env.experiments.survey import SurveyOptions
 from auvgp_env.experiments.table1 import map_filename
 from auvgp_env.experiments.table1_result import Table1Result
-from auvgp_env.experiments.table2 import METHODS, Table2Result, add_cli_arguments, table2, transect_geometry
+from auvgp_env.experiments.table2 import (
+    INIT_ERRORS,
+    METHODS,
+    StartError,
+    Table2Result,
+    add_cli_arguments,
+    table2,
+    transect_geometry,
+)
 from maps.predictor import predictor_names
 from maps.train import TrainConfig
 
@@ -166,6 +174,44 @@ def test_calibration_on_the_centre_lines_adds_them_to_the_calibration_only(train
             table2(calibrate_on_centre=True, map_seeds=1, pf_seeds=1, progress=False, **bad)
 
 
+def test_prior_start_draws_each_seed_its_own_error_from_the_cloud_and_pairs_dr_with_the_filters(trained, tmp_path):
+    """init_error="prior": each filter seed starts from an x, y error drawn from the filter's initial
+    cloud (init_std), the same for DR and every filter of that seed; "offset" keeps the paper's 20 m."""
+    from auvgp_env.experiments.survey import build_terrain
+    from auvgp_env.experiments.table2 import simulate_transects
+
+    res0, _ = trained
+    st = PFSettings(particles=30, beams_per_ping=8, raster_resolution=2.0, init_std=6.0)
+    res = table2(survey=TINY, train_config=TINY_TRAIN, map_seeds=1, pf_seeds=2, length_m=500.0, settings=st,
+                 likelihoods=("correlated",), init_error="prior", out_dir=tmp_path, figures=False, progress=False)
+    assert res.config["init_error"] == "prior" and res.config["init_error_std_m"] == 6.0
+    assert res0.config["init_error"] == "offset" and res0.config["init_error_std_m"] is None
+    assert "drawn from the filter's initial cloud (std 6 m" in res.to_markdown()
+    # The draws themselves: seeded by the filter seed alone, x and y only, different per seed.
+    centre = res.config["centre_extent"]
+    ms = simulate_transects(build_terrain(TINY), centre, TINY, [0, 1], 500.0, 1e-3)
+    start = StartError("prior", 20.0, 6.0)
+    p0, p1 = start.initial_pose(ms[0], 0), start.initial_pose(ms[1], 1)
+    assert p0 is not None and p1 is not None
+    np.testing.assert_array_equal(p0, start.initial_pose(ms[0], 0))  # deterministic under the seed
+    e0, e1 = p0[:2] - ms[0].poses_gt[0, :2], p1[:2] - ms[1].poses_gt[0, :2]
+    assert not np.allclose(e0, e1) and 0 < np.hypot(*e0) < 6 * 6.0  # a 6-sigma bound on a 2-D normal draw
+    np.testing.assert_array_equal(p0[2:], ms[0].poses_gt[0, 2:])
+    assert StartError("offset").initial_pose(ms[0], 0) is None  # run_localization's own 20 m draw
+    # DR's first estimate is the drawn start, so its error at the first ping is that draw's (m; DR
+    # integrates one ping of odometry, so the first error moves by at most a few cm).
+    for seed, e in ((0, e0), (1, e1)):
+        dr = [r for r in res.runs if r["method"] == "DR" and r["pf_seed"] == seed][0]["_res"]
+        assert dr.position_error[0] == pytest.approx(np.hypot(*e), abs=0.1)
+        pf = [r for r in res.runs if r["method"] == "UI SVGP-PF" and r["pf_seed"] == seed][0]["_res"]
+        np.testing.assert_array_equal(pf.initial_pose, dr.initial_pose)
+    assert set(INIT_ERRORS) == {"offset", "prior"}
+    with pytest.raises(ValueError, match="init_error must be one of"):
+        table2(init_error="uniform", progress=False)
+    with pytest.raises(ValueError, match="std_m"):
+        StartError("prior", 20.0, -1.0)
+
+
 def test_scale_rules_pick_by_rmse_or_by_coverage_nearest_the_target():
     from auvgp_env.experiments.table2 import _pick_candidate
 
@@ -233,6 +279,9 @@ def test_cli_choices_come_from_the_registries():
     for name in resampler_names():
         assert parser.parse_args(["--out", "x", "--resampler", name]).resampler == name
     assert parser.parse_args(["--out", "x"]).resampler == PFSettings().resampler
-    for flag in ("--predictor", "--resampler"):
+    for name in INIT_ERRORS:
+        assert parser.parse_args(["--out", "x", "--init-error", name]).init_error == name
+    assert parser.parse_args(["--out", "x"]).init_error == "offset"  # the paper's protocol by default
+    for flag in ("--predictor", "--resampler", "--init-error"):
         with pytest.raises(SystemExit):
             parser.parse_args(["--out", "x", flag, "nope"])

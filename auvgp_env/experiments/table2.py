@@ -49,7 +49,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.dr_agent import DeadReckoningAgent
-from agents.localize import LocalizationResult, run_localization
+from agents.localize import LocalizationResult, initial_pose_from_prior, run_localization
 from agents.pf_agent import LIKELIHOODS, PFSettings, make_pf_agent
 from agents.resampling import resampler_names
 from auvgp_env.experiments.calibrated_maps import train_calibrated_pair
@@ -78,6 +78,8 @@ from maps.train import TrainConfig
 
 __all__ = [
     "METHODS",
+    "INIT_ERRORS",
+    "StartError",
     "Table2Result",
     "transect_geometry",
     "simulate_transects",
@@ -92,11 +94,50 @@ PF_METHODS = {("DI", "paper"): "DI paper PF", ("UI", "paper"): "UI paper PF",
               ("DI", "correlated"): "DI SVGP-PF", ("UI", "correlated"): "UI SVGP-PF"}
 MIN_TUNING_COVERAGE = 0.8  # tuning never selects settings whose 95 % ellipse covers the truth less often
 COVERAGE_TARGET = 0.95  # a consistent filter's 95 % ellipse covers the truth on 95 % of pings
+# How a run's initial estimate is displaced from the true start (StartError): the paper's fixed offset, or
+# an x, y error drawn from the filter's own initial cloud (a consistency check from the first ping).
+INIT_ERRORS = ("offset", "prior")
+_PRIOR_STREAM = 0x5EED  # the "prior" draws' generator stream, apart from run_localization's own (seed alone)
 SCALE_RULES = ("rmse", "coverage")  # how the map error scale is picked among the candidates (_pick_candidate)
 TUNE_SEED_OFFSET = 1000  # tuning filter/transect seeds are disjoint from the evaluation seeds
 TRANSECT_SEED_OFFSET = 10_000
 
 MapPairs = dict[int, tuple[SVGPMap, SVGPMap]]  # survey seed -> (DI map, UI map)
+
+
+@dataclass(frozen=True)
+class StartError:
+    """How each run's initial estimate is displaced from the true start; DR and every filter of one
+    filter seed start from the same estimate, so their differences stay paired.
+
+    Attributes:
+        kind: ``"offset"`` (the paper's: ``offset_m`` metres in a seeded random direction) or
+            ``"prior"`` (an x, y error drawn from ``N(0, std_m² I)``, the filter's initial cloud:
+            then a consistent filter's 95 % ellipse covers the truth on 95 % of the first pings, which
+            a fixed 20 m offset inside a 15 m cloud never tests; ``agents.localize.initial_pose_from_prior``).
+        offset_m: the fixed offset (m).
+        std_m: the x, y std of the ``"prior"`` draw (m).
+    """
+
+    kind: str = "offset"
+    offset_m: float = 20.0
+    std_m: float = 15.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in INIT_ERRORS:
+            raise ValueError(f"init_error must be one of {list(INIT_ERRORS)}, got {self.kind!r}")
+        for name in ("offset_m", "std_m"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"the initial error's {name} must be a finite distance >= 0 (m), got {v}")
+
+    def initial_pose(self, mission: Mission, seed: int) -> NDArray[np.float64] | None:
+        """The initial estimate ``(6,)`` of filter seed ``seed`` (map frame), or None for ``"offset"``:
+        ``run_localization`` then draws its own direction from the seed, as every earlier table did."""
+        if self.kind == "offset":
+            return None
+        rng = np.random.default_rng([int(seed), _PRIOR_STREAM])
+        return initial_pose_from_prior(np.asarray(mission.poses_gt, dtype=np.float64)[0], self.std_m, rng)
 
 
 def transect_geometry(centre_extent: Sequence[float], length_m: float) -> tuple[NDArray[np.float64], float, float]:
@@ -139,7 +180,7 @@ def _row(map_seed: int, pf_seed: int, method: str, rmse_xyz: float, rmse_heading
 
 
 def _run_all(map_seeds: Sequence[int], preds: dict[tuple[Any, ...], MapPredictor], missions: list[Mission],
-             pf_seeds: Sequence[int], settings: PFSettings | dict[str, PFSettings], init_offset: float,
+             pf_seeds: Sequence[int], settings: PFSettings | dict[str, PFSettings], start: StartError,
              oracle: MapPredictor | None = None) -> list[dict[str, Any]]:
     """Every (map seed, filter seed, method) run → list of row dicts (+ trajectories under ``_res``).
 
@@ -148,15 +189,17 @@ def _run_all(map_seeds: Sequence[int], preds: dict[tuple[Any, ...], MapPredictor
     ``likelihood`` decides the rows) or one per likelihood (``"paper"``, ``"correlated"``).
     ``oracle``: a predictor of the true seabed; adds one "PF on true seabed" run per filter seed
     (``map_seed`` −1) with the first settings, the filter's upper bound with a perfect map.
+    ``start``: the initial estimate of each filter seed, shared by all its runs.
     """
     by_lik = settings if isinstance(settings, dict) else {settings.likelihood: settings}
     first = next(iter(by_lik.values()))
     rows: list[dict[str, Any]] = []
     for r, mission in zip(pf_seeds, missions):
-        dr = run_localization(mission, DeadReckoningAgent(), init_offset=init_offset, seed=int(r))
+        init = start.initial_pose(mission, int(r))
+        dr = run_localization(mission, DeadReckoningAgent(), init, init_offset=start.offset_m, seed=int(r))
         if oracle is not None:
-            res = run_localization(mission, make_pf_agent(oracle, first, mission.sonar),
-                                   init_offset=init_offset, seed=int(r))
+            res = run_localization(mission, make_pf_agent(oracle, first, mission.sonar), init,
+                                   init_offset=start.offset_m, seed=int(r))
             rows.append(_row(-1, int(r), "PF on true seabed", res.rmse_xyz, res.rmse_heading,
                              float(res.position_error[-1]), res.seconds, res))
         for ms in map_seeds:
@@ -166,8 +209,8 @@ def _run_all(map_seeds: Sequence[int], preds: dict[tuple[Any, ...], MapPredictor
                              float(dr.dr_position_error[-1]), 0.0, None))
             for (lik, st), kind in itertools.product(by_lik.items(), ("DI", "UI")):
                 pred = preds[_correlated_key(preds, ms, kind)] if lik == "correlated" else preds[(ms, kind)]
-                res = run_localization(mission, make_pf_agent(pred, st, mission.sonar),
-                                       init_offset=init_offset, seed=int(r))
+                res = run_localization(mission, make_pf_agent(pred, st, mission.sonar), init,
+                                       init_offset=start.offset_m, seed=int(r))
                 rows.append(_row(ms, int(r), PF_METHODS[(kind, lik)], res.rmse_xyz, res.rmse_heading,
                                  float(res.position_error[-1]), res.seconds, res,
                                  failed_updates=float(res.diagnostics.get("n_failed_updates", float("nan")))))
@@ -243,6 +286,10 @@ class Table2Result:
                       + " (tuned per map kind on the tuning seeds"
                       + (", coverage nearest 0.95" if self.config.get("map_error_scale_rule") == "coverage" else "")
                       + "; the paper PF rows: as calibrated).", ""]
+        if self.config.get("init_error") == "prior":
+            lines += [f"Every run started from an x, y error drawn from the filter's initial cloud "
+                      f"(std {float(self.config.get('init_error_std_m') or float('nan')):g} m; DR from the same "
+                      "estimate), not from the paper's fixed offset.", ""]
         if self.config.get("calibrate_on_centre"):
             lines += ["The maps were calibrated on their held-out survey lines and on the survey's centre lines "
                       "(never trained on).", ""]
@@ -352,7 +399,7 @@ def _load_or_train_maps(from_dir: str | Path | None, terrain: Terrain, survey: S
 
 def _tune(map_seeds: list[int], preds: dict[tuple[Any, ...], MapPredictor], transects: Callable[[], list[Mission]],
           seeds: list[int], settings: PFSettings, candidates: tuple[Sequence[float], Sequence[float], Sequence[float]],
-          init_offset: float, progress: bool,
+          start: StartError, progress: bool,
           min_coverage: float = MIN_TUNING_COVERAGE) -> tuple[PFSettings, dict[str, float], dict[str, float]]:
     """The combination of ``candidates`` with the lowest mean RMSE_xyz over DI and UI maps among those
     whose mean 95 % coverage is at least ``min_coverage`` → ``(settings, tuning, coverage)``.
@@ -384,7 +431,7 @@ def _tune(map_seeds: list[int], preds: dict[tuple[Any, ...], MapPredictor], tran
         # Only the measurement noise tuned: the key is its value (m), as the table prints it.
         key = f"{q:g}" if tuned_axes == ["measurement_noise_std"] else (
             f"sqrt_Qz={q:g} m, yaw={yw:g} rad/sqrt(s), xy={xyn:g} m/sqrt(s)")
-        rows = [r for r in _run_all(map_seeds, preds, missions, seeds, cand, init_offset)
+        rows = [r for r in _run_all(map_seeds, preds, missions, seeds, cand, start)
                 if r["method"] in PF_METHODS.values()]
         tuning[key] = float(np.mean([r["rmse_xyz"] for r in rows]))
         coverage[key] = float(np.mean([r["coverage95"] for r in rows]))
@@ -424,7 +471,7 @@ def _checked_scales(candidates: Sequence[float]) -> list[float]:
 
 def _tune_map_error_scale(map_seeds: list[int], preds: dict[tuple[Any, ...], MapPredictor],
                           missions: list[Mission], seeds: list[int], settings: PFSettings,
-                          candidates: Sequence[float], init_offset: float, progress: bool,
+                          candidates: Sequence[float], start: StartError, progress: bool,
                           min_coverage: float = MIN_TUNING_COVERAGE,
                           rule: str = "rmse") -> tuple[dict[str, float], dict[str, Any]]:
     """The map error scale of the correlated rows, chosen per map kind on the tuning ``missions``.
@@ -441,7 +488,7 @@ def _tune_map_error_scale(map_seeds: list[int], preds: dict[tuple[Any, ...], Map
     scores: dict[str, dict[str, dict[str, float]]] = {"DI": {}, "UI": {}}
     for k in ks:
         rows = _run_all(map_seeds, _with_scales(preds, map_seeds, {"DI": k, "UI": k}), missions, seeds, settings,
-                        init_offset)
+                        start)
         for kind in ("DI", "UI"):
             rs = [r for r in rows if r["method"] == PF_METHODS[(kind, "correlated")]]
             scores[kind][f"{k:g}"] = {"rmse_xyz": float(np.mean([r["rmse_xyz"] for r in rs])),
@@ -512,6 +559,7 @@ def table2(
     yaw_noise: float = 1e-3,
     length_m: float = 500.0,
     init_offset: float = 20.0,
+    init_error: str = "offset",
     settings: PFSettings | None = None,
     likelihoods: Sequence[str] = ("paper", "correlated"),
     calibrate: bool = True,
@@ -539,6 +587,10 @@ def table2(
         yaw_noise: DR yaw-rate noise of the surveys and the transect (rad/s; paper 1e-3).
         length_m: transect length (m; capped at 90 % of the centre diagonal).
         init_offset: distance of the initial estimate from the true start (m; paper ~20).
+        init_error: ``"offset"`` (the paper's: ``init_offset`` m in a seeded random direction) or
+            ``"prior"`` (an x, y error drawn from the filter's initial cloud, ``settings.init_std``,
+            for tuning and evaluation alike; :class:`StartError`): a consistency check, since a fixed
+            offset inside the cloud is covered by its ellipse whatever the filter does next.
         settings: filter settings; ``tune_measurement_noise`` overrides its measurement noise.
         likelihoods: the filter likelihoods with rows in the table (``agents.pf_agent.LIKELIHOODS``;
             ``settings.likelihood`` is overridden per row), each tuned on its own. The paper's
@@ -570,6 +622,7 @@ def table2(
     t_start = time.perf_counter()
     st = settings if settings is not None else PFSettings()
     ms_list, pf_list = _checked_inputs(st, map_seeds, pf_seeds, init_offset)
+    start_error = StartError(init_error, init_offset, st.init_std)
     _checked_scales(tune_map_error_scale)  # before any map is trained
     _checked_rule(map_error_scale_rule)
     if calibrate_on_centre and (from_dir is not None or not calibrate):
@@ -607,13 +660,13 @@ def table2(
         # The paper's rows are the paper's filter: its likelihood and one update per ping.
         base_lik = replace(st, likelihood=lik, progressive=st.progressive and lik != "paper")
         s_lik, rm, cv = _tune(list(maps), preds, transects, tseeds, base_lik,
-                              (tune_measurement_noise, tune_yaw_noise, tune_xy_noise), init_offset, progress)
+                              (tune_measurement_noise, tune_yaw_noise, tune_xy_noise), start_error, progress)
         by_lik[lik] = s_lik
         tuned[lik] = {"rmse_xyz": rm, "coverage95": cv}
     error_scale = {"DI": 1.0, "UI": 1.0}
     if tune_map_error_scale and "correlated" in by_lik:
         error_scale, tuned["correlated"]["map_error_scale"] = _tune_map_error_scale(
-            list(maps), preds, transects(), tseeds, by_lik["correlated"], tune_map_error_scale, init_offset, progress,
+            list(maps), preds, transects(), tseeds, by_lik["correlated"], tune_map_error_scale, start_error, progress,
             rule=map_error_scale_rule)
         preds = _with_scales(preds, list(maps), error_scale)
     # The baseline's settings and tuning are the table's (the oracle row uses them too).
@@ -622,7 +675,7 @@ def table2(
     st, tuning = by_lik[base], tuned[base]["rmse_xyz"]
     t0 = time.perf_counter()
     missions = simulate_transects(ter, centre, opts, pf_list, length_m, yaw_noise)
-    runs = _run_all(list(maps), preds, missions, pf_list, by_lik, init_offset, oracle=GroundTruthPredictor(ter))
+    runs = _run_all(list(maps), preds, missions, pf_list, by_lik, start_error, oracle=GroundTruthPredictor(ter))
     if progress:
         print(f"[table2] {len(runs)} runs in {time.perf_counter() - t0:.1f} s", flush=True)
     start, heading, length = transect_geometry(centre, length_m)
@@ -633,7 +686,8 @@ def table2(
         "map_seeds": ms_list, "pf_seeds": pf_list, "yaw_noise": float(yaw_noise),
         "transect": {"start_xy": start.tolist(), "heading_rad": heading, "length_m": length,
                      "n_pings": int(missions[0].n_pings), "seed": f"{TRANSECT_SEED_OFFSET} + filter seed"},
-        "init_offset_m": float(init_offset), "centre_extent": centre, "tuning_seeds": tseeds if tuning else [],
+        "init_offset_m": float(init_offset), "init_error": init_error,
+        "init_error_std_m": float(st.init_std) if init_error == "prior" else None, "centre_extent": centre, "tuning_seeds": tseeds if tuning else [],
         "likelihoods": list(by_lik), "tuning_by_likelihood": tuned, "min_tuning_coverage": MIN_TUNING_COVERAGE,
         "calibrated_map_seeds": sorted(cal_maps),
         "calibrate_on_centre": bool(calibrate_on_centre),
@@ -662,6 +716,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pf-seeds", type=int, default=3, help="filter seeds per map pair (0..N-1); each also draws a new transect")
     parser.add_argument("--length", type=float, default=500.0, help="transect length over the centre (m)")
     parser.add_argument("--init-offset", type=float, default=20.0, help="initial estimate's distance from the true start (m)")
+    parser.add_argument("--init-error", choices=INIT_ERRORS, default="offset",
+                        help="offset: the paper's fixed --init-offset in a random direction; prior: an x, y error drawn "
+                        "from the filter's initial cloud (--init-std), a consistency check from the first ping")
     d = PFSettings()
     parser.add_argument("--particles", type=int, default=d.particles, help="particles J")
     parser.add_argument("--measurement-noise", type=float, nargs="+", default=[d.measurement_noise_std],
@@ -717,7 +774,7 @@ def cli_main(args: argparse.Namespace) -> int:
     res = table2(
         from_dir=args.from_dir, survey=survey_from_args(args), train_config=train_config_from_args(args),
         map_seeds=args.seeds, pf_seeds=args.pf_seeds, yaw_noise=args.yaw_noise, length_m=args.length,
-        init_offset=args.init_offset, settings=st, likelihoods=tuple(args.likelihoods),
+        init_offset=args.init_offset, init_error=args.init_error, settings=st, likelihoods=tuple(args.likelihoods),
         calibrate=not args.no_calibrate, calibrate_on_centre=args.calibrate_on_centre,
         map_error_scale_rule=args.map_error_scale_rule,
         tune_measurement_noise=args.measurement_noise if len(args.measurement_noise) > 1 else (),
