@@ -124,6 +124,22 @@ def test_loading_a_multi_env_run_does_not_warn_about_its_minibatch(tmp_path: Pat
     assert pol.model.n_steps == 16 and pol.model.batch_size == 32
 
 
+def test_training_writes_nothing_outside_the_run_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    """SB3's default logger made an empty tempdir/SB3-<date> folder on every learn() (hundreds a day)."""
+    import tempfile
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    (tmp_path / "tiny.yml").write_text(TINY)
+    train_agent("ppo", ENV, tmp_path / "tiny.yml", tmp_path / "run", env_kwargs=json.loads(KW), eval_freq=32,
+                n_eval_episodes=1)
+    assert (tmp_path / "run" / "model.zip").is_file()
+    # (torch may put its own compile cache there: only SB3's folders are this runner's doing)
+    assert [p.name for p in tmp.iterdir() if p.name.startswith("SB3-")] == []
+
+
 def test_dict_observations_train_normalise_and_evaluate(tmp_path: Path):
     """TerrainLocalization's Dict observation: MultiInputPolicy, per-key normaliser saved and applied."""
     from auvgp_env.experiments.rl_envs import SplitEnv, run_episodes

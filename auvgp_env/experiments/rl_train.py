@@ -52,6 +52,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from stable_baselines3.common.logger import Logger
 
 from auvgp_env.experiments.rl_config import ALGOS, Hyperparams, algo_class, load_hyperparams, parse_policy_kwargs
 from auvgp_env.experiments.rl_envs import SplitEnv
@@ -395,6 +396,9 @@ def train_or_resume(algo: str, env_id: str, conf: str | os.PathLike[str], out_di
         eval_env = VecNormalize(eval_env, training=False, norm_reward=False, gamma=gamma)
     model = algo_class(hp.algo)(hp.policy, venv, seed=int(seed), device="cpu", verbose=0,
                                 policy_kwargs=hp.policy_kwargs, **hp.algo_kwargs)
+    # SB3's default logger makes an empty tempdir/SB3-<time> folder on every learn(), even at verbose 0;
+    # the run folder holds everything this runner records, so nothing is written outside it.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     if ckpt is not None:
         _restore_model(model, ckpt, state, arrays)
 
