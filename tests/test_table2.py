@@ -208,6 +208,8 @@ def test_prior_start_draws_each_seed_its_own_error_from_the_cloud_and_pairs_dr_w
     assert set(INIT_ERRORS) == {"offset", "prior"}
     with pytest.raises(ValueError, match="init_error must be one of"):
         table2(init_error="uniform", progress=False)
+    with pytest.raises(ValueError, match="x and y stds differ"):
+        table2(init_error="prior", settings=PFSettings(initial_std=(15.0, 5.0, 0.1, 0.0, 0.0, 0.05)), progress=False)
     with pytest.raises(ValueError, match="std_m"):
         StartError("prior", 20.0, -1.0)
 

@@ -588,7 +588,8 @@ def table2(
         length_m: transect length (m; capped at 90 % of the centre diagonal).
         init_offset: distance of the initial estimate from the true start (m; paper ~20).
         init_error: ``"offset"`` (the paper's: ``init_offset`` m in a seeded random direction) or
-            ``"prior"`` (an x, y error drawn from the filter's initial cloud, ``settings.init_std``,
+            ``"prior"`` (an x, y error drawn from the filter's initial cloud, the x, y std of
+            ``settings.initial_cloud_std()``,
             for tuning and evaluation alike; :class:`StartError`): a consistency check, since a fixed
             offset inside the cloud is covered by its ellipse whatever the filter does next.
         settings: filter settings; ``tune_measurement_noise`` overrides its measurement noise.
@@ -622,7 +623,12 @@ def table2(
     t_start = time.perf_counter()
     st = settings if settings is not None else PFSettings()
     ms_list, pf_list = _checked_inputs(st, map_seeds, pf_seeds, init_offset)
-    start_error = StartError(init_error, init_offset, st.init_std)
+    cloud = st.initial_cloud_std()
+    if init_error == "prior" and cloud[0] != cloud[1]:
+        raise ValueError(f"init_error='prior' draws one x, y std from the filter's initial cloud, but its x and y stds "
+                         f"differ ({cloud[0]:g}, {cloud[1]:g} m): give settings.initial_std equal x and y, or use "
+                         "init_error='offset'")
+    start_error = StartError(init_error, init_offset, float(cloud[0]))
     _checked_scales(tune_map_error_scale)  # before any map is trained
     _checked_rule(map_error_scale_rule)
     if calibrate_on_centre and (from_dir is not None or not calibrate):
@@ -687,7 +693,7 @@ def table2(
         "transect": {"start_xy": start.tolist(), "heading_rad": heading, "length_m": length,
                      "n_pings": int(missions[0].n_pings), "seed": f"{TRANSECT_SEED_OFFSET} + filter seed"},
         "init_offset_m": float(init_offset), "init_error": init_error,
-        "init_error_std_m": float(st.init_std) if init_error == "prior" else None, "centre_extent": centre, "tuning_seeds": tseeds if tuning else [],
+        "init_error_std_m": start_error.std_m if init_error == "prior" else None, "centre_extent": centre, "tuning_seeds": tseeds if tuning else [],
         "likelihoods": list(by_lik), "tuning_by_likelihood": tuned, "min_tuning_coverage": MIN_TUNING_COVERAGE,
         "calibrated_map_seeds": sorted(cal_maps),
         "calibrate_on_centre": bool(calibrate_on_centre),
