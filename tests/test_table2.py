@@ -104,6 +104,36 @@ def test_reuse_of_a_table1_folder_gives_the_same_table(trained, tmp_path):
         assert a["rmse_xyz"] == pytest.approx(b["rmse_xyz"], rel=1e-9, abs=1e-9)
 
 
+def test_reuse_of_a_table2_folder_gives_the_same_table(trained, tmp_path):
+    """A table2 run that trained its maps is itself a source: --from reads its table2.json and maps/."""
+    from auvgp_env.experiments.table2 import source_config
+
+    res, out = trained
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "maps").symlink_to(out / "maps")
+    res.save(src)  # table2.json only: no table1.json in this folder
+    assert source_config(src)["centre_extent"] == res.config["centre_extent"]
+    st = PFSettings(particles=30, beams_per_ping=8, raster_resolution=2.0,
+                    measurement_noise_std=res.settings.measurement_noise_std)
+    again = table2(from_dir=src, map_seeds=1, pf_seeds=2, settings=st, likelihoods=("correlated",),
+                   out_dir=tmp_path / "again", figures=False, progress=False)
+    want = [r for r in res.runs if "paper" not in r["method"]]
+    assert [r["method"] for r in again.runs] == [r["method"] for r in want]
+    for a, b in zip(again.runs, want):
+        assert a["rmse_xyz"] == pytest.approx(b["rmse_xyz"], rel=1e-9, abs=1e-9)  # same maps, transects, seeds
+    # Its table files are this run's inputs: writing the new table over them is refused.
+    with pytest.raises(ValueError, match="the folder the maps are read from"):
+        table2(from_dir=src, map_seeds=1, pf_seeds=1, settings=st, out_dir=src, progress=False)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="neither table1.json nor table2.json"):
+        table2(from_dir=tmp_path / "empty", map_seeds=1, pf_seeds=1, progress=False)
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "table2.json").write_text('{"config": {"survey": null}}')
+    with pytest.raises(ValueError, match="not a table2 result"):
+        table2(from_dir=tmp_path / "bad", map_seeds=1, pf_seeds=1, progress=False)
+
+
 def test_joint_tuning_picks_the_best_combination_for_both_maps(trained, tmp_path):
     res, out = trained
     Table1Result([], [1e-3], {"survey": TINY.to_dict(), "centre_extent": res.config["centre_extent"]}).save(out)

@@ -65,7 +65,7 @@ from auvgp_env.experiments.survey import (
 )
 from auvgp_env.experiments.table1 import add_train_arguments, map_filename, train_config_from_args, train_pair
 from auvgp_env.experiments.table1_result import Table1Result
-from auvgp_env.fileio import ensure_output_dir, write_text
+from auvgp_env.fileio import ensure_output_dir, read_text, write_text
 from auvgp_env.sim.mission import Mission
 from auvgp_env.sim.simulate import simulate_transect
 from auvgp_env.sim.terrain import Terrain
@@ -340,6 +340,30 @@ def calibrated_filename(kind: str, yaw_noise: float, seed: int) -> str:
     return map_filename(kind, yaw_noise, seed).replace(".map", "_calibrated.map")
 
 
+def source_config(from_dir: str | Path) -> dict[str, Any]:
+    """The ``{"survey", "centre_extent", ...}`` config of a folder whose maps ``table2`` reuses: a ``table1``
+    output (its ``table1.json``) or an earlier ``table2`` run that trained its maps (its ``table2.json``).
+
+    Neither file is a ``FileNotFoundError`` naming both; a ``table2.json`` without the survey or the
+    centre extent is a ``ValueError``.
+    """
+    d = Path(from_dir)
+    if (d / "table1.json").exists():
+        return Table1Result.load(d).config
+    p = d / "table2.json"
+    if not p.exists():
+        raise FileNotFoundError(f"{d} has neither table1.json nor table2.json: pass the output folder of "
+                                "`auvgp table1` or of an `auvgp table2` run that trained its maps")
+    try:
+        cfg = json.loads(read_text(p))["config"]
+        if not isinstance(cfg.get("survey"), dict) or cfg.get("centre_extent") is None:
+            raise KeyError("survey or centre_extent")
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise ValueError(f"{p} is not a table2 result with a survey and a centre extent ({exc}); pass a folder "
+                         "written by `auvgp table2`") from None
+    return dict(cfg)
+
+
 def _load_or_train_maps(from_dir: str | Path | None, terrain: Terrain, survey: SurveyOptions, train_config: TrainConfig,
                         map_seeds: Sequence[int], yaw_noise: float, out: Path | None,
                         progress: bool, calibrate: bool = True,
@@ -354,15 +378,14 @@ def _load_or_train_maps(from_dir: str | Path | None, terrain: Terrain, survey: S
     cal_maps: MapPairs = {}
     centre: list[float] | None = None
     if from_dir is not None:
-        t1 = Table1Result.load(from_dir)
-        centre = t1.config.get("centre_extent")
+        centre = source_config(from_dir).get("centre_extent")
         for s in map_seeds:
             pair = []
             for kind in ("di", "ui"):
                 p = Path(from_dir) / "maps" / map_filename(kind, yaw_noise, s)
                 if not p.exists():
                     raise FileNotFoundError(
-                        f"{p} not found: the table1 run in {from_dir} has no {kind.upper()} map for yaw noise "
+                        f"{p} not found: the run in {from_dir} has no {kind.upper()} map for yaw noise "
                         f"{yaw_noise:g} rad/s and seed {s}; rerun table1 with that noise level and seed")
                 pair.append(SVGPMap.load(p))
             maps[int(s)] = (pair[0], pair[1])
@@ -577,9 +600,10 @@ def table2(
     """Run Table II (see module docstring).
 
     Args:
-        from_dir: a ``table1`` output folder whose maps (and terrain/survey settings) are reused;
+        from_dir: a folder whose maps (and terrain/survey settings) are reused: a ``table1`` output or an
+            earlier ``table2`` run that trained its maps (``source_config``);
             None trains the maps here with ``survey`` and ``train_config``.
-        survey: the survey settings (ignored with ``from_dir``: read from table1.json).
+        survey: the survey settings (ignored with ``from_dir``: read from its table1.json or table2.json).
         train_config: the training settings when training here.
         map_seeds: number of survey seeds (0 … n−1) or explicit seeds: one DI/UI map pair each.
         pf_seeds: number of filter seeds (0 … n−1) or explicit seeds; seed r sets the transect's
@@ -635,7 +659,11 @@ def table2(
         raise ValueError("calibrate_on_centre calibrates maps trained here: drop from_dir (--from) and keep "
                          "calibrate on (no --no-calibrate), or drop calibrate_on_centre (--calibrate-on-centre)")
     if from_dir is not None:
-        opts = SurveyOptions.from_dict(Table1Result.load(from_dir).config["survey"])
+        opts = SurveyOptions.from_dict(source_config(from_dir)["survey"])
+        reads_table2 = not (Path(from_dir) / "table1.json").exists()
+        if reads_table2 and out_dir is not None and Path(out_dir).resolve() == Path(from_dir).resolve():
+            raise ValueError(f"--out {out_dir} is the folder the maps are read from: its table files are inputs "
+                             "of this run; write the new table to another folder")
     else:
         opts = survey if survey is not None else SurveyOptions()
     ter = build_terrain(opts)
@@ -714,7 +742,8 @@ def table2(
 def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``auvgp table2``."""
     parser.add_argument("--from", dest="from_dir", default=None,
-                        help="a `auvgp table1` output folder: reuse its yaw-noise maps and its terrain/survey settings")
+                        help="reuse the maps and terrain/survey settings of an `auvgp table1` output folder, or of an "
+                        "`auvgp table2` run that trained its maps (its maps/ and table2.json)")
     add_survey_arguments(parser)
     add_train_arguments(parser)
     parser.add_argument("--yaw-noise", type=float, default=1e-3, help="DR yaw-rate noise of the maps' surveys and the transect (rad/s)")
