@@ -80,6 +80,7 @@ __all__ = [
     "METHODS",
     "INIT_ERRORS",
     "StartError",
+    "source_config",
     "Table2Result",
     "transect_geometry",
     "simulate_transects",
