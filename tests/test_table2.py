@@ -113,7 +113,8 @@ def test_reuse_of_a_table2_folder_gives_the_same_table(trained, tmp_path):
     src.mkdir()
     (src / "maps").symlink_to(out / "maps")
     res.save(src)  # table2.json only: no table1.json in this folder
-    assert source_config(src)["centre_extent"] == res.config["centre_extent"]
+    cfg, file = source_config(src)
+    assert cfg["centre_extent"] == res.config["centre_extent"] and file == src / "table2.json"
     st = PFSettings(particles=30, beams_per_ping=8, raster_resolution=2.0,
                     measurement_noise_std=res.settings.measurement_noise_std)
     again = table2(from_dir=src, map_seeds=1, pf_seeds=2, settings=st, likelihoods=("correlated",),

@@ -341,16 +341,17 @@ def calibrated_filename(kind: str, yaw_noise: float, seed: int) -> str:
     return map_filename(kind, yaw_noise, seed).replace(".map", "_calibrated.map")
 
 
-def source_config(from_dir: str | Path) -> dict[str, Any]:
-    """The ``{"survey", "centre_extent", ...}`` config of a folder whose maps ``table2`` reuses: a ``table1``
-    output (its ``table1.json``) or an earlier ``table2`` run that trained its maps (its ``table2.json``).
+def source_config(from_dir: str | Path) -> tuple[dict[str, Any], Path]:
+    """``(config, file)``: the ``{"survey", "centre_extent", ...}`` config of a folder whose maps ``table2``
+    reuses and the file it came from: a ``table1`` output (its ``table1.json``) or an earlier ``table2``
+    run that trained its maps (its ``table2.json``).
 
     Neither file is a ``FileNotFoundError`` naming both; a ``table2.json`` without the survey or the
     centre extent is a ``ValueError``.
     """
     d = Path(from_dir)
     if (d / "table1.json").exists():
-        return Table1Result.load(d).config
+        return Table1Result.load(d).config, d / "table1.json"
     p = d / "table2.json"
     if not p.exists():
         raise FileNotFoundError(f"{d} has neither table1.json nor table2.json: pass the output folder of "
@@ -362,24 +363,23 @@ def source_config(from_dir: str | Path) -> dict[str, Any]:
     except (ValueError, KeyError, TypeError, AttributeError) as exc:
         raise ValueError(f"{p} is not a table2 result with a survey and a centre extent ({exc}); pass a folder "
                          "written by `auvgp table2`") from None
-    return dict(cfg)
+    return dict(cfg), p
 
 
 def _load_or_train_maps(from_dir: str | Path | None, terrain: Terrain, survey: SurveyOptions, train_config: TrainConfig,
                         map_seeds: Sequence[int], yaw_noise: float, out: Path | None,
-                        progress: bool, calibrate: bool = True,
-                        calibrate_on_centre: bool = False) -> tuple[MapPairs, MapPairs, list[float]]:
-    """``(raw map pairs, calibrated map pairs, centre extent)`` by seed: read from a table1 folder
-    or trained here. Trained here with ``calibrate``: every 4th survey line held out and each map
+                        progress: bool, calibrate: bool = True, calibrate_on_centre: bool = False,
+                        source_centre: Sequence[float] | None = None) -> tuple[MapPairs, MapPairs, list[float]]:
+    """``(raw map pairs, calibrated map pairs, centre extent)`` by seed: read from ``from_dir`` (a
+    ``source_config`` folder, whose recorded centre extent is ``source_centre``) or trained here. Trained here with ``calibrate``: every 4th survey line held out and each map
     calibrated on them (and on the survey's centre lines with ``calibrate_on_centre``;
     ``auvgp_env.experiments.calibrated_maps``); read from a folder: the
     ``*_calibrated.map`` files next to the raw ones when present. Seeds without calibrated maps
     are absent from the second dict (their correlated rows use the raw maps)."""
     maps: MapPairs = {}
     cal_maps: MapPairs = {}
-    centre: list[float] | None = None
+    centre = None if source_centre is None else [float(v) for v in source_centre]
     if from_dir is not None:
-        centre = source_config(from_dir).get("centre_extent")
         for s in map_seeds:
             pair = []
             for kind in ("di", "ui"):
@@ -660,19 +660,23 @@ def table2(
         raise ValueError("calibrate_on_centre calibrates maps trained here: drop from_dir (--from) and keep "
                          "calibrate on (no --no-calibrate), or drop calibrate_on_centre (--calibrate-on-centre)")
     if from_dir is not None:
-        opts = SurveyOptions.from_dict(source_config(from_dir)["survey"])
-        reads_table2 = not (Path(from_dir) / "table1.json").exists()
-        if reads_table2 and out_dir is not None and Path(out_dir).resolve() == Path(from_dir).resolve():
+        source, source_file = source_config(from_dir)
+        opts = SurveyOptions.from_dict(source["survey"])
+        source_centre = source.get("centre_extent")
+        if source_file.name == "table2.json" and out_dir is not None and \
+                Path(out_dir).resolve() == Path(from_dir).resolve():
             raise ValueError(f"--out {out_dir} is the folder the maps are read from: its table files are inputs "
                              "of this run; write the new table to another folder")
     else:
         opts = survey if survey is not None else SurveyOptions()
+        source_centre = None
     ter = build_terrain(opts)
     # The folder first (its parent must exist): a bad --out fails now, not after the runs.
     out = ensure_output_dir(out_dir) if out_dir is not None else None
     cfg = train_config if train_config is not None else TrainConfig()
     maps, cal_maps, centre = _load_or_train_maps(from_dir, ter, opts, cfg, ms_list, yaw_noise, out, progress,
-                                                 calibrate=calibrate, calibrate_on_centre=calibrate_on_centre)
+                                                 calibrate=calibrate, calibrate_on_centre=calibrate_on_centre,
+                                                 source_centre=source_centre)
     t0 = time.perf_counter()
     preds: dict[tuple[Any, ...], MapPredictor] = {
         (s, kind): make_predictor(st.predictor, m, resolution_m=st.raster_resolution)
