@@ -257,6 +257,17 @@ def test_scale_rules_pick_by_rmse_or_by_coverage_nearest_the_target():
     assert _pick_candidate(tie, "coverage") == ("16", True)
     low = {"1": {"rmse_xyz": 9.0, "coverage95": 0.4}, "2": {"rmse_xyz": 12.0, "coverage95": 0.6}}
     assert _pick_candidate(low, "coverage") == ("2", False)  # none reaches 0.8: the most consistent one
+    assert _pick_candidate(low, "band") == ("2", False)
+    # "band": "4" has the lowest RMSE but covers 1.00 (> 0.99), so the next lowest inside [0.8, 0.99].
+    assert _pick_candidate(by_k, "band") == ("2", True)
+    # The sand-wave UI tuning of docs/results.md: K = 16 (1.00) is outside, K = 8 (0.967) is the pick.
+    sand_ui = {"4": {"rmse_xyz": 20.51, "coverage95": 0.944}, "8": {"rmse_xyz": 19.84, "coverage95": 0.967},
+               "16": {"rmse_xyz": 18.88, "coverage95": 1.0}}
+    assert _pick_candidate(sand_ui, "band") == ("8", True)
+    assert _pick_candidate(sand_ui, "rmse") == ("16", True)
+    # None at or below 0.99 (all at 1.00): the "rmse" choice, not the most consistent or an error.
+    high = {"8": {"rmse_xyz": 16.0, "coverage95": 1.0}, "16": {"rmse_xyz": 15.0, "coverage95": 1.0}}
+    assert _pick_candidate(high, "band") == ("16", True)
     with pytest.raises(ValueError, match="rule"):
         _pick_candidate(by_k, "nees")
     with pytest.raises(ValueError, match="map_error_scale_rule"):
@@ -301,6 +312,12 @@ def test_markdown_of_known_runs():
     assert "| n/a | n/a |" in res.to_markdown()
     assert res.paired_difference("rmse_xyz", "UI SVGP-PF", "DR") == (pytest.approx(-12.0), 0.0)
     assert "Paired UI SVGP-PF − DR: RMSE_xyz -12.000" in res.to_markdown()
+    # The map error scale line names the rule that picked it.
+    res.config = {"map_error_scale": {"DI": 1.0, "UI": 8.0}, "map_error_scale_rule": "band"}
+    assert "DI 1, UI 8 (tuned per map kind on the tuning seeds, the lowest RMSE with coverage in [0.8, 0.99]" \
+        in res.to_markdown()
+    res.config["map_error_scale_rule"] = "rmse"
+    assert "DI 1, UI 8 (tuned per map kind on the tuning seeds; the paper PF rows" in res.to_markdown()
 
 
 

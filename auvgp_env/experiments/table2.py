@@ -95,11 +95,16 @@ PF_METHODS = {("DI", "paper"): "DI paper PF", ("UI", "paper"): "UI paper PF",
               ("DI", "correlated"): "DI SVGP-PF", ("UI", "correlated"): "UI SVGP-PF"}
 MIN_TUNING_COVERAGE = 0.8  # tuning never selects settings whose 95 % ellipse covers the truth less often
 COVERAGE_TARGET = 0.95  # a consistent filter's 95 % ellipse covers the truth on 95 % of pings
+# The "band" rule's upper end: a filter whose ellipse covers the truth on more than 99 % of pings trusts
+# its map less than it could (its ellipse is too large), as one below MIN_TUNING_COVERAGE trusts it too much.
+MAX_TUNING_COVERAGE = 0.99
 # How a run's initial estimate is displaced from the true start (StartError): the paper's fixed offset, or
 # an x, y error drawn from the filter's own initial cloud (a consistency check from the first ping).
 INIT_ERRORS = ("offset", "prior")
 _PRIOR_STREAM = 0x5EED  # the "prior" draws' generator stream, apart from run_localization's own (seed alone)
-SCALE_RULES = ("rmse", "coverage")  # how the map error scale is picked among the candidates (_pick_candidate)
+SCALE_RULES = ("rmse", "coverage", "band")  # how the map error scale is picked among the candidates (_pick_candidate)
+_RULE_NOTES = {"coverage": ", coverage nearest 0.95",
+               "band": f", the lowest RMSE with coverage in [{MIN_TUNING_COVERAGE:g}, {MAX_TUNING_COVERAGE:g}]"}
 TUNE_SEED_OFFSET = 1000  # tuning filter/transect seeds are disjoint from the evaluation seeds
 TRANSECT_SEED_OFFSET = 10_000
 
@@ -285,7 +290,7 @@ class Table2Result:
             lines += ["The SVGP-PF rows fly on the maps with their calibrated error scaled by "
                       + ", ".join(f"{k} {float(v):g}" for k, v in scale.items())
                       + " (tuned per map kind on the tuning seeds"
-                      + (", coverage nearest 0.95" if self.config.get("map_error_scale_rule") == "coverage" else "")
+                      + _RULE_NOTES.get(str(self.config.get("map_error_scale_rule")), "")
                       + "; the paper PF rows: as calibrated).", ""]
         if self.config.get("init_error") == "prior":
             lines += [f"Every run started from an x, y error drawn from the filter's initial cloud "
@@ -546,12 +551,16 @@ def _pick_candidate(by_k: dict[str, dict[str, float]], rule: str = "rmse",
     ``"rmse"``: the lowest RMSE. ``"coverage"``: the coverage nearest :data:`COVERAGE_TARGET`
     (distances compared at the 0.01 the coverage is reported to), ties broken by the lower RMSE —
     for a user who wants the filter's ellipse to mean what it says more than the last metre.
+    ``"band"``: the lowest RMSE among those whose coverage is also ≤ :data:`MAX_TUNING_COVERAGE`
+    (a consistent filter's band from both sides); when none is, the ``"rmse"`` choice.
     """
     _checked_rule(rule)
     ok = [key for key, sc in by_k.items() if sc["coverage95"] >= min_coverage]
     if not ok:
         return max(by_k, key=lambda key: by_k[key]["coverage95"]), False
-    if rule == "rmse":
+    if rule == "band":
+        ok = [key for key in ok if by_k[key]["coverage95"] <= MAX_TUNING_COVERAGE] or ok
+    if rule in ("rmse", "band"):
         return min(ok, key=lambda key: by_k[key]["rmse_xyz"]), True
     return min(ok, key=lambda key: (round(abs(by_k[key]["coverage95"] - COVERAGE_TARGET), 2),
                                     by_k[key]["rmse_xyz"])), True
@@ -639,8 +648,9 @@ def table2(
             calibrations differ) on the same tuning transects with the same coverage rule; the
             paper's rows keep the map as it is. Empty: every map as calibrated (scale 1).
         map_error_scale_rule: how that scale is picked (``SCALE_RULES``): ``"rmse"`` (the lowest
-            RMSE, as the other knobs) or ``"coverage"`` (the 95 % coverage nearest 0.95, ties by
-            RMSE); both only among candidates with ≥ ``MIN_TUNING_COVERAGE`` coverage.
+            RMSE, as the other knobs), ``"coverage"`` (the 95 % coverage nearest 0.95, ties by
+            RMSE) or ``"band"`` (the lowest RMSE with coverage ≤ ``MAX_TUNING_COVERAGE`` too, when
+            any); all only among candidates with ≥ ``MIN_TUNING_COVERAGE`` coverage.
         out_dir: writes table2.md/.csv/.json and trajectory.png there.
         figures: write the trajectory figure (first map seed and filter seed).
         progress: print progress lines.
@@ -787,8 +797,9 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
                         help="candidate map error scales (> 0) for the correlated rows, tuned per map kind after the "
                         "noises on the tuning seeds (default: none, every map as calibrated)")
     parser.add_argument("--map-error-scale-rule", choices=SCALE_RULES, default="rmse",
-                        help="how --tune-map-error-scale picks: the lowest RMSE, or the 95 %% coverage nearest 0.95 "
-                        "(both among candidates with >= 80 %% coverage)")
+                        help="how --tune-map-error-scale picks: the lowest RMSE, the 95 %% coverage nearest 0.95, "
+                        "or the lowest RMSE among candidates with <= 99 %% coverage too (band; when any) "
+                        "(all among candidates with >= 80 %% coverage)")
     parser.add_argument("--predictor", choices=predictor_names(), default=d.predictor, help="map query path")
     parser.add_argument("--resampler", choices=resampler_names(), default=d.resampler,
                         help="particle resampling scheme (the paper's: residual)")
