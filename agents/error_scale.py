@@ -14,14 +14,18 @@ sandwich in the mean over directions (the magnitude adjustment of composite like
 score ``G`` and curvature ``H`` are summed over its pings at the recorded poses (central finite
 differences in the map-frame x and y, at ``step_m``), and ``J`` is the second moment of ``G`` over
 tracks (the raw one: at a biased map the score's mean is part of the error the filter must not
-trust). No filter is run and no truth is needed: the survey's own held-out lines at their
-dead-reckoned poses are what a user has, the same soundings the map calibration uses
-(``auvgp_env.experiments.table2``'s ``map_error_scale_rule="sandwich"``).
+trust). No filter is run. It is a *local* diagnostic: the Gaussian picture around the true pose,
+not the particle cloud's global behaviour over look-alike seabed. docs/results.md ("The sandwich
+ratio") measures it on simulated transects at their true poses (4 of 6 tuned K within 2.5×) and on
+a survey's own held-out lines at their dead-reckoned poses, where 3–8 lines per map and a
+curvature often of either sign make it too noisy to set K from.
 
-The filter applies ``K`` as the *map error scale* (``maps.calibration.with_error_scale``: the map's
-calibrated error ×K, the sonar's white noise unchanged), which divides the log-likelihood by
-about K where the map's error dominates the residual variance, as it does over an SVGP map
-(calibrated model error of metres against a sonar noise of decimetres).
+The filter applies ``K`` as the *map error scale* (``maps.calibration.with_error_scale``: the
+map's calibrated error ×K, the sonar's white noise unchanged), not as a divisor of the
+log-likelihood: a larger map error also raises the correlated share of the residual, and with it
+the along-track tempering, so ``K × K̂`` measured at scale ``K`` is not constant (the default
+seabed's DI maps: 4.6 at K = 1, 9.5 at K = 16). Measure at the scale the filter flies with:
+``K̂ ≈ 1`` there means the filter counts its evidence once.
 """
 
 from __future__ import annotations
@@ -51,11 +55,13 @@ class SandwichScale:
             ``tr H <= 0`` (the poses are not at a peak of the log-likelihood: a seabed with many
             look-alike places, or a map biased against the poses).
         between_ping_scale: ``tr J / tr P`` with ``P`` the mean over tracks of ``Σ_t g_t g_tᵀ``, the
-            ping scores' own outer products: the evidence counted again *between* pings alone
-            (1 + twice the summed correlations of the ping scores along a track). Always defined,
-            and not disturbed by the curvature's sign; it assumes each ping's own likelihood is right.
-        within_ping_scale: ``tr P / tr H``: the ping likelihood's own misspecification (< 1: a ping
-            is more informative than the model says); ``scale = between × within``; NaN with ``scale``.
+            ping scores' own outer products: 1 + twice the summed correlations of the (tempered)
+            ping scores along a track, the evidence that consecutive pings share. Always defined,
+            and not disturbed by the curvature's sign.
+        within_ping_scale: ``tr P / tr H``, each ping's score variance against its curvature. It
+            holds the along-track tempering α too (a ping tempered by α has score variance ∝ α²
+            and curvature ∝ α), so neither factor alone is the correction, only their product:
+            ``scale = between × within``. NaN with ``scale``.
         direction_scales: the eigenvalues of ``H⁻¹ J``, ascending: the ratio along the least and the
             most informed directions (the spread says how far one scalar K is from the whole
             correction).
