@@ -164,6 +164,13 @@ def test_map_error_scale_is_tuned_per_kind_and_applied_to_the_correlated_rows(tr
         ok = [k for k, sc in by_k.items() if sc["coverage95"] >= 0.8]
         best = min(ok, key=lambda k: by_k[k]["rmse_xyz"]) if ok else max(by_k, key=lambda k: by_k[k]["coverage95"])
         assert r.config["map_error_scale"][kind] == float(best)
+    assert r.config["max_tuning_coverage"] is None
+    # The "band" rule sees the same tuning scores (same transects) and picks by them.
+    from auvgp_env.experiments.table2 import _pick_candidate
+    rb = table2(tune_map_error_scale=(1.0, 8.0), map_error_scale_rule="band", out_dir=tmp_path / "band", **kw)
+    assert rb.config["tuning_by_likelihood"]["correlated"]["map_error_scale"] == scores
+    assert rb.config["map_error_scale"] == {kind: float(_pick_candidate(scores[kind], "band")[0]) for kind in scores}
+    assert rb.config["max_tuning_coverage"] == 0.99
     # The chosen scale is the one the table's rows fly with: a table with that single candidate
     # gives the same runs (the tuning transects are separate from the evaluation ones).
     fixed = table2(tune_map_error_scale=(r.config["map_error_scale"]["UI"],), out_dir=tmp_path / "b", **kw)

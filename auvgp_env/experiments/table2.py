@@ -742,6 +742,7 @@ def table2(
         "calibrate_on_centre": bool(calibrate_on_centre),
         "map_error_scale": error_scale,
         "map_error_scale_rule": map_error_scale_rule,
+        "max_tuning_coverage": MAX_TUNING_COVERAGE if map_error_scale_rule == "band" else None,
         "calibration": {str(s): {k: m.metadata.get("calibration", {}) for k, m in zip(("di", "ui"), pair)}
                         for s, pair in cal_maps.items()},
     }
