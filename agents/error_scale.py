@@ -32,13 +32,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents.measurement_model import MeasurementModel
+from auvgp_env.sim.npz_archive import jsonable
 
 __all__ = ["SandwichScale", "pool_sandwich", "sandwich_error_scale"]
 
@@ -91,13 +92,9 @@ class SandwichScale:
     step_m: float
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready copy (lists for the arrays)."""
-        return {"scale": self.scale, "between_ping_scale": self.between_ping_scale,
-                "within_ping_scale": self.within_ping_scale, "direction_scales": list(self.direction_scales),
-                "variability": self.variability.tolist(), "sensitivity": self.sensitivity.tolist(),
-                "ping_variability": self.ping_variability.tolist(),
-                "mean_score": self.mean_score.tolist(), "n_tracks": self.n_tracks, "n_pings": self.n_pings,
-                "n_skipped_pings": self.n_skipped_pings, "step_m": self.step_m}
+        """JSON-ready copy (lists for the arrays and the direction pair)."""
+        out: dict[str, Any] = jsonable(asdict(self))
+        return out
 
 
 def _stencil(step: float) -> NDArray[np.float64]:
@@ -135,9 +132,10 @@ def sandwich_error_scale(model: MeasurementModel, poses: ArrayLike, beams: Array
     """The sandwich ratio ``K̂ = tr J / tr H`` of ``model``'s log-likelihood on tracks at known poses.
 
     Args:
-        model: the filter's measurement model at map error scale 1 (its ``reset_track`` is called at
-            every track's start and its ``set_reference_pose`` with every ping's pose, as the filter
-            would, so its along-track tempering is part of what is measured).
+        model: the filter's measurement model, on the map at the error scale to be checked (K̂ ≈ 1
+            there: the evidence is counted once). Its ``reset_track`` is called at every track's
+            start and its ``set_reference_pose`` with every ping's pose, as the filter would, so its
+            along-track tempering is part of what is measured.
         poses: ``(T, 6)`` map-frame poses of the pings (m, rad): the survey's held-out lines at
             their dead-reckoned poses, or transects at their true poses.
         beams: ``(T, B, 3)`` beam end points in the sensor frame (m), NaN where no return.
@@ -152,9 +150,9 @@ def sandwich_error_scale(model: MeasurementModel, poses: ArrayLike, beams: Array
         or scores that are all 0 (the pings carry no position information at these poses: a flat
         seabed), each message naming what to change.
     """
-    p, b, v, t = _checked(poses, beams, valid, track, float(step_m))
-    sten = _stencil(float(step_m))
     h = float(step_m)
+    p, b, v, t = _checked(poses, beams, valid, track, h)
+    sten = _stencil(h)
     ids, first = np.unique(t, return_index=True)
     reset = getattr(model, "reset_track", None)
     set_ref = getattr(model, "set_reference_pose", None)
@@ -201,7 +199,7 @@ def sandwich_error_scale(model: MeasurementModel, poses: ArrayLike, beams: Array
                          f"({n_skipped} pings skipped: no valid beam or off the map); pass more held-out lines")
     G = np.array(scores)
     return _from_moments(G.T @ G / len(G), np.mean(curvs, axis=0), np.mean(opgs, axis=0), G.mean(axis=0), len(G),
-                         n_pings, n_skipped, float(step_m))
+                         n_pings, n_skipped, h)
 
 
 def _from_moments(J: NDArray[np.float64], H: NDArray[np.float64], P: NDArray[np.float64],
