@@ -103,7 +103,7 @@ MAX_TUNING_COVERAGE = 0.99
 INIT_ERRORS = ("offset", "prior")
 _PRIOR_STREAM = 0x5EED  # the "prior" draws' generator stream, apart from run_localization's own (seed alone)
 SCALE_RULES = ("rmse", "coverage", "band")  # how the map error scale is picked among the candidates (_pick_candidate)
-_RULE_NOTES = {"coverage": ", coverage nearest 0.95",
+_RULE_NOTES = {"coverage": f", coverage nearest {COVERAGE_TARGET:g}",
                "band": f", the lowest RMSE with coverage in [{MIN_TUNING_COVERAGE:g}, {MAX_TUNING_COVERAGE:g}]"}
 TUNE_SEED_OFFSET = 1000  # tuning filter/transect seeds are disjoint from the evaluation seeds
 TRANSECT_SEED_OFFSET = 10_000
@@ -376,11 +376,12 @@ def _load_or_train_maps(from_dir: str | Path | None, terrain: Terrain, survey: S
                         progress: bool, calibrate: bool = True, calibrate_on_centre: bool = False,
                         source_centre: Sequence[float] | None = None) -> tuple[MapPairs, MapPairs, list[float]]:
     """``(raw map pairs, calibrated map pairs, centre extent)`` by seed: read from ``from_dir`` (a
-    ``source_config`` folder, whose recorded centre extent is ``source_centre``) or trained here. Trained here with ``calibrate``: every 4th survey line held out and each map
-    calibrated on them (and on the survey's centre lines with ``calibrate_on_centre``;
-    ``auvgp_env.experiments.calibrated_maps``); read from a folder: the
-    ``*_calibrated.map`` files next to the raw ones when present. Seeds without calibrated maps
-    are absent from the second dict (their correlated rows use the raw maps)."""
+    ``source_config`` folder, whose recorded centre extent is ``source_centre``) or trained here.
+    Trained here with ``calibrate``: every 4th survey line held out and each map calibrated on them
+    (and on the survey's centre lines with ``calibrate_on_centre``;
+    ``auvgp_env.experiments.calibrated_maps``); read from a folder: the ``*_calibrated.map`` files
+    next to the raw ones when present. Seeds without calibrated maps are absent from the second
+    dict (their correlated rows use the raw maps)."""
     maps: MapPairs = {}
     cal_maps: MapPairs = {}
     centre = None if source_centre is None else [float(v) for v in source_centre]
@@ -507,9 +508,10 @@ def _tune_map_error_scale(map_seeds: list[int], preds: dict[tuple[Any, ...], Map
 
     For every candidate ``k`` (> 0) the correlated filter (``settings``, already tuned) flies on
     every map's predictor with its error scaled by ``k`` (``maps.calibration.with_error_scale``);
-    per kind, the ``k`` with the lowest mean RMSE_xyz (``rule="rmse"``; ``"coverage"``: the coverage
-    nearest 0.95, :func:`_pick_candidate`) among those whose mean 95 % coverage is at least
-    ``min_coverage`` is kept, else the most consistent one, as in :func:`_tune`. Each run
+    per kind, the ``k`` that ``rule`` picks (:func:`_pick_candidate`: ``"rmse"``, the lowest mean
+    RMSE_xyz; ``"coverage"``, the coverage nearest 0.95; ``"band"``, the lowest RMSE with coverage
+    ≤ 0.99 too) among those whose mean 95 % coverage is at least ``min_coverage`` is kept, else
+    the most consistent one, as in :func:`_tune`. Each run
     depends on its own map only, so one pass per ``k`` serves both kinds.
     → ``({"DI": k, "UI": k}, {kind: {str(k): {"rmse_xyz": m, "coverage95": c}}})``.
     """
