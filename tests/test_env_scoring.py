@@ -8,6 +8,9 @@ from hypothesis.extra import numpy as hnp
 
 from auvgp_env.envs.scoring import check_action, clip_into, pose_error
 
+# Two arithmetic paths compared (make test-portable reruns these, tests/conftest.py).
+pytestmark = pytest.mark.portability
+
 
 def test_check_action_rejects_nan_inf_and_shape_and_counts_clipping():
     for bad in ([np.nan, 0, 0], [0, np.inf, 0]):
@@ -68,7 +71,7 @@ def test_pose_error_rows_equals_pose_error_row_by_row():
     ep, eh, r = pose_error_rows(est, gt, 100.0, 10.0)
     for k in range(50):
         e1, h1, _ = pose_error(est[k], gt[k], 10.0)
-        # np.hypot against math.hypot: each within 1 ulp of the exact value, so 1e-13 relative holds
-        assert ep[k] == pytest.approx(e1, rel=1e-13) and eh[k] == pytest.approx(h1, rel=1e-13, abs=1e-15)
-        assert r[k] == pytest.approx(-(min(e1, 100.0) + 10.0 * h1), rel=1e-13)
+        # bitwise: both score with np.hypot and the same wrap (a vector env's rewards are the single env's)
+        assert ep[k] == e1 and eh[k] == h1
+        assert r[k] == -(min(e1, 100.0) + 10.0 * h1)
     assert (ep > 100.0).any()  # the cap was exercised

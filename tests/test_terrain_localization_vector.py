@@ -10,11 +10,11 @@ from auvgp_env.envs.assets import get_terrain_cached
 from auvgp_env.envs.config import SharedConfig
 from auvgp_env.envs.episodes import default_transect
 
+# Two arithmetic paths compared (make test-portable reruns these, tests/conftest.py).
+pytestmark = pytest.mark.portability
+
 ID = "auvgp_env/TerrainLocalization-v1"
 VEC_ONLY = ("action_nonfinite", "n_action_nonfinite")
-# Derived from math.hypot in the single env, np.hypot here: both within 1 ulp of the exact value
-# (bit-identical on this machine); 1e-12 relative is 1e3 below the contract's 1e-9.
-HYPOT_KEYS = ("position_error", "reward_m")
 
 
 def rows_of(infos, n):
@@ -25,10 +25,8 @@ def rows_of(infos, n):
 def assert_same_info(vi, si):
     vi = {k: v for k, v in vi.items() if k not in VEC_ONLY}
     assert vi.keys() == si.keys()
-    for key in si:
-        if key in HYPOT_KEYS:
-            np.testing.assert_allclose(vi[key], si[key], rtol=1e-12, atol=0)
-        elif isinstance(si[key], dict):
+    for key in si:  # bitwise: the rows run the single env's arithmetic (np.hypot on both sides, envs/scoring.py)
+        if isinstance(si[key], dict):
             assert vi[key] == si[key]
         else:
             assert np.array_equal(np.asarray(vi[key]), np.asarray(si[key])), key
@@ -60,7 +58,7 @@ def run_pair(n_envs, seed, steps, kw, options=None, action_scale=1.05):
             else:
                 o, rs, tes, trs, i = e.step(a[k])
             assert equal({key: x[k] for key, x in obs.items()}, o)  # float32 observations: bitwise
-            np.testing.assert_allclose(r[k], rs, rtol=1e-12, atol=0)
+            assert r[k] == rs
             assert te[k] == tes and tr[k] == trs
             assert_same_info(vinfo[k], i)
             done[k] = tes or trs

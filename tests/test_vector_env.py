@@ -15,6 +15,9 @@ from auvgp_env.envs.budget import EpisodeBudget
 from auvgp_env.envs.terrain_localization_vector import TerrainLocalizationVectorEnv
 from auvgp_env.envs.vector_env import AUVVectorEnv, check_actions, clip_obs_rows
 
+# Two arithmetic paths compared (make test-portable reruns these, tests/conftest.py).
+pytestmark = pytest.mark.portability
+
 ID = "auvgp_env/TerrainLocalization-v1"
 KW = {**FAST, "max_episode_steps": 4}  # 4-step episodes: autoresets within a few steps
 VEC_ONLY = ("action_nonfinite", "_action_nonfinite", "n_action_nonfinite", "_n_action_nonfinite")
@@ -127,7 +130,8 @@ def test_out_of_bounds_values_are_clipped_and_counted_per_row_like_the_single_en
         _, r, _, _, info = v.step(a)
         _, rs, _, _, i1 = e.step(a[1])
         assert info["action_clipped"].tolist() == [0, 2] and info["n_action_clipped"].tolist() == [0, 2 * n]
-        assert i1["n_action_clipped"] == 2 * n and r[1] == rs  # scored clipped, like the single env
+        # scored clipped, like the single env; bitwise: both score with np.hypot (envs/scoring.py)
+        assert i1["n_action_clipped"] == 2 * n and r[1] == rs
 
 
 def test_bad_actions_are_value_errors_naming_the_shape():
@@ -175,6 +179,7 @@ def test_gymnasium_style_vector_checks():
         x[0]["beams"][:] = 1e9
         assert not np.array_equal(v._obs_buf["beams"], x[0]["beams"])
     s = gym.make_vec(ID, num_envs=3, vectorization_mode="sync", **KW)
+    # the native env's rows are the single envs' resets (docs/environments.md "It is the same environment")
     assert data_equivalence(make(3).reset(seed=2), s.reset(seed=2), exact=True)
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -20,7 +19,9 @@ def pose_error(estimate_xy_yaw: ArrayLike, pose_gt: ArrayLike, heading_weight: f
     """
     e = np.asarray(estimate_xy_yaw, dtype=np.float64)
     g = np.asarray(pose_gt, dtype=np.float64)
-    ep = float(math.hypot(e[0] - g[0], e[1] - g[1]))
+    # np.hypot, as pose_error_rows: math.hypot rounds differently on some CPUs (measured on 0.6 % of
+    # inputs on an AVX-512 machine), and a vector env's rewards are the single env's bit for bit.
+    ep = float(np.hypot(e[0] - g[0], e[1] - g[1]))
     eh = float(abs(wrap_angle(e[2] - g[5])))
     return ep, eh, -(ep + float(heading_weight) * eh)
 
@@ -31,8 +32,8 @@ def pose_error_rows(estimate_xy_yaw: NDArray[np.float64], pose_gt: NDArray[np.fl
     |heading error| (E,) rad, reward -(min(position error, position_cap) + heading_weight ·
     |heading error|) (E,) m)`` of ``[x, y, yaw]`` estimates ``(E, 3)`` against poses ``(E, 6)``.
 
-    ``np.hypot`` here, ``math.hypot`` in :func:`pose_error`: both within 1 ulp of the exact value,
-    so a vector env's rewards agree with the single env's to ~1e-14 m.
+    ``np.hypot`` here and in :func:`pose_error`, so a vector env's errors and rewards are the single
+    env's bit for bit.
     """
     ep = np.hypot(estimate_xy_yaw[:, 0] - pose_gt[:, 0], estimate_xy_yaw[:, 1] - pose_gt[:, 1])
     eh = np.abs(wrap_angle(estimate_xy_yaw[:, 2] - pose_gt[:, 5]))

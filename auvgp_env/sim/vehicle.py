@@ -284,7 +284,9 @@ def kinematic_step(
     the vertical motion is a heave, not a pitch. Returns ``(pose, odometry)``, odometry
     ``[u, v, w, p, q, r]`` body frame.
     """
-    c, s = math.cos(pose[5]), math.sin(pose[5])
+    # numpy's cos/sin, as kinematic_step_batch: libm's may round differently (CPU-dependent SIMD paths),
+    # and the vector envs' rows must equal the single env bit for bit.
+    c, s = float(np.cos(pose[5])), float(np.sin(pose[5]))
     xn, yn = pose[0] + c * speed * dt, pose[1] + s * speed * dt
     w = (altitude_hold_depth(terrain, xn, yn, altitude, pose[2], min_depth) - pose[2]) / dt
     odo_true = np.array([speed, 0.0, w, 0.0, 0.0, yaw_rate])
