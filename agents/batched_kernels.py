@@ -15,7 +15,8 @@ rounding (the tests compare them).
   correlated likelihood (or the paper's independent-beam log-density), the gate statistic and
   the moments the filter's innovation statistics need.
 
-``HAVE_NUMBA`` is False without numba; the batched filter then runs its numpy path (same results).
+``HAVE_NUMBA`` is False without numba; the batched filter then runs its numpy path (the same results to rounding, ~1e-14: numba's libm exp/log
+and reassociated sums are not numpy's, see docs/architecture.md "What is bit-identical").
 """
 
 from __future__ import annotations

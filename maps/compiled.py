@@ -57,7 +57,8 @@ __all__ = ["CompiledPredictor", "resolve_device", "DEVICE_CHOICES"]
 # Queries per block in the compiled predictor: a (chunk × S) float64 block is 4 MB at S = 1000.
 # Chunks of 128–1024 timed within 2 % of each other single-threaded (bench --chunk-sweep);
 # fewer, larger GEMMs help when torch runs several threads.
-_DEFAULT_CHUNK = 512
+# Public so that the test suite's portability check can force small blocks (tests/conftest.py).
+CPU_CHUNK = 512
 # Columns per GEMM of the triangular product: the staircase does S²/2·(1 + b/S) multiply-adds.
 _TRI_BLOCK = 128
 # Largest relative gap (of the latent variance) allowed between the factorised and the dense
@@ -234,7 +235,7 @@ class CompiledPredictor(QueryCounters):
         self,
         svgp_map: SVGPParameters,
         dtype: type | np.dtype = np.float64,
-        chunk_size: int = _DEFAULT_CHUNK,
+        chunk_size: int | None = None,
         backend: str = "auto",
         device: str | torch.device = "cpu",
     ) -> None:
@@ -251,6 +252,8 @@ class CompiledPredictor(QueryCounters):
             backend = "torch"
         if backend not in ("numpy", "torch"):
             raise ValueError(f"backend must be 'numpy', 'torch' or 'auto', got {backend!r}")
+        if chunk_size is None:
+            chunk_size = CPU_CHUNK  # read at call time, not at import
         if int(chunk_size) < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
         self.dtype = dt

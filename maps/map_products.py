@@ -51,7 +51,7 @@ _BYTES_PER_CELL = 8 * 8  # query xy, mean, var, std, and the writer's copies (fl
 
 
 # ---------------------------------------------------------------------------- prediction
-def predict_points(svgp_map: SVGPMap, xy: ArrayLike, *, progress: bool = False, chunk: int = CHUNK,
+def predict_points(svgp_map: SVGPMap, xy: ArrayLike, *, progress: bool = False, chunk: int | None = None,
                    device: str = "cpu") -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Posterior mean z (m), std (m) and std including the likelihood noise (m) at ``xy`` ``(N, 2)``.
 
@@ -63,6 +63,8 @@ def predict_points(svgp_map: SVGPMap, xy: ArrayLike, *, progress: bool = False, 
     (``cpu``, ``cuda``, ``auto``) is where the predictor's torch backend runs.
     """
     q = real_array(xy, "xy", (None, 2), finite=False)
+    if chunk is None:
+        chunk = CHUNK  # read at call time (the test suite's portability check sets it)
     if int(chunk) < 1:
         raise ValueError(f"chunk must be >= 1, got {chunk}")
     dev = resolve_device(device)

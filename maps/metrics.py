@@ -34,6 +34,9 @@ from maps.svgp_map import SVGPMap
 # What the map-sampling metrics accept: a trained map (through its exact compiled predictor) or
 # any predictor.
 MeanSource = MapPredictor | SVGPMap
+# Queries per predictor call of posterior_point_cloud_at (read at call time: the test suite's
+# portability check sets it small).
+MATCHED_CHUNK = 65536
 
 __all__ = [
     "ConsistencyResult",
@@ -369,7 +372,7 @@ def mean_function(predictor_or_map: MeanSource) -> Callable[[NDArray[np.float64]
 
 
 def posterior_point_cloud_at(
-    predictor_or_map: MeanSource, points: ArrayLike, chunk_size: int = 65536
+    predictor_or_map: MeanSource, points: ArrayLike, chunk_size: int | None = None
 ) -> NDArray[np.float64]:
     """``(N, 3)`` points (x, y, posterior mean z) at the horizontal positions of ``points`` (matched sampling).
 
@@ -382,7 +385,8 @@ def posterior_point_cloud_at(
         predictor_or_map: an ``SVGPMap`` (evaluated through its exact ``compiled()`` predictor)
             or any ``MapPredictor`` (``predict_mean`` used if present).
         points: ``(N, 2)`` x, y or ``(N, 3)`` x, y, z soundings (m, map frame); z is ignored.
-        chunk_size: queries per call, bounding the memory of predictors that do not chunk.
+        chunk_size: queries per call, bounding the memory of predictors that do not chunk
+            (None: :data:`MATCHED_CHUNK`).
     """
     a = np.asarray(points)
     if a.dtype.kind not in "iuf":
@@ -392,6 +396,8 @@ def posterior_point_cloud_at(
         )
     if a.ndim != 2 or a.shape[1] not in (2, 3):
         raise ValueError(f"points must have shape (N, 2) = (x, y) or (N, 3) = (x, y, z) in metres, got {a.shape}")
+    if chunk_size is None:
+        chunk_size = MATCHED_CHUNK
     if int(chunk_size) < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
     xy = np.ascontiguousarray(a[:, :2], dtype=np.float64)

@@ -64,7 +64,7 @@ CHECKPOINT_KEYS: tuple[str, ...] = (
 )
 
 # Queries per GPyTorch call in the reference path: bounds the (chunk × S) kernel blocks.
-_REFERENCE_CHUNK = 4096
+REFERENCE_CHUNK = 4096
 
 
 def data_fingerprint(*arrays: ArrayLike) -> str:
@@ -228,8 +228,8 @@ class SVGPMap:
             self.likelihood.eval()
             try:
                 with torch.no_grad(), gpytorch.settings.fast_pred_var(False):
-                    for s in range(0, idx.size, _REFERENCE_CHUNK):
-                        sel = idx[s : s + _REFERENCE_CHUNK]
+                    for s in range(0, idx.size, REFERENCE_CHUNK):
+                        sel = idx[s : s + REFERENCE_CHUNK]
                         x = torch.as_tensor(q[sel], dtype=dtype)
                         f = self.model(x)
                         mean[sel] = f.mean.double().cpu().numpy()

@@ -155,7 +155,9 @@ def build_default_maps(
         "n_heldout_beams": int(held_rows.size),
     }
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # the same floating-point results on any machine, and fair to shared CPUs
+    # One thread: the same files whatever the core count, and fair to shared CPUs. Not the same bits on another
+    # CPU model (its BLAS kernels round differently): the shipped files are the reference, not a rebuild.
+    torch.set_num_threads(1)
     try:
         for kind in kinds:
             paths[kind] = _train_one(kind, ui, rows, held_rows, holdout, config, out, provenance, seabed.extent,

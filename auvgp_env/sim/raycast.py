@@ -12,8 +12,10 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["RayCaster", "clip_fast"]
 
-# Rays are processed in chunks of this many so temporaries stay cache/memory friendly.
-_RAY_CHUNK = 16384
+# Rays are processed in chunks of this many so temporaries stay cache/memory friendly. Each chunk picks
+# its path (dense or marcher), so raycast_pings equals the one-ping raycast bit for bit only for pings of
+# at most RAY_CHUNK beams (any real MBES); public so that the tests' portability check can set it.
+RAY_CHUNK = 16384
 # Samples evaluated per ray per marching iteration (vectorised over rays *and* these steps).
 _MARCH_BLOCK = 4
 # Conservative-skipping iterations before marching, and their safety factor (< 1).
@@ -32,7 +34,7 @@ _DENSE_BUDGET = 1 << 16
 # cast E = 256 pings ~1.7x slower than groups of 2**16.
 _DENSE_BATCH_BUDGET = 1 << 16
 # Rays per marcher call (the ray caster's own chunk).
-_MARCH_CHUNK = 16384
+MARCH_CHUNK = 16384
 
 # Brackets found so far: ray indices and (t_lo, t_hi, f_lo, f_hi) per batch of rays.
 _Hits = tuple[list[NDArray[np.intp]], list[tuple[NDArray[np.float64], ...]]]
@@ -132,12 +134,12 @@ class RayCaster:
             raise ValueError("raycast max_range must be finite and >= 0 (m)")
         d = d / norm[:, None]
 
-        if n <= _RAY_CHUNK:
+        if n <= RAY_CHUNK:
             ranges = self._cast(o, d, rmax)
         else:
             ranges = np.empty(n)
-            for s in range(0, n, _RAY_CHUNK):
-                e = min(n, s + _RAY_CHUNK)
+            for s in range(0, n, RAY_CHUNK):
+                e = min(n, s + RAY_CHUNK)
                 rc = rmax if isinstance(rmax, float) else rmax[s:e]
                 ranges[s:e] = self._cast(o[s:e], d[s:e], rc)
         # Misses are NaN in ranges, hence in points (origins and directions are finite).
@@ -147,7 +149,7 @@ class RayCaster:
     def _cast(
         self, o: NDArray[np.float64], d: NDArray[np.float64], rmax: float | NDArray[np.float64]
     ) -> NDArray[np.float64]:
-        """Ranges (m, NaN = miss) of at most ``_RAY_CHUNK`` unit rays; picks the path.
+        """Ranges (m, NaN = miss) of at most ``RAY_CHUNK`` unit rays; picks the path.
 
         Small batches (rays x half-cell steps within the slab <= ``_DENSE_BUDGET`` = 65536,
         e.g. one ping of a few hundred beams) skip the skipping and the Python marching loop:
@@ -406,7 +408,7 @@ class RayCaster:
         ping's largest sample count), else the marcher. The same choice is made per ping here
         (both paths are elementwise per ray); the dense pings are cast together on a ragged sample
         array, the marcher pings through the marcher together, so every range is bitwise the
-        one-ping cast's (a vector env's pings equal its single envs').
+        one-ping cast's (a vector env's pings equal its single envs') for pings of at most ``RAY_CHUNK`` beams.
         """
         n = o.shape[0]
         E = n // B if B else 0
@@ -440,8 +442,8 @@ class RayCaster:
                 start = stop
         mp = np.flatnonzero(~dense)
         if mp.size:  # pings of many beams: the marcher, which is elementwise per ray
-            for s in range(0, mp.size, _MARCH_CHUNK):
-                sel = mp[s:s + _MARCH_CHUNK]
+            for s in range(0, mp.size, MARCH_CHUNK):
+                sel = mp[s:s + MARCH_CHUNK]
                 out[sel] = self._raycast_chunk(o[sel], d[sel], t0[sel].copy(), t1[sel].copy())
         return out
 

@@ -24,7 +24,7 @@ from auvgp_env.sim.terrain import Terrain
 __all__ = ["SonarConfig", "Pings", "simulate_pings", "mbes_model"]
 
 # Rays per raycast call: bounds the temporary memory of the ray marcher (~ tens of MB).
-_RAYS_PER_CHUNK = 1 << 17
+RAYS_PER_CHUNK = 1 << 17
 
 
 def _check_real(name: str, value: Any) -> None:
@@ -177,7 +177,7 @@ def simulate_pings(
     T, B = P.shape[0], config.n_beams
     d_sensor, d_body, mount = _beam_geometry(config)
     ranges = np.full((T, B), np.nan)
-    chunk = max(1, _RAYS_PER_CHUNK // B)
+    chunk = max(1, RAYS_PER_CHUNK // B)
     starts = range(0, T, chunk)
     if progress:
         starts = tqdm(starts, desc="sonar", unit="chunk", total=(T + chunk - 1) // chunk)
