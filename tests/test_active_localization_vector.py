@@ -21,6 +21,9 @@ import pytest
 import auvgp_env  # noqa: F401  (registers the ids)
 from auvgp_env.envs.active_localization_vector import ActiveLocalizationVectorEnv
 
+# Two arithmetic paths compared (make test-portable reruns these, tests/conftest.py).
+pytestmark = pytest.mark.portability
+
 ID = "auvgp_env/ActiveLocalization-v1"
 SMALL = {"n_particles": 16, "episode_steps": 6}
 VECTOR_ONLY = {"action_nonfinite", "n_action_nonfinite"}
@@ -68,7 +71,9 @@ def _lockstep(kwargs: dict[str, Any], seeds: list[int], actions: np.ndarray) -> 
                 obs, r, te, tr, info = singles[k].step(a[k])
                 seen["clipped"] += info["action_clipped"]
             where = f"step {n} row {k}"
-            np.testing.assert_allclose(vobs[k].astype(np.float64), obs.astype(np.float64), rtol=0, atol=1e-9,
+            # the filter features agree to ~1e-14 (numba against numpy, docs/architecture.md), then are
+            # rounded to float32 on both sides: a value at a float32 boundary may round either way (2 ulps)
+            np.testing.assert_allclose(vobs[k].astype(np.float64), obs.astype(np.float64), rtol=2.5e-7, atol=1e-9,
                                        err_msg=where)
             assert vr[k] == pytest.approx(r, abs=1e-9), where
             assert (bool(vte[k]), bool(vtr[k])) == (te, tr), where

@@ -13,7 +13,7 @@ from auvgp_env.sim.se3 import so3_exp
 from maps.calibration import MapCalibration
 from maps.raster import RasterPredictor
 
-pytestmark = pytest.mark.skipif(not K.HAVE_NUMBA, reason="numba (the 'fast' extra) is not installed")
+pytestmark = [pytest.mark.portability, pytest.mark.skipif(not K.HAVE_NUMBA, reason="numba (the 'fast' extra) is not installed")]
 
 # The kernels evaluate the same formulas in the same order as numpy; what differs is how a
 # compiler contracts or orders a few sums (and a 32-term dot product), so values agree to a few
@@ -78,6 +78,7 @@ def test_raster_ping_equals_numpy(calibrated, correlated, include_noise, res):
     want = [quad, (r * r / s2).sum(-1), r.sum(-1), (r * r).sum(-1), var.sum(-1)]
     for i, w in enumerate(want):
         np.testing.assert_allclose(out[..., i][ok], w[ok], rtol=REL, atol=1e-9)
+    # A count over n in both (exact); only a point within an ulp of the extent's edge could flip it.
     np.testing.assert_array_equal(out[..., 5], off)
     np.testing.assert_array_equal(out[..., 6] > 0, ~ok)
     assert not ok[0, 0] and ok[1:].all() and 0 < off.mean() < 1  # both branches were exercised

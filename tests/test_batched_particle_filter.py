@@ -13,6 +13,9 @@ from auvgp_env.envs.assets import get_predictor, get_terrain_cached
 from auvgp_env.envs.config import SharedConfig
 from auvgp_env.envs.episodes import default_transect
 
+# Two arithmetic paths compared (make test-portable reruns these, tests/conftest.py).
+pytestmark = pytest.mark.portability
+
 # Rows and single filters compute the same sums in another order (batched matmul/einsum and the
 # kernels against the single filter's dot): agreement to rounding, amplified at most mildly by
 # 30 steps of resampling on identical indices. 1e-9 m (or relative) is far below anything physical

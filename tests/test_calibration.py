@@ -341,7 +341,7 @@ def test_holdout_split_and_calibrate_cli(survey, tmp_path, capsys):
     text = capsys.readouterr().out
     assert "before (held-out survey lines)" in text and "after" in text
     cmap = SVGPMap.load(cal_path)
-    assert cmap.calibration == cal
+    assert cmap.calibration == cal  # the CLI ran the same calibrate_map on the same files (JSON keeps the floats)
     assert json.loads(json.dumps(cmap.metadata["calibration"]["report"]))["after"]["n"] == report["after"]["n"]
     # Never the input, report-only mode writes nothing, a map without held-out lines is refused.
     # (the CLI turns a ValueError into one line on stderr and exit code 2)

@@ -72,6 +72,7 @@ def test_zero_covariance_equals_the_paper_likelihood(world):
 
 
 # ------------------------------------------------------------------- against scipy
+@pytest.mark.portability
 def test_shared_form_equals_scipy_at_the_reference(world):
     _, comp, beams, valid = world
     tau, ell = 0.3, 15.0
@@ -93,6 +94,7 @@ def test_shared_form_equals_scipy_at_the_reference(world):
         np.testing.assert_allclose(lik.residual[j], r, rtol=0, atol=1e-9)
 
 
+@pytest.mark.portability
 def test_per_particle_form_equals_scipy_with_own_footprints(world):
     _, comp, beams, valid = world
     tau, ell = 0.2, 25.0

@@ -51,6 +51,7 @@ def test_zero_noise_dr_reproduces_ground_truth():
     assert err[:, 3:].max() <= 1e-12
 
 
+@pytest.mark.portability
 def test_step_function_matches_batch_integration():
     rng = np.random.default_rng(2)
     T = 200
@@ -177,6 +178,7 @@ def test_noise_std_vectors_and_one_step_corruption():
     assert np.array_equal(da, pose[2:5] + e[6:] * n.sensor_std)
 
 
+@pytest.mark.portability
 def test_measure_depth_attitude_batch():
     n = DRNoise(depth_std=0.1, attitude_std=0.01)
     P = np.random.default_rng(0).normal(size=(7, 6))

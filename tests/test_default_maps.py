@@ -51,6 +51,7 @@ def test_bad_kind():
         default_map_path("xx")
 
 
+@pytest.mark.portability
 def test_regeneration_is_reproducible(tmp_path):
     # A tiny configuration of the same pipeline (survey → propagate → train → save), twice.
     cfg = DefaultMapsConfig(max_points=2000, num_inducing=16, max_steps=3, batch_size=500)
@@ -64,7 +65,9 @@ def test_regeneration_is_reproducible(tmp_path):
     # The calibration on the held-out lines too (wall_s, the one timing field, is not stored).
     assert ma.metadata["calibration"] == mb.metadata["calibration"] and ma.metadata == mb.metadata
     assert np.array_equal(ma.predict(q)[1], mb.predict(q)[1])
-    assert a["ui"].read_bytes() == b["ui"].read_bytes()  # byte for byte: nothing machine- or time-dependent
+    # Byte for byte: nothing time-dependent. Both builds run in this process (same CPU kernels, one torch
+    # thread): determinism, not a claim that another machine rebuilds the same bytes.
+    assert a["ui"].read_bytes() == b["ui"].read_bytes()
 
 
 def test_held_out_lines_are_not_trained_on(tmp_path):

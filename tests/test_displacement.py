@@ -58,7 +58,8 @@ def test_displacement_recovers_a_known_shift(as_predictor: bool) -> None:
 def test_displacement_zero_for_identical_surfaces() -> None:
     t = _relief_terrain()
     r = map_displacement(GroundTruthPredictor(t), t, (100, 300, 100, 300), search_m=10, shape=(30, 30))
-    # The zero shift is on the lattice and scores exactly 0; nothing can score lower.
+    # The zero shift is on the lattice and scores exactly 0; nothing can score lower. (Exact on any CPU:
+    # p − c is exact for p in [c/2, 2c] (Sterbenz), so the unmoved truth is height() at p itself, as the map.)
     assert r.shift == (0.0, 0.0) and r.rms_before == 0.0 and r.rms_after == 0.0
 
 

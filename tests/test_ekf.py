@@ -91,7 +91,7 @@ def test_W_is_symmetric_psd_and_grows_with_time_and_yaw_noise():
     W1 = ekf.ekf_dr_covariance(poses, odom, t, ekf.odometry_noise_covariance(1e-3))
     W2 = ekf.ekf_dr_covariance(poses, odom, t, ekf.odometry_noise_covariance(2e-3))
     assert W1.shape == (t.size, 6, 6)
-    np.testing.assert_array_equal(W1, np.swapaxes(W1, -1, -2))
+    np.testing.assert_array_equal(W1, np.swapaxes(W1, -1, -2))  # symmetrised as 0.5 (W + Wᵀ): exact
     assert np.linalg.eigvalsh(W1).min() > -1e-12 * np.abs(W1).max()
     tr = np.trace(W1[:, :2, :2], axis1=1, axis2=2)
     assert np.all(np.diff(tr) > 0)  # horizontal uncertainty grows monotonically under pure prediction

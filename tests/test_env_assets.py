@@ -84,7 +84,7 @@ def test_raster_cache_never_unpickles_and_rebuilds(tmp_path, monkeypatch):
             f.write(payload)
     r = assets._cached_raster(src, svgp, 8.0)
     assert not marker.exists()
-    ref = svgp.raster(resolution_m=8.0)
+    ref = svgp.raster(resolution_m=8.0)  # the same RasterPredictor(svgp, 8.0) build as the rebuilt entry: exact
     q = np.random.default_rng(1).uniform(0, 1000, (40, 2))
     assert np.array_equal(r.predict(q)[0], ref.predict(q)[0])
     # The payload was replaced by a verified npz entry.

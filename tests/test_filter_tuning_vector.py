@@ -6,6 +6,8 @@ Tolerance: 1e-9 absolute-or-relative. The batched filter's ``matmul``/``einsum``
 order than the single filter's ``dot``, and ``np.log``/``np.exp`` stand for ``math``'s, so values
 agree to a few ulps (measured ~1e-14), not bitwise; 1e-9 leaves room for that rounding to pass
 through a resampling but would catch any real difference (a wrong knob or ping moves them by >1e-3).
+Float32 observations add one rounding of such a value to float32, which may fall on either side
+of a float32 boundary on another CPU: 2 float32 ulps relative (``TOL32``).
 """
 
 from __future__ import annotations
@@ -23,9 +25,13 @@ from auvgp_env.envs.filter_tuning_vector import FilterTuningVectorEnv, knobs_fro
 from auvgp_env.sim.simulate import simulate_transect
 from auvgp_env.sim.sonar import SonarConfig
 
+# Two arithmetic paths compared (make test-portable reruns these, tests/conftest.py).
+pytestmark = pytest.mark.portability
+
 ID = "auvgp_env/FilterTuning-v1"
 KW: dict[str, Any] = {"episode_steps": 8, "n_particles": 32}
 TOL = 1e-9  # see the module docstring
+TOL32 = 2.5e-7  # 2 float32 ulps: a float64 value within TOL, rounded to float32 on both sides
 VECTOR_ONLY = {"action_nonfinite", "n_action_nonfinite"}
 
 
@@ -37,7 +43,8 @@ def _close(a: Any, b: Any, where: str) -> None:
         return
     a64, b64 = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     assert a64.shape == b64.shape, where
-    assert np.allclose(a64, b64, rtol=TOL, atol=TOL, equal_nan=True), f"{where}: {a64} != {b64}"
+    rtol = TOL32 if np.float32 in (np.asarray(a).dtype, np.asarray(b).dtype) else TOL
+    assert np.allclose(a64, b64, rtol=rtol, atol=TOL, equal_nan=True), f"{where}: {a64} != {b64}"
 
 
 def _row(info: dict[str, Any], k: int) -> dict[str, Any]:

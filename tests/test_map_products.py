@@ -47,6 +47,7 @@ def _one_line_error(capsys, *words: str) -> str:
     return err
 
 
+@pytest.mark.portability
 def test_predict_points_equals_svgp_map_predict(smap):
     """Tolerance: the compiled float64 predictor's documented agreement with GPyTorch (1e-5 m mean,
     1e-5 relative variance, docs/maps-prediction.md); chunking (here 7 per call) changes nothing."""
@@ -68,7 +69,9 @@ def test_progress_bar_and_memory_guard(smap, capsys):
     xy = np.random.default_rng(2).uniform(0, 1000, (25, 2))
     mean, _, _ = predict_points(smap, xy, progress=True, chunk=10)
     assert "predict" in capsys.readouterr().err  # tqdm bar on stderr for more than one chunk
-    np.testing.assert_array_equal(mean, predict_points(smap, xy)[0])
+    # Chunks of 10 vs the default chunk: the same float64 predictor, but the (n, S) products of another n
+    # may be blocked differently by the CPU's BLAS kernel (last bits); 1e-9 m is ~1e-11 of the depths.
+    np.testing.assert_allclose(mean, predict_points(smap, xy)[0], rtol=0, atol=1e-9)
     with pytest.raises(ValueError, match="memory limit"):
         predict_grid(smap, None, 0.01, max_memory="1M")
 
@@ -123,6 +126,7 @@ def test_cli_points_csv_round_trip(tmp_path, smap, capsys):
     table = np.loadtxt(out, delimiter=",", skiprows=1)
     np.testing.assert_array_equal(table[:, :2], xy)  # written with 17 digits: exact round trip
     mean, std, std_n = predict_points(smap, xy)
+    # The CLI runs predict_points on the same map file with the same default chunk: the same arithmetic.
     np.testing.assert_array_equal(table[:, 2], mean)
     np.testing.assert_array_equal(table[:, 3], std)
     np.testing.assert_array_equal(table[:, 4], std_n)
@@ -162,6 +166,7 @@ def test_cli_grid_geotiff(tmp_path, smap):
         assert ds.crs is None
         band1, band2 = ds.read(1), ds.read(2)
         assert ds.xy(0, 0) == (x[0], y[-1])  # row 0 is the north edge
+    # The CLI's predict_grid is this call on the same map; float64 bands round-trip bit for bit.
     np.testing.assert_array_equal(band1, mean[::-1])
     np.testing.assert_array_equal(band2, std[::-1])
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]

@@ -157,6 +157,7 @@ def test_validation(world):
         mm.log_likelihood(np.zeros((2, 6)), np.zeros((5, 3)), np.ones(4))
 
 
+@pytest.mark.portability
 def test_fast_georeference_equals_the_shared_helper():
     rng = np.random.default_rng(11)
     mm = GPMeasurementModel(FakePredictor(bumpy_terrain(0, size_m=50.0)), mount_xyz=(0.3, 0.1, -0.2),

@@ -235,6 +235,7 @@ def test_matched_constant_offset_scores_about_c(c: float) -> None:
     assert np.nanmin(r.error_map) >= lo - 1e-9 and np.nanmax(r.error_map) <= abs(c) + 1e-9
 
 
+@pytest.mark.portability
 def test_matched_uses_an_svgp_maps_compiled_predictor() -> None:
     Z = torch.tensor(np.random.default_rng(0).uniform(0, 10, (9, 2)))
     model, lik = make_model(Z, nu=0.5)
@@ -242,9 +243,14 @@ def test_matched_uses_an_svgp_maps_compiled_predictor() -> None:
     pts = np.random.default_rng(1).uniform(0, 10, (50, 3))
     pc = posterior_point_cloud_at(m, pts, chunk_size=7)  # several chunks
     want = m.compiled().predict(pts[:, :2])[0]
-    # Same exact predictor, chunking does not change the arithmetic per query.
+    # Same exact predictor, but chunks of 7 vs one call of 50 (and predict vs predict_mean) may round the
+    # k @ alpha products differently per CPU's BLAS kernel: 1e-12 m is far below any map effect.
     np.testing.assert_allclose(pc[:, 2], want, rtol=0, atol=1e-12)
-    np.testing.assert_array_equal(posterior_point_cloud_at(m, pts[:, :2]), pc)  # (N, 2) input too
+    one = posterior_point_cloud_at(m, pts[:, :2])  # (N, 2) input too, default chunk
+    np.testing.assert_array_equal(one[:, :2], pc[:, :2])  # x, y are copied through
+    # The default chunk vs chunks of 7: two blockings of one BLAS product can differ in the last bits per CPU
+    # kernel (seen on AMD), so not bitwise; 1e-12 m is far below any map effect.
+    np.testing.assert_allclose(one[:, 2], pc[:, 2], rtol=0, atol=1e-12)
 
 
 def test_matched_bad_input_is_a_clear_error() -> None:

@@ -47,6 +47,7 @@ def test_zero_dt_adds_no_noise():
     mm = OdometryMotionModel()
     p = _still(100)
     out = mm.propagate(p, np.zeros(6), 0.0, np.random.default_rng(0))
+    # Zero angles: an identity rotation and atan2/asin of exact 0 and 1, zero noise; exact in any libm.
     np.testing.assert_array_equal(out, p)
 
 

@@ -88,6 +88,7 @@ def test_flat_terrain_does_not_collapse_falsely(flat):
     assert np.all(d2 < 9.0)  # the 10 m error stays explained by the spread: no false confidence
 
 
+@pytest.mark.portability
 def test_same_seed_same_trajectory(bumpy):
     ter, m = bumpy
     runs = []

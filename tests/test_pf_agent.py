@@ -66,6 +66,7 @@ def test_reset_from_an_observation_uses_the_dr_pose_and_sensors(world):
     np.testing.assert_allclose(agent.estimate, want, atol=1e-12)
 
 
+@pytest.mark.portability
 def test_same_seed_same_estimates(world):
     ter, m = world
     outs = []

@@ -69,7 +69,7 @@ def test_compiled_matches_gpytorch(maps_by_nu, queries, nu, backend) -> None:
     ref_mn, ref_vn = m.predict(queries, include_noise=True)
     mean_n, var_n = comp.predict(queries, include_noise=True)
     assert np.max(np.abs(var_n / ref_vn - 1.0)) < VAR_RTOL
-    np.testing.assert_array_equal(mean_n, mean)
+    np.testing.assert_array_equal(mean_n, mean)  # the noise only enters the variance: same mean computation
     # Mean-only fast path gives the same mean.
     np.testing.assert_allclose(comp.predict_mean(queries), mean, rtol=0, atol=1e-12)
 
@@ -135,6 +135,7 @@ def test_ldl_factor_reconstructs_middle_term(maps_by_nu) -> None:
     assert np.all(np.diff(nz) >= 2)
 
 
+@pytest.mark.portability
 @pytest.mark.parametrize("backend", ["numpy", "torch"])
 def test_ldl_form_equals_dense_form(maps_by_nu, queries, backend) -> None:
     """The factorised variance term (n·S² flops) equals the dense one (2·n·S²) to round-off."""
@@ -493,6 +494,7 @@ def test_device_cpu_is_bit_for_bit_and_cuda_absent_is_clear(maps_by_nu, monkeypa
             make()
 
 
+@pytest.mark.portability
 def test_raster_cache_two_processes_build_the_same_raster(tmp_path, maps_by_nu, monkeypatch):
     """Two processes building the same cached raster at once: both get a verified raster, the cache
     file is complete (the atomic write: the last one wins) and no temporary file is left behind."""
@@ -513,14 +515,19 @@ def test_raster_cache_two_processes_build_the_same_raster(tmp_path, maps_by_nu, 
                               stderr=subprocess.PIPE, text=True) for _ in range(2)]
     outs = [p.communicate(timeout=300) for p in procs]
     assert all(p.returncode == 0 for p in procs), [o[1][-2000:] for o in outs]
-    assert outs[0][0] == outs[1][0]
+    assert outs[0][0] == outs[1][0]  # same code and env (OMP_NUM_THREADS=1) in both, or one read the other's file
     files = sorted(f.name for f in cache.iterdir())
     assert len(files) == 1 and files[0].endswith(".npz"), files  # one entry, no .tmp left
     cpath, digest = raster_cache_path(str(path), 2.0)
     r = _read_cached_raster(cpath, digest, 2.0, maps_by_nu[1.5].extent)
     assert r is not None
     fresh = RasterPredictor(maps_by_nu[1.5], 2.0)
-    assert np.array_equal(r.mean_grid, fresh.mean_grid) and np.array_equal(r.var_grid, fresh.var_grid)
+    # The cache was built in a child process (OMP_NUM_THREADS=1, the library's default chunks), the fresh
+    # grid here with this process's torch/BLAS threads and chunk sizes (2 threads and odd chunks under
+    # AUVGP_TEST_PORTABILITY): GEMM/LDL rounding may differ in the last bits per thread count, blocking or
+    # CPU kernel; 1e-12 relative (1e-10 m² on cancelling variances) is far below any map effect.
+    np.testing.assert_allclose(r.mean_grid, fresh.mean_grid, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(r.var_grid, fresh.var_grid, rtol=1e-12, atol=1e-10)
 
 
 # ----------------------------------------------------------------------------- joint covariance (issue 12)

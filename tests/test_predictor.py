@@ -16,6 +16,9 @@ from maps.raster import RasterPredictor
 from maps.svgp_map import SVGPMap
 from maps.svgp_model import make_model
 
+# Two arithmetic paths compared (make test-portable reruns these, tests/conftest.py).
+pytestmark = pytest.mark.portability
+
 
 @pytest.fixture(scope="module")
 def small_map() -> SVGPMap:
@@ -35,6 +38,7 @@ def test_raster_by_name(small_map: SVGPMap) -> None:
     assert isinstance(p, RasterPredictor) and isinstance(p, MapPredictor)
     assert p.resolution_m == 5.0
     want = small_map.raster(resolution_m=5.0).predict(np.array([[12.3, 40.1]]))
+    # The factory is RasterPredictor(map, resolution_m) as small_map.raster is: same build, bit-identical.
     np.testing.assert_array_equal(p.predict(np.array([[12.3, 40.1]])), want)
     assert make_predictor("raster", small_map, resolution_m=5.0, margin_m=10.0).margin_m == 10.0
 
@@ -44,6 +48,7 @@ def test_compiled_by_name_ignores_resolution(small_map: SVGPMap) -> None:
     assert isinstance(p, CompiledPredictor)
     assert p.dtype == np.float64
     q = np.array([[1.0, 2.0], [30.0, 45.0]])
+    # The factory is CompiledPredictor(map) with the defaults small_map.compiled() uses: same arithmetic.
     np.testing.assert_array_equal(p.predict(q)[0], small_map.compiled().predict(q)[0])
 
 

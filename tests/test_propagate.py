@@ -110,6 +110,7 @@ def test_generic_full_covariance_path_matches_monte_carlo_with_cross_terms():
     assert rel.max() < 0.05
 
 
+@pytest.mark.portability
 def test_fast_and_generic_paths_give_identical_results():
     rng = np.random.default_rng(12)
     T, B = 30, 17

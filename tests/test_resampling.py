@@ -15,6 +15,9 @@ from agents.resampling import (
     systematic_resample,
 )
 
+# Two arithmetic paths compared (make test-portable reruns these, tests/conftest.py).
+pytestmark = pytest.mark.portability
+
 NAMES = sorted(RESAMPLERS)
 
 

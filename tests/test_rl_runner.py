@@ -101,6 +101,7 @@ def test_missing_or_corrupt_model_is_one_clear_line(run_dir: Path, tmp_path: Pat
         load_run(bad)
 
 
+@pytest.mark.portability
 def test_same_seed_trains_the_same_model(run_dir: Path, tmp_path: Path):
     (tmp_path / "tiny.yml").write_text(TINY)
     assert main(["train-agent", "--env", ENV, "--conf", str(tmp_path / "tiny.yml"), "--out", str(tmp_path / "again"),

@@ -11,6 +11,9 @@ import pytest
 from auvgp_env.experiments.rl_train import train_agent
 from auvgp_env.experiments.rl_vector import make_training_vec_env, resolve_vec_env
 
+# Two arithmetic paths compared (make test-portable reruns these, tests/conftest.py).
+pytestmark = pytest.mark.portability
+
 ENV = "auvgp_env/FilterTuning-v1"
 KW = {"n_particles": 10, "beams_per_ping": 8, "episode_steps": 6}
 

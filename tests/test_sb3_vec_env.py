@@ -12,6 +12,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor, VecNormali
 from auvgp_env.envs.budget import EpisodeBudget
 from auvgp_env.envs.sb3_vec_env import SB3VecEnv, make_sb3_vec_env, split_infos
 
+# Two arithmetic paths compared (make test-portable reruns these, tests/conftest.py).
+pytestmark = pytest.mark.portability
+
 ID = "auvgp_env/TerrainLocalization-v1"
 KW = {**FAST, "max_episode_steps": 4}
 VEC_ONLY = ("action_nonfinite", "n_action_nonfinite")

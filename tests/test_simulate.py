@@ -22,6 +22,7 @@ def terrain():
     return Terrain(-30.0 + 0.02 * X + 2.0 * np.sin(Y / 30.0), x, x, name="test-plane")
 
 
+@pytest.mark.portability
 def test_same_seed_same_mission_and_streams_are_independent(terrain):
     a = simulate_survey(terrain, seed=7, altitude=10.0, sonar=SONAR)
     b = simulate_survey(terrain, seed=7, altitude=10.0, sonar=SONAR)

@@ -208,6 +208,7 @@ def test_raycast_tilted_plane_from_above(theta, phi, ox, oy, oz, scale):
         assert np.isnan(r[0]) and np.all(np.isnan(p[0]))
 
 
+@pytest.mark.portability
 def test_raycast_plane_batch_accuracy():
     a, b, c = 0.1, 0.07, -80.0  # bed below -28 m: every origin is above it
     t = _plane(a, b, c, n=201, cell=2.0)
@@ -279,6 +280,7 @@ def test_raycast_first_hit_on_rough_terrain():
     assert np.all(gap > -1e-6)
 
 
+@pytest.mark.portability
 def test_raycast_non_unit_directions_equal_unit():
     t = _rough(n=101)
     rng = np.random.default_rng(5)
@@ -482,6 +484,7 @@ def test_dense_path_on_planes_and_degenerate_rays(monkeypatch):
     assert np.isnan(r[4])  # zero range cannot reach a bed 10+ m below
 
 
+@pytest.mark.portability
 def test_dense_path_plane_batch_matches_analytic(monkeypatch):
     # Random rays on a tilted plane through the dense path only: the in-cell quadratic is
     # then linear and exact, so 1e-6 m (rounding over ~100 m ranges) is the tolerance.

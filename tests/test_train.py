@@ -84,6 +84,7 @@ def test_metadata_complete_and_json(data, trained):
     assert isinstance(trained, SVGPMap)
 
 
+@pytest.mark.portability
 def test_ui_with_zero_covariance_equals_di(data):
     xy, z = data
     cfg = TrainConfig(mode="ui", **{**FAST, "max_steps": 20})

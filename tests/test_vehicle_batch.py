@@ -16,6 +16,9 @@ from auvgp_env.sim.terrain_gen import make_terrain
 from auvgp_env.sim.vehicle import kinematic_step
 from auvgp_env.sim.vehicle_batch import corrupt_step_batch, kinematic_step_batch, simulate_pings_batch
 
+# Two arithmetic paths compared (make test-portable reruns these, tests/conftest.py).
+pytestmark = pytest.mark.portability
+
 
 @pytest.fixture(scope="module")
 def terrain():
