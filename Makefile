@@ -7,7 +7,7 @@ TORCH_SPEC ?= torch==2.13.0
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install lint test test-all demo bench clean
+.PHONY: install lint test test-portable test-all demo bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -25,11 +25,22 @@ lint: $(STAMP)
 	$(VENV)/bin/lint-imports
 	$(VENV)/bin/mypy
 
+# One pytest-xdist worker per core, each with one BLAS thread (two per worker oversubscribe the cores);
+# the 15 slowest tests are printed so that their cost stays visible. Then the portability check.
+PYTEST_PARALLEL := -n auto --dist worksteal --durations=15
 test: lint
-	$(PY) -m pytest -q
+	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -q $(PYTEST_PARALLEL)
+	$(MAKE) --no-print-directory test-portable
+
+# The tests that compare two arithmetic paths, rerun on 2 BLAS and torch threads with every chunk size
+# of the library forced small (tests/conftest.py): an exactness that holds only by one CPU's rounding
+# fails here on any machine. docs/architecture.md lists what is bit-identical and what is not.
+test-portable: $(STAMP)
+	OMP_NUM_THREADS=2 OPENBLAS_NUM_THREADS=2 MKL_NUM_THREADS=2 AUVGP_TEST_PORTABILITY=1 \
+		$(PY) -m pytest -q -p no:xdist -m "portability and not slow" --durations=5
 
 test-all: $(STAMP)
-	$(PY) -m pytest -q -m ""
+	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -q -m "" $(PYTEST_PARALLEL)
 
 demo: $(STAMP)
 	$(VENV)/bin/auvgp demo
