@@ -25,12 +25,12 @@ lint: $(STAMP)
 	$(VENV)/bin/lint-imports
 	$(VENV)/bin/mypy
 
-# One pytest-xdist worker per core, each with one BLAS thread (two per worker oversubscribe the cores);
-# the 15 slowest tests are printed so that their cost stays visible. Then the portability check.
+# The portability check, then the whole suite: one pytest-xdist worker per core, each with one BLAS
+# thread (two per worker oversubscribe the 2 cores: 365 s against 223 s measured); the 15 slowest
+# tests are printed so that their cost stays visible.
 PYTEST_PARALLEL := -n auto --dist worksteal --durations=15
-test: lint
+test: lint test-portable
 	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -q $(PYTEST_PARALLEL)
-	$(MAKE) --no-print-directory test-portable
 
 # The tests that compare two arithmetic paths, rerun on 2 BLAS and torch threads with every chunk size
 # of the library forced small (tests/conftest.py): an exactness that holds only by one CPU's rounding
