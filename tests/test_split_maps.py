@@ -84,3 +84,24 @@ def test_gym_make_takes_the_built_map_path(tiny_recipe):
                  map_kind="di", n_particles=10, beams_per_ping=8)
     obs, info = e.reset(seed=0)
     assert e.unwrapped.cfg.map_path == str(p)
+
+
+def test_registered_platforms_get_their_own_maps_of_the_whole_survey(tiny_recipe):
+    # A surface vessel's GNSS survey: its own folder, trained on both sections (a prior map of the whole square).
+    auv = ensure_split_maps("rolling_hills", 1)
+    ves = ensure_split_maps("rolling_hills", 1, platform="vessel")
+    assert ves["ui"] != auv["ui"] and ves["ui"] == split_map_path("rolling_hills", 1, "ui", platform="vessel")
+    cfg_v = SVGPMap.load(ves["di"]).metadata["default_map"]["default_maps_config"]
+    cfg_a = SVGPMap.load(auv["di"]).metadata["default_map"]["default_maps_config"]
+    assert (cfg_v["platform"], cfg_v["train_on"]) == ("vessel", "all")
+    assert (cfg_a["platform"], cfg_a["train_on"]) == ("auv", "outer")
+    ep = split_episode("test", 0, "vessel-ui")
+    assert ep.map_path == str(split_map_path(ep.terrain, ep.terrain_seed, "ui", platform="vessel"))
+    assert {"vessel-ui", "vessel-di", "usbl-ui", "usbl-di"} <= set(MAP_SETTINGS)
+
+
+@pytest.mark.parametrize("bad, match", [({"platform": "ship"}, "unknown survey platform 'ship'"),
+                                        ({"train_on": "centre"}, "train_on must be one of outer, all")])
+def test_bad_recipe_values_are_clear_errors(bad, match):
+    with pytest.raises(ValueError, match=match):
+        DefaultMapsConfig(**bad)

@@ -29,6 +29,7 @@ against the sonar's noise would count it twice.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import time
 from collections.abc import Sequence
@@ -41,7 +42,8 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from auvgp_env.sim.mission import Mission
+from auvgp_env.sim.mission import SECTION_OUTER, Mission
+from auvgp_env.sim.navigation import SurveyPlatform
 from auvgp_env.sim.simulate import simulate_survey
 from auvgp_env.sim.sonar import SonarConfig
 from auvgp_env.sim.terrain_gen import make_terrain
@@ -62,6 +64,7 @@ __all__ = [
 ]
 
 MAP_KINDS = ("di", "ui")
+TRAIN_ON = ("outer", "all")
 
 
 def _data_dir() -> Path:
@@ -100,6 +103,12 @@ class DefaultMapsConfig:
             calibrate the maps on them (``train-map --holdout-lines K``); 0 = train on all, no calibration.
         model_error: ``calibrate-map --model-error``: ``"auto"`` (model-error term when the AIC
             prefers it), ``"none"`` (variance scale only), ``"white"`` or ``"correlated"``.
+        platform: the survey platform (``auvgp_env.sim.navigation``): ``"auv"`` (the AUV's own
+            dead-reckoned survey, the paper's and the bundled maps'), ``"vessel"`` (a surface vessel
+            with GNSS) or ``"auv_usbl"`` (an AUV tied to USBL fixes): registered prior maps.
+        train_on: ``"outer"`` (the paper: the outer loops, the centre left unseen) or ``"all"``
+            (both sections, as a prior map of the whole surveyed area); held-out lines are taken
+            from the same part.
     """
 
     terrain_seed: int = 0
@@ -118,6 +127,13 @@ class DefaultMapsConfig:
     use_stopping: bool = False
     holdout_every: int = 4
     model_error: str = "auto"
+    platform: str = "auv"
+    train_on: str = "outer"
+
+    def __post_init__(self) -> None:
+        SurveyPlatform(self.platform)  # a clear error naming the valid platforms
+        if self.train_on not in TRAIN_ON:
+            raise ValueError(f"train_on must be one of {', '.join(TRAIN_ON)}, got {self.train_on!r}")
 
 
 def build_default_maps(
@@ -143,8 +159,11 @@ def build_default_maps(
     mission = simulate_survey(
         seabed, seed=config.survey_seed, yaw_rate_std=config.yaw_rate_std,
         sonar=SonarConfig(n_beams=config.n_beams), progress=progress,
+        platform=SurveyPlatform(config.platform),
     )
     ui = propagate_mission(mission)
+    if config.train_on == "all":  # the whole survey is the training section (held-out lines from all of it)
+        mission = dataclasses.replace(mission, section=np.full(mission.n_pings, SECTION_OUTER, dtype=mission.section.dtype))
     rows, held_rows, holdout = _split_rows(mission, ui, config)
     paths: dict[str, Path] = {}
     provenance: dict[str, Any] = {

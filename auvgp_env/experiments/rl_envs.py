@@ -68,7 +68,7 @@ class SplitEnv(gym.Env):
         key = (ep.terrain, ep.terrain_seed)
         if key not in self._envs:
             if self.maps in SPLIT_MAP_SETTINGS:  # the seabed's learned maps, built on first use
-                ensure_split_maps(ep.terrain, ep.terrain_seed)
+                ensure_split_maps(ep.terrain, ep.terrain_seed, platform=SPLIT_MAP_SETTINGS[self.maps][1])
             self._envs[key] = gym.make(self.env_id, **self.kwargs, **ep.env_kwargs())
         return self._envs[key]
 

@@ -27,6 +27,7 @@ from pathlib import Path
 
 from auvgp_env.envs.assets import raster_cache_dir
 from auvgp_env.envs.default_maps import DefaultMapsConfig, build_default_maps
+from auvgp_env.sim.navigation import PLATFORMS
 from auvgp_env.version import __version__
 
 __all__ = [
@@ -39,9 +40,17 @@ __all__ = [
     "cli_main",
 ]
 
-# Split map setting -> map kind.
-SPLIT_MAP_SETTINGS = {"terrain-ui": "ui", "terrain-di": "di"}
-# The recipe: the bundled maps' (``terrain_seed`` is set per seabed).
+# Survey platform -> the part of its survey the maps train on: the AUV's own drifting survey keeps
+# the paper's (and the bundled maps') outer loops; a registered prior map (a surface vessel with
+# GNSS, an AUV tied to USBL fixes) covers the whole surveyed square, centre included.
+PLATFORM_TRAIN_ON = {"auv": "outer", "vessel": "all", "auv_usbl": "all"}
+# Split map setting -> (map kind, survey platform).
+SPLIT_MAP_SETTINGS: dict[str, tuple[str, str]] = {
+    "terrain-ui": ("ui", "auv"), "terrain-di": ("di", "auv"),
+    "vessel-ui": ("ui", "vessel"), "vessel-di": ("di", "vessel"),
+    "usbl-ui": ("ui", "auv_usbl"), "usbl-di": ("di", "auv_usbl"),
+}
+# The recipe: the bundled maps' (``terrain_seed`` is set per seabed, ``platform`` and ``train_on`` per setting).
 SPLIT_MAPS_CONFIG = DefaultMapsConfig()
 
 
@@ -51,21 +60,28 @@ def _folder(terrain: str, terrain_seed: int, config: DefaultMapsConfig) -> Path:
     return Path(raster_cache_dir()) / "split-maps" / f"{terrain}-{int(terrain_seed)}-{digest}-v{__version__}"
 
 
-def split_map_path(terrain: str, terrain_seed: int, kind: str, config: DefaultMapsConfig | None = None) -> Path:
+def _config(config: DefaultMapsConfig | None, platform: str | None) -> DefaultMapsConfig:
+    cfg = SPLIT_MAPS_CONFIG if config is None else config
+    if platform is None or platform == cfg.platform:
+        return cfg
+    return replace(cfg, platform=platform, train_on=PLATFORM_TRAIN_ON[platform])
+
+
+def split_map_path(terrain: str, terrain_seed: int, kind: str, config: DefaultMapsConfig | None = None,
+                   platform: str | None = None) -> Path:
     """Where the ``kind`` (``"di"`` or ``"ui"``) map of seabed (``terrain``, ``terrain_seed``) is
-    cached by ``config`` (None: :data:`SPLIT_MAPS_CONFIG`); the file may not exist yet
-    (:func:`ensure_split_maps` makes it)."""
+    cached by ``config`` (None: :data:`SPLIT_MAPS_CONFIG`) surveyed by ``platform`` (None: the
+    config's); the file may not exist yet (:func:`ensure_split_maps` makes it)."""
     if kind not in ("di", "ui"):
         raise ValueError(f"map kind must be 'di' or 'ui', got {kind!r}")
-    cfg = SPLIT_MAPS_CONFIG if config is None else config
-    return _folder(terrain, terrain_seed, cfg) / f"default_{kind}.map"
+    return _folder(terrain, terrain_seed, _config(config, platform)) / f"default_{kind}.map"
 
 
 def ensure_split_maps(terrain: str, terrain_seed: int, config: DefaultMapsConfig | None = None,
-                      progress: bool = False) -> dict[str, Path]:
-    """Both maps of seabed (``terrain``, ``terrain_seed``), built now if either is missing
-    (one survey serves both) → ``{"di": path, "ui": path}``."""
-    cfg = SPLIT_MAPS_CONFIG if config is None else config
+                      progress: bool = False, platform: str | None = None) -> dict[str, Path]:
+    """Both maps of seabed (``terrain``, ``terrain_seed``) surveyed by ``platform`` (None: the
+    config's), built now if either is missing (one survey serves both) → ``{"di": path, "ui": path}``."""
+    cfg = _config(config, platform)
     paths = _paths(terrain, terrain_seed, cfg)
     if _built(paths):
         return paths
@@ -90,23 +106,24 @@ def _build_one(job: tuple[str, int, DefaultMapsConfig]) -> tuple[str, int, float
 
 
 def build_split_maps(splits: Sequence[str] = ("train", "validation", "test"), workers: int = 1,
-                     config: DefaultMapsConfig | None = None, progress: bool = True) -> list[tuple[str, int]]:
+                     config: DefaultMapsConfig | None = None, progress: bool = True,
+                     platforms: Sequence[str] | None = None) -> list[tuple[str, int]]:
     """Build the maps of every seabed of ``splits`` (``"oracle"``'s terrains) that are not cached,
-    with ``workers`` processes (spawned) → the seabeds, in split order."""
+    for every survey platform of ``platforms`` (None: the config's), with ``workers`` processes
+    (spawned) → the seabeds, in split order."""
     from auvgp_env.experiments.splits import split_terrains  # splits imports this module
 
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
-    cfg = SPLIT_MAPS_CONFIG if config is None else config
+    cfgs = [_config(config, p) for p in (platforms if platforms is not None else [None])]
     seabeds = [t for s in splits for t in split_terrains(s, "terrain-ui")]
-    todo = [(t, int(s), cfg) for t, s in dict.fromkeys(seabeds) if not _built(_paths(t, s, cfg))]
+    todo = [(t, int(s), c) for c in cfgs for t, s in dict.fromkeys(seabeds) if not _built(_paths(t, s, c))]
     if progress:
         print(f"[split-maps] {len(seabeds)} seabeds, {len(todo)} to build with {workers} worker(s)", flush=True)
     def report(done: tuple[str, int, float]) -> None:
         if progress:
             t, s, sec = done
-            print(f"[split-maps] built {t} seed {s} in {sec:.0f} s: {split_map_path(t, s, 'ui', cfg).parent}",
-                  flush=True)
+            print(f"[split-maps] built {t} seed {s} in {sec:.0f} s", flush=True)
 
     if workers == 1 or len(todo) <= 1:
         for j in todo:
@@ -123,12 +140,16 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--splits", nargs="+", choices=("train", "validation", "test"),
                         default=["train", "validation", "test"], help="the splits whose seabeds get maps")
     parser.add_argument("--workers", type=int, default=1, help="processes (one torch thread each)")
+    parser.add_argument("--platforms", nargs="+", choices=PLATFORMS, default=["auv"],
+                        help="survey platforms whose maps to build: auv (the AUV's own dead-reckoned survey: "
+                             "--maps terrain-ui/di), vessel (surface vessel with GNSS: vessel-ui/di), auv_usbl "
+                             "(AUV tied to USBL fixes: usbl-ui/di)")
 
 
 def cli_main(args: argparse.Namespace) -> int:
     """Run ``auvgp split-maps``: build and cache the per-terrain maps of the splits."""
     t0 = time.perf_counter()
-    seabeds = build_split_maps(tuple(args.splits), workers=args.workers)
+    seabeds = build_split_maps(tuple(args.splits), workers=args.workers, platforms=tuple(args.platforms))
     print(f"{len(seabeds)} seabeds' DI and UI maps cached under {Path(raster_cache_dir()) / 'split-maps'} "
           f"({time.perf_counter() - t0:.0f} s)")
     return 0

@@ -14,6 +14,11 @@ Two map settings (``maps=``):
   *learned* map of that kind, trained by the bundled maps' recipe on a survey of that seabed
   (``auvgp_env.experiments.split_maps``, cached on disk, built on first use or ahead of time by
   ``auvgp split-maps``): terrain variety and map error together.
+* ``"vessel-ui"`` / ``"vessel-di"`` and ``"usbl-ui"`` / ``"usbl-di"`` — the same seabeds on
+  *registered* prior maps by the same recipe, from a survey whose soundings are positioned by a
+  surface vessel's GNSS or by an AUV tied to USBL fixes (``auvgp_env.sim.navigation``), as the
+  prior maps of terrain-relative navigation are in practice; the AUV's own survey (``terrain-*``)
+  drifts, so its maps are misregistered by tens of metres.
 * ``"ui"`` / ``"di"`` — the bundled default map of that kind (``map_path=None``). Those maps
   cover one seabed (``terrain="default"``, seed 0), so only the episode seeds are held out.
 
@@ -78,7 +83,8 @@ def check_split(split: str, maps: str = "oracle") -> None:
     if maps not in MAP_SETTINGS:
         raise ValueError(f"unknown map setting {maps!r}; valid: {', '.join(MAP_SETTINGS)} "
                          "('oracle': several terrains, the true seabed as map; 'terrain-ui'/'terrain-di': the same "
-                         "terrains, each on its own learned map; 'ui'/'di': the bundled map's seabed)")
+                         "terrains, each on its own learned map from the AUV's own survey; 'vessel-*'/'usbl-*': "
+                         "registered maps from a GNSS vessel or USBL-aided survey; 'ui'/'di': the bundled map's seabed)")
 
 
 def split_terrains(split: str, maps: str = "oracle") -> list[tuple[str, int]]:
@@ -97,8 +103,8 @@ def split_episode(split: str, index: int, maps: str = "oracle") -> Episode:
     terrains = split_terrains(split, maps)
     terrain, tseed = terrains[index % len(terrains)]
     if maps in SPLIT_MAP_SETTINGS:
-        kind = SPLIT_MAP_SETTINGS[maps]
-        map_path: str | None = str(split_map_path(terrain, tseed, kind))
+        kind, platform = SPLIT_MAP_SETTINGS[maps]
+        map_path: str | None = str(split_map_path(terrain, tseed, kind, platform=platform))
     else:
         kind, map_path = ("ui", "oracle") if maps == "oracle" else (maps, None)
     return Episode(split=split, index=index, seed=EPISODE_SEED_BASE[split] + index, terrain=terrain,

@@ -22,8 +22,9 @@ import numpy as np
 from auvgp_env.fileio import add_force_argument, check_output
 from auvgp_env.limits import check_memory, parse_size
 from auvgp_env.sim.crs import describe_crs
-from auvgp_env.sim.dead_reckoning import DRNoise, corrupt_odometry, integrate_odometry, measure_depth_attitude
+from auvgp_env.sim.dead_reckoning import DRNoise, corrupt_odometry, measure_depth_attitude
 from auvgp_env.sim.mission import MISSION_SCHEMA_VERSION, Mission, mission_nbytes, terrain_crs
+from auvgp_env.sim.navigation import PLATFORMS, SurveyPlatform, navigate
 from auvgp_env.sim.planner import Extent, Plan, outer_loops_then_centre, transect
 from auvgp_env.sim.sonar import SonarConfig, simulate_pings
 from auvgp_env.sim.terrain import Terrain
@@ -91,18 +92,24 @@ def simulate_plan(
     progress: bool = False,
     extra_metadata: dict[str, Any] | None = None,
     max_memory: int | str | None = None,
+    platform: SurveyPlatform | None = None,
 ) -> Mission:
     """Fly ``plan`` over ``terrain`` and record everything into a :class:`Mission` (see module docstring).
+
+    ``platform`` (default the AUV, dead reckoning) sets the navigation that ``poses_dr`` holds
+    (:mod:`auvgp_env.sim.navigation`); its errors come from a fourth seed stream, so the other
+    streams, and an AUV mission, do not change with it.
 
     ``max_memory`` (bytes or a size such as ``"8G"``) overrides the memory limit of
     :mod:`auvgp_env.limits`; the estimate is checked before anything is allocated.
     """
     check_plan_memory(plan, vehicle, sonar, max_memory)
     ss = np.random.SeedSequence(int(seed))
-    rng_odom, rng_sensors, rng_sonar = (np.random.default_rng(s) for s in ss.spawn(3))
+    rng_odom, rng_sensors, rng_sonar, rng_nav = (np.random.default_rng(s) for s in ss.spawn(4))
     traj = follow_plan(plan, vehicle, dt=sonar.ping_period, terrain=terrain)
     odom = corrupt_odometry(traj.odometry, rng_odom, dr_noise.yaw_rate_std, dr_noise.other_std)
-    poses_dr = integrate_odometry(traj.poses[0], odom, traj.t)
+    poses_dr, navigation = navigate(SurveyPlatform() if platform is None else platform, traj.poses, odom, traj.t,
+                                    rng_nav)
     depth_att = measure_depth_attitude(traj.poses, rng_sensors, dr_noise)
     pings = simulate_pings(terrain, traj.poses, sonar, rng_sonar, progress=progress)
     terrain_md: dict[str, Any] = {"name": terrain.name, "extent": list(terrain.extent)}
@@ -123,6 +130,7 @@ def simulate_plan(
         "n_slowed_turns": traj.n_slowed_turns,
         "n_depth_limited": traj.n_depth_limited,
         "plan": {"waypoints": plan.waypoints.tolist(), "labels": plan.labels.tolist()},
+        "navigation": navigation,
     }
     crs = terrain_crs(terrain_md["params"])
     if crs is not None:  # the terrain's frame (a real grid's CRS): maps trained on the mission inherit it
@@ -161,6 +169,7 @@ def simulate_survey(
     max_turn_rate_deg: float = 6.0,
     progress: bool = False,
     max_memory: int | str | None = None,
+    platform: SurveyPlatform | None = None,
 ) -> Mission:
     """Simulate the paper's survey over ``terrain``: outer loops (training) then a centre lawnmower (validation).
 
@@ -179,9 +188,17 @@ def simulate_survey(
         max_turn_rate_deg: vehicle turn-rate bound (deg/s).
         progress: show a tqdm progress bar over the ray casting.
         max_memory: memory limit (bytes or ``"8G"``); default :func:`auvgp_env.limits.max_memory_bytes`.
+        platform: the survey platform and its navigation (:mod:`auvgp_env.sim.navigation`; default
+            the AUV's dead reckoning, the paper's). A surface vessel sails at its ``draft`` (``depth``
+            and ``altitude`` must be left unset), so its line spacing follows the water depth.
     """
     sonar = SonarConfig() if sonar is None else sonar
     noise = _noise(yaw_rate_std, dr_noise)
+    if platform is not None and platform.at_surface:
+        if altitude is not None or depth is not None:
+            raise ValueError(f"a {platform.name!r} survey sails at the surface (its draft, {platform.draft} m): "
+                             "leave altitude and depth unset")
+        depth = platform.draft
     veh = _vehicle(speed, altitude, depth, max_turn_rate_deg)
     ext = terrain.extent if extent is None else tuple(np.asarray(extent, dtype=float).tolist())
     # Line spacing from the nominal altitude; in depth mode from the mean water depth below the track.
@@ -196,7 +213,7 @@ def simulate_survey(
     plan = outer_loops_then_centre(ext, sonar.swath_deg, alt, overlap=overlap, centre_fraction=centre_fraction)
     return simulate_plan(
         terrain, plan, seed=seed, vehicle=veh, sonar=sonar, dr_noise=noise, kind="survey", progress=progress,
-        max_memory=max_memory, extra_metadata={"overlap": overlap, "centre_fraction": centre_fraction, "survey_extent": list(ext)},
+        max_memory=max_memory, platform=platform, extra_metadata={"overlap": overlap, "centre_fraction": centre_fraction, "survey_extent": list(ext)},
     )
 
 
@@ -278,6 +295,10 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overlap", type=float, default=0.2, help="swath overlap between survey lines (fraction)")
     parser.add_argument("--centre-fraction", type=float, default=0.5,
                         help="side of the centre (validation) area as a fraction of the surveyed side")
+    parser.add_argument("--platform", choices=PLATFORMS, default="auv",
+                        help="survey platform (auvgp_env.sim.navigation): auv = dead reckoning (the paper), vessel = "
+                        "surface vessel with GNSS (~1 m, sails at its draft), auv_usbl = dead reckoning tied to USBL "
+                        "fixes every 120 s")
     parser.add_argument("--progress", action="store_true", help="show a progress bar")
     parser.add_argument("--max-memory", type=parse_size, default=None, metavar="SIZE",
                         help="memory limit such as 8G (default: $AUVGP_MAX_MEMORY or half the RAM)")
@@ -318,6 +339,9 @@ def cli_main(args: argparse.Namespace) -> int:
     common = dict(seed=args.seed, yaw_rate_std=args.yaw_noise, speed=args.speed, altitude=args.altitude,
                   depth=args.depth, sonar=sonar, progress=args.progress, max_memory=args.max_memory)
     if args.transect:
+        if args.platform != "auv":
+            raise ValueError(f"--platform {args.platform} sets a survey's navigation; a --transect is the AUV's own "
+                             "dead reckoning (leave --platform unset)")
         _check_heading(args.heading_deg, "--heading-deg")
         if not (np.isfinite(args.length) and args.length > 0):
             raise ValueError(f"--length must be a positive transect length (m), got {args.length}")
@@ -330,7 +354,8 @@ def cli_main(args: argparse.Namespace) -> int:
             start = np.asarray(args.start)
         m = simulate_transect(terrain, start, heading, args.length, **common)
     else:
-        m = simulate_survey(terrain, overlap=args.overlap, centre_fraction=args.centre_fraction, **common)
+        m = simulate_survey(terrain, overlap=args.overlap, centre_fraction=args.centre_fraction,
+                            platform=SurveyPlatform(args.platform), **common)
     m.save(args.out, force=args.force, inputs=inputs)
     print(_summary(m))
     print(f"wrote {args.out}")

@@ -20,10 +20,13 @@ from numpy.typing import NDArray
 from auvgp_env.fileio import add_force_argument, check_output
 from auvgp_env.limits import FLOAT64_BYTES, check_memory, parse_size
 from auvgp_env.sim.mission import Mission
+from auvgp_env.sim.navigation import navigation_state_covariance
 from auvgp_env.uncertainty.ekf import (
     DEFAULT_RATE_FLOOR,
     DEFAULT_VELOCITY_FLOOR,
     ekf_dr_covariance,
+    ekf_dr_state_covariance,
+    euler_to_twist_jacobian,
     odometry_noise_covariance,
 )
 from auvgp_env.uncertainty.inputs import UncertainInputs, default_ui_path
@@ -159,6 +162,23 @@ def _shifted(poses: NDArray[np.float64], offset: NDArray[np.float64]) -> NDArray
     return out
 
 
+def _navigation_covariance(mission: Mission, poses_dr: NDArray[np.float64], Q_c: NDArray[np.float64],
+                           P0: NDArray[np.float64], da: tuple[float, float, float] | None) -> NDArray[np.float64]:
+    """``W_t`` ``(T, 6, 6)`` of the mission's navigation: the EKF over its dead reckoning (the AUV,
+    the paper), or the survey platform's own (``metadata["navigation"]``, :mod:`auvgp_env.sim.navigation`)
+    mapped to the SE(3) perturbation by the same Jacobian as the EKF's."""
+    def dr_state_cov(a: int, b: int, P0_seg: NDArray[np.float64]) -> NDArray[np.float64]:
+        return ekf_dr_state_covariance(poses_dr[a:b + 1], mission.odometry[a:b + 1], mission.t[a:b + 1], Q_c,
+                                       P0_seg, da)
+
+    P = navigation_state_covariance(mission.metadata.get("navigation"), mission.t, dr_state_cov, mission.dr_noise)
+    if P is None:
+        return ekf_dr_covariance(poses_dr, mission.odometry, mission.t, Q_c, P0, da)
+    J = euler_to_twist_jacobian(poses_dr)
+    W = J @ P @ np.swapaxes(J, -1, -2)
+    return 0.5 * (W + np.swapaxes(W, -1, -2))
+
+
 def propagate_mission(mission: Mission, config: PropagationConfig = PropagationConfig(),
                       max_memory: int | str | None = None) -> UncertainInputs:
     """The UI dataset of a mission: EKF DR covariance at every ping, then sigma points per beam.
@@ -182,7 +202,7 @@ def propagate_mission(mission: Mission, config: PropagationConfig = PropagationC
         da = (max(dn.depth_std, 1e-6), max(dn.attitude_std, 1e-9), max(dn.attitude_std, 1e-9))
     off = local_frame_offset(mission.poses_dr)
     poses_dr, poses_gt = _shifted(mission.poses_dr, off), _shifted(mission.poses_gt, off)
-    W = ekf_dr_covariance(poses_dr, mission.odometry, mission.t, Q_c, P0, da)
+    W = _navigation_covariance(mission, poses_dr, Q_c, P0, da)
     sonar = mission.sonar
     range_std = sonar.range_noise_std if config.range_std is None else config.range_std
     md = {
