@@ -41,6 +41,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train-agent": ("auvgp_env.experiments.rl_train", "train an SB3 PPO/SAC policy on a held-out split's training episodes (rl-zoo3 YAML)"),
     "evaluate-agents": ("auvgp_env.experiments.rl_evaluate", "trained policies against the baselines on the test split: paired CIs, IQM"),
     "split-maps": ("auvgp_env.experiments.split_maps", "build and cache the per-terrain DI and UI maps of the RL splits' seabeds (--maps terrain-ui / terrain-di)"),
+    "headroom": ("auvgp_env.experiments.headroom", "dead reckoning, the SVGP-PF and the PF on the true seabed on the same split episodes: paired errors and normalised scores"),
     "map-registration": ("auvgp_env.experiments.map_registration", "how far the split maps of each survey platform are shifted from the true seabed, and their held-out calibration"),
     "sweep-agents": ("auvgp_env.experiments.rl_sweep", "train-agent over seeds x envs x algos in a process pool (or Ray), resuming interrupted runs"),
 }

@@ -109,3 +109,15 @@ def test_navigate_is_deterministic_under_its_generator(surveys):
 def test_bad_platform_settings_are_clear_errors(bad, match):
     with pytest.raises(ValueError, match=match):
         SurveyPlatform(**bad)
+
+
+def test_simulate_cli_takes_a_platform_and_refuses_it_for_a_transect(tmp_path, capsys):
+    from auvgp_env.cli import main
+    from auvgp_env.sim.mission import Mission
+
+    out = tmp_path / "v.npz"
+    assert main(["simulate", "--platform", "vessel", "--beams", "8", "--out", str(out)]) == 0
+    m = Mission.load(out)
+    assert m.metadata["navigation"]["name"] == "vessel" and np.allclose(m.poses_gt[:, 2], -0.5)
+    assert main(["simulate", "--platform", "vessel", "--transect", "--beams", "8", "--out", str(tmp_path / "t.npz")]) == 2
+    assert "--platform vessel sets a survey's navigation" in capsys.readouterr().err
