@@ -76,6 +76,10 @@ def test_episode_steps_kwarg_faults_and_reward_scale_are_the_single_envs():
     assert run_pair(2, 7, 13, kw, action_scale=1.5) == 4
 
 
+def test_an_initial_heading_error_is_the_single_envs():
+    assert run_pair(2, 31, 6, {**FAST, "max_episode_steps": 5, "init_heading_std_deg": 5.0}) == 2
+
+
 def test_a_longer_mission_option_grows_the_replay_buffers():
     cfg = SharedConfig.from_kwargs({**FAST, "mission_length_m": 30.0})
     m = default_transect(cfg, get_terrain_cached(cfg.terrain, cfg.terrain_seed), np.random.default_rng(3))

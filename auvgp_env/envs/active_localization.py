@@ -9,10 +9,9 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
-from agents.localize import initial_pose_offset
 from auvgp_env.envs.base import AUVEnvBase
 from auvgp_env.envs.config import ORACLE_MAP, ORACLE_VARIANCE, real_number
-from auvgp_env.envs.episodes import child_seeds
+from auvgp_env.envs.episodes import child_seeds, initial_estimate
 from auvgp_env.envs.features import (
     DIAG_HIGH,
     DIAG_LOW,
@@ -297,7 +296,7 @@ class ActiveLocalizationEnv(AUVEnvBase):
         yaw = float(rng.uniform(-np.pi, np.pi))
         z = altitude_hold_depth(self.terrain, x, y, self.cfg.altitude, -MIN_DEPTH - self.cfg.altitude)
         self._pose = np.array([x, y, z, 0.0, 0.0, yaw])
-        init = initial_pose_offset(self._pose, self.cfg.init_offset_m, rng)
+        init = initial_estimate(self._pose, self.cfg, rng)
         pf_seed, sim_seed = child_seeds(rng, 2)
         self._sim_rng = np.random.default_rng(sim_seed)
         self._fault_counts = FaultCounts()

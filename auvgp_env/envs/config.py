@@ -53,6 +53,8 @@ class SharedConfig:
         terrain_seed: seed of a procedural terrain.
         mission_length_m: length of the generated straight transect (m).
         init_offset_m: horizontal offset of the initial estimate from the true start (m; paper ~20).
+        init_heading_std_deg: std of the initial estimate's heading error (deg; drawn per episode,
+            the DR track starts with it; 0: the true heading, as the paper and the -v1 defaults).
         n_particles: particles J of the SVGP-PF.
         beams_per_ping: beams per ping, evenly across the swath (observation size and PF update).
         predictor: a ``maps.predictor.predictor_names()`` entry: ``"raster"`` (precomputed grid,
@@ -93,6 +95,7 @@ class SharedConfig:
     terrain_seed: int = 0
     mission_length_m: float = 300.0
     init_offset_m: float = 20.0
+    init_heading_std_deg: float = 0.0
     n_particles: int = 100
     beams_per_ping: int = 32
     predictor: str = "raster"
@@ -138,6 +141,8 @@ class SharedConfig:
         for name in ("init_offset_m", "heading_weight_m_per_rad", "yaw_rate_std", "xy_process_noise",
                      "yaw_process_noise"):
             object.__setattr__(self, name, real_number(name, getattr(self, name), positive=False))
+        object.__setattr__(self, "init_heading_std_deg", real_number("init_heading_std_deg", self.init_heading_std_deg,
+                                                                     positive=False, maximum=180.0))
         if self.max_memory is not None:
             object.__setattr__(self, "max_memory", parse_size(self.max_memory, "max_memory"))
         self.check_memory()

@@ -7,16 +7,18 @@ import os
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from agents.localize import initial_pose_offset
 from auvgp_env.envs.config import SharedConfig
 from auvgp_env.sim.dead_reckoning import integrate_odometry
 from auvgp_env.sim.faults import FaultConfig, FaultCounts, inject_faults, repair_stamps
+from auvgp_env.sim.geometry import wrap_angle
 from auvgp_env.sim.mission import Mission
 from auvgp_env.sim.simulate import simulate_transect
 from auvgp_env.sim.sonar import SonarConfig
 from auvgp_env.sim.terrain import Terrain
 
-__all__ = ["apply_faults", "child_seeds", "default_transect", "load_mission_option", "redo_dead_reckoning",
-           "transect_length_m"]
+__all__ = ["apply_faults", "child_seeds", "default_transect", "initial_estimate", "load_mission_option",
+           "redo_dead_reckoning", "transect_length_m"]
 
 
 def child_seeds(rng: np.random.Generator, n: int) -> list[int]:
@@ -47,6 +49,17 @@ def default_transect(cfg: SharedConfig, terrain: Terrain, rng: np.random.Generat
         speed=cfg.speed, altitude=cfg.altitude, sonar=SonarConfig(n_beams=cfg.beams_per_ping),
         max_memory=cfg.max_memory,  # the limit the config was checked against (gym.make's max_memory)
     )
+
+
+def initial_estimate(pose_gt: ArrayLike, cfg: SharedConfig, rng: np.random.Generator) -> NDArray[np.float64]:
+    """An episode's initial estimate ``(6,)`` (map frame): ``pose_gt`` moved ``cfg.init_offset_m`` in a
+    random direction (one uniform draw, ``agents.localize.initial_pose_offset``) and, when
+    ``cfg.init_heading_std_deg`` > 0, turned by a heading error from ``N(0, std²)`` (one more normal
+    draw; none at 0, so those episodes are draw for draw those of before the option)."""
+    init = initial_pose_offset(pose_gt, cfg.init_offset_m, rng)
+    if cfg.init_heading_std_deg > 0.0:
+        init[5] = wrap_angle(init[5] + np.deg2rad(cfg.init_heading_std_deg) * rng.standard_normal())
+    return init
 
 
 def load_mission_option(mission: Mission | str | os.PathLike[str]) -> Mission:

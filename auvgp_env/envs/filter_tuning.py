@@ -11,7 +11,6 @@ from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
 from agents.base import swath_subsample
-from agents.localize import initial_pose_offset
 from agents.particle_filter import FilterConfig
 from agents.pf_agent import SVGPPFAgent
 from auvgp_env.envs.base import AUVEnvBase
@@ -19,6 +18,7 @@ from auvgp_env.envs.episodes import (
     apply_faults,
     child_seeds,
     default_transect,
+    initial_estimate,
     load_mission_option,
     redo_dead_reckoning,
 )
@@ -220,7 +220,7 @@ class FilterTuningEnv(AUVEnvBase):
             default_transect(self.cfg, self.terrain, rng)
         m, counts = apply_faults(m, self.faults, rng)
         self._fault_counts = counts.as_dict()
-        init = initial_pose_offset(m.poses_gt[0], self.cfg.init_offset_m, rng)
+        init = initial_estimate(m.poses_gt[0], self.cfg, rng)
         (pf_seed,) = child_seeds(rng, 1)
         self.mission = m
         self._sel = swath_subsample(m.n_beams, self.cfg.beams_per_ping)

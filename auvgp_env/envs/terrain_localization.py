@@ -10,7 +10,6 @@ from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
 from agents.base import Agent, Observation, swath_subsample
-from agents.localize import initial_pose_offset
 from agents.pf_agent import SVGPPFAgent
 from auvgp_env.envs.base import AUVEnvBase
 from auvgp_env.envs.config import real_number
@@ -18,6 +17,7 @@ from auvgp_env.envs.episodes import (
     apply_faults,
     child_seeds,
     default_transect,
+    initial_estimate,
     load_mission_option,
     redo_dead_reckoning,
 )
@@ -178,7 +178,7 @@ class TerrainLocalizationEnv(AUVEnvBase):
                 f"the mission has {m.n_beams} beams per ping, fewer than beams_per_ping={self.cfg.beams_per_ping}; "
                 "lower beams_per_ping or simulate with more beams"
             )
-        init = initial_pose_offset(m.poses_gt[0], self.cfg.init_offset_m, rng)
+        init = initial_estimate(m.poses_gt[0], self.cfg, rng)
         self.mission = m
         self._dr = redo_dead_reckoning(m, init)
         self._dt = np.diff(m.t, prepend=m.t[:1])

@@ -22,10 +22,10 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from auvgp_env.experiments.report import markdown_table
 from auvgp_env.experiments.rl_baselines import ConstantPolicy
@@ -67,7 +67,7 @@ def run_headroom(maps: str, split: str = "test", n_episodes: int = 16, first_epi
     return out
 
 
-def normalised_score(dr: Sequence[float], agent: Sequence[float], oracle: Sequence[float], n_boot: int = 2000,
+def normalised_score(dr: ArrayLike, agent: ArrayLike, oracle: ArrayLike, n_boot: int = 2000,
                      seed: int = 0) -> tuple[float, float, float]:
     """``(score, low, high)``: ``(mean(dr) − mean(agent)) / (mean(dr) − mean(oracle))`` of paired
     per-episode errors (m) and its percentile-bootstrap 95 % interval over episodes."""
