@@ -44,3 +44,12 @@ def test_three_agents_play_the_same_episodes_and_the_table_is_paired():
 def test_the_oracle_is_not_a_map_setting_here():
     with pytest.raises(ValueError, match="learned-map setting.*the oracle is the third agent"):
         run_headroom("oracle", n_episodes=1)
+
+
+def test_set_items_are_json_values_or_strings():
+    from auvgp_env.experiments.headroom import parse_set
+
+    assert parse_set(["init_heading_std_deg=3", "likelihood=paper", "faults={\"drop_ping_rate\": 0.1}"]) == {
+        "init_heading_std_deg": 3, "likelihood": "paper", "faults": {"drop_ping_rate": 0.1}}
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        parse_set(["oops"])

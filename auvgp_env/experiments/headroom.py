@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -34,7 +35,7 @@ from auvgp_env.experiments.rl_stats import paired_difference
 from auvgp_env.experiments.splits import MAP_SETTINGS, SPLITS
 from auvgp_env.fileio import ensure_output_dir, write_text
 
-__all__ = ["AGENTS", "run_headroom", "normalised_score", "headroom_rows", "add_cli_arguments", "cli_main"]
+__all__ = ["AGENTS", "run_headroom", "normalised_score", "headroom_rows", "parse_set", "add_cli_arguments", "cli_main"]
 
 AGENTS = ("dr", "svgp_pf", "oracle_pf")
 _TL, _FT = "auvgp_env/TerrainLocalization-v1", "auvgp_env/FilterTuning-v1"
@@ -109,16 +110,36 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--first-episode", type=int, default=0, help="index of the first episode of the split")
     parser.add_argument("--episode-steps", type=int, default=500, help="pings scored per episode (-v1 episode_steps)")
     parser.add_argument("--particles", type=int, default=100, help="particles of the SVGP-PF (n_particles)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="another gym.make keyword argument of the envs (repeatable; VALUE as JSON, else a "
+                             "string), e.g. --set init_heading_std_deg=3")
     parser.add_argument("--out", required=True, help="output folder (created if missing)")
+
+
+def parse_set(items: Sequence[str]) -> dict[str, Any]:
+    """``["key=value", ...]`` → ``{key: value}`` (the value parsed as JSON, else kept as a string)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set takes KEY=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key.strip()] = raw
+    return out
 
 
 def cli_main(args: argparse.Namespace) -> int:
     """Run ``auvgp headroom``."""
     out = ensure_output_dir(args.out)
-    kw = {"episode_steps": args.episode_steps, "max_episode_steps": args.episode_steps, "n_particles": args.particles}
+    extra = parse_set(args.set)
+    kw = {"episode_steps": args.episode_steps, "max_episode_steps": args.episode_steps, "n_particles": args.particles,
+          **extra}
     rec = run_headroom(args.maps, args.split, args.episodes, args.first_episode, kw)
     cmd = (f"auvgp headroom --maps {args.maps} --split {args.split} --episodes {args.episodes} --first-episode "
-           f"{args.first_episode} --episode-steps {args.episode_steps} --particles {args.particles}")
+           f"{args.first_episode} --episode-steps {args.episode_steps} --particles {args.particles}"
+           + "".join(f" --set {s}" for s in args.set))
     table = markdown_table(list(_COLUMNS), headroom_rows(rec), digits=3)
     write_text(out / "headroom.md", f"# Headroom\n\n`{cmd}`\n\n{table}\n", force=True)
     write_text(out / "headroom.json", json.dumps({"command": cmd, "env_kwargs": kw, "episodes": rec}, indent=1) + "\n",
