@@ -38,6 +38,16 @@ def test_summary_per_platform_and_kind():
     def row(p, k, s, rms):
         return Registration("t", 1, p, k, s, 0.0, s, 2.0, rms, 100, 0.68, 0.95)
 
-    rows = [row("auv", "ui", 20.0, 2.0), row("auv", "ui", 30.0, 3.0), row("vessel", "ui", 1.0, 0.5)]
+    bound = Registration("t", 2, "auv", "ui", -54.0, 60.0, 80.7, 4.9, 3.8, 100, 0.6, 0.99, at_search_bound=True)
+    rows = [row("auv", "ui", 20.0, 2.0), row("auv", "ui", 30.0, 3.0), bound, row("vessel", "ui", 1.0, 0.5)]
     s = summary_rows(rows)
-    assert s[0][:6] == ["auv", "ui", 2, 25.0, 30.0, 2.5] and s[1][:5] == ["vessel", "ui", 1, 1.0, 1.0]
+    # the map at the search bound counts, but not in the shift statistics
+    assert s[0][:8] == ["auv", "ui", 3, 25.0, 30.0, "0 of 3", 1, 3.0] and s[1][:7] == ["vessel", "ui", 1, 1.0, 1.0,
+                                                                                        "1 of 1", 0]
+
+
+def test_a_shift_beyond_the_search_box_is_flagged():
+    truth = make_terrain("default", seed=0)
+    moved = Terrain(truth.z, truth.x + 25.0, truth.y, name="moved")
+    r = map_registration(GroundTruthPredictor(moved), truth, EXTENT, search_m=12.0)
+    assert r["at_search_bound"] and r["shift_x"] >= 11.0

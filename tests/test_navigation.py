@@ -37,9 +37,15 @@ def test_registered_platforms_stay_within_metres_where_dead_reckoning_drifts(sur
     assert e["auv"].max() > 20.0  # 1e-3 rad/s yaw-rate noise over a 1 km² survey drifts tens of metres
     # GNSS: a Gauss-Markov error of 1 m per axis, so |e| ~ Rayleigh(1): mean 1.25 m, rarely above 4 m
     assert 0.9 < e["vessel"].mean() < 1.6 and np.quantile(e["vessel"], 0.99) < 4.0
-    # USBL every 120 s: 1 m at the fixes, a fraction of the drift between them
+    # USBL every 10 s: 1 m at the fixes, a fraction of a metre of drift between them
     idx = np.asarray(surveys["auv_usbl"].metadata["navigation"]["fix_indices"])
-    assert e["auv_usbl"][idx].mean() < 2.0 and e["auv_usbl"].mean() < 3.0 and e["auv_usbl"].max() < e["auv"].max()
+    assert e["auv_usbl"][idx].mean() < 2.0 and e["auv_usbl"].mean() < 2.0 and e["auv_usbl"].max() < 6.0
+    # fixes every 120 s (a surfacing AUV's GNSS): the drift between them reaches several metres
+    m = surveys["auv"]
+    slow, _ = navigate(SurveyPlatform("auv_usbl", fix_interval_s=120.0), m.poses_gt, m.odometry, m.t,
+                       np.random.default_rng(0))
+    # measured 99th percentiles over 3 seeds: 5.3-6.1 m every 120 s against 2.5-2.7 m every 10 s
+    assert np.quantile(np.hypot(*(slow[:, :2] - m.poses_gt[:, :2]).T), 0.99) > 1.5 * np.quantile(e["auv_usbl"], 0.99)
 
 
 def test_vessel_sails_at_the_surface_with_wider_lines(surveys):

@@ -64,7 +64,9 @@ class Registration:
     shift)``); ``rms_before`` / ``rms_after`` the RMS of map − truth without and with it over
     ``n_points`` grid points of the trained area; ``heldout_1sigma`` / ``heldout_2sigma`` the
     fraction of held-out soundings within the map's calibrated 1σ / 2σ (NaN for a map without
-    held-out lines).
+    held-out lines). ``at_search_bound``: a shift component within one lattice step of the search
+    bound, so the fit did not find a minimum inside the box: on a periodic seabed (sand waves) a
+    shift by a wavelength along the crests fits about as well, and the shift is not identified.
     """
 
     terrain: str
@@ -79,6 +81,7 @@ class Registration:
     n_points: int
     heldout_1sigma: float
     heldout_2sigma: float
+    at_search_bound: bool = False
 
 
 def footprint_mask(points_xy: np.ndarray, extent: Sequence[float], shape: tuple[int, int],
@@ -97,14 +100,16 @@ def map_registration(predictor: MapPredictor, truth: Terrain, extent: Sequence[f
                      mask: np.ndarray | None = None, search_m: float = DEFAULT_SEARCH_M, step_m: float = 1.0,
                      shape: tuple[int, int] = (80, 80)) -> dict[str, float]:
     """Best-fit shift of ``truth`` to the map's mean over ``mask`` (None: every grid point):
-    ``{"shift_x", "shift_y", "shift_m", "rms_before", "rms_after", "n_points"}`` (m)."""
+    ``{"shift_x", "shift_y", "shift_m", "rms_before", "rms_after", "n_points"}`` (m) and
+    ``"at_search_bound"`` (see :class:`Registration`)."""
     if mask is not None and not np.asarray(mask).any():
         raise ValueError("the registration mask selects no grid point: the map has no trained area on this grid "
                          "(pass mask=None to use every point)")
     r = map_displacement(predictor, truth, extent, search_m=search_m, step_m=step_m, shape=shape, mask=mask)
     dx, dy = (float(v) for v in r.shift)
+    bound = max(abs(dx), abs(dy)) >= float(search_m) - float(step_m)
     return {"shift_x": dx, "shift_y": dy, "shift_m": float(np.hypot(dx, dy)), "rms_before": float(r.rms_before),
-            "rms_after": float(r.rms_after), "n_points": int(r.n_points)}
+            "rms_after": float(r.rms_after), "n_points": int(r.n_points), "at_search_bound": bool(bound)}
 
 
 def _training_soundings(terrain: str, terrain_seed: int, platform: str) -> np.ndarray:
@@ -160,17 +165,21 @@ def registration_table(splits: Sequence[str], platforms: Sequence[str], kinds: S
     return rows
 
 
-_COLUMNS = ("platform", "kind", "n seabeds", "shift median (m)", "shift max (m)", "residual RMS median (m)",
-            "held-out 1σ", "held-out 2σ")
+_COLUMNS = ("platform", "kind", "n seabeds", "shift median (m)", "shift max (m)", "within 3 m",
+            "at the search bound", "residual RMS median (m)", "held-out 1σ", "held-out 2σ")
 
 
 def summary_rows(rows: Sequence[Registration]) -> list[list[Any]]:
-    """Per (platform, kind): seabeds, median and max shift, median residual RMS, mean held-out coverage."""
+    """Per (platform, kind): seabeds, median and max shift over the maps whose shift was found inside
+    the search box, how many are within 3 m, how many hit the bound, the median residual RMS and the
+    mean held-out coverage."""
     out = []
     for key in dict.fromkeys((r.platform, r.kind) for r in rows):
         g = [r for r in rows if (r.platform, r.kind) == key]
-        s = np.array([r.shift_m for r in g])
-        out.append([key[0], key[1], len(g), float(np.median(s)), float(s.max()),
+        s = np.array([r.shift_m for r in g if not r.at_search_bound])
+        n_bound = sum(r.at_search_bound for r in g)
+        med, mx = (float(np.median(s)), float(s.max())) if s.size else (float("nan"), float("nan"))
+        out.append([key[0], key[1], len(g), med, mx, f"{int((s <= 3.0).sum())} of {len(g)}", n_bound,
                     float(np.median([r.rms_after for r in g])), float(np.nanmean([r.heldout_1sigma for r in g])),
                     float(np.nanmean([r.heldout_2sigma for r in g]))])
     return out

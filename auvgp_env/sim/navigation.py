@@ -44,7 +44,9 @@ class SurveyPlatform:
         gnss_tau_s: vessel: correlation time of the GNSS error (s; first-order Gauss-Markov).
         heading_std_deg: vessel: std of the GNSS heading (deg).
         draft: vessel: depth of the echosounder below the surface (m).
-        fix_interval_s: auv_usbl: time between USBL fixes (s).
+        fix_interval_s: auv_usbl: time between USBL fixes (s). A USBL ranges every few seconds;
+            with fixes every 120 s instead (a surfacing AUV's GNSS), the drift between fixes
+            (up to ~9 m at 1e-3 rad/s yaw-rate noise) warps a map by metres on steep relief.
         fix_std: auv_usbl: std of each horizontal component of a fix (m).
     """
 
@@ -53,7 +55,7 @@ class SurveyPlatform:
     gnss_tau_s: float = 60.0
     heading_std_deg: float = 0.1
     draft: float = 0.5
-    fix_interval_s: float = 120.0
+    fix_interval_s: float = 10.0
     fix_std: float = 1.0
 
     def __post_init__(self) -> None:

@@ -298,7 +298,7 @@ def add_cli_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--platform", choices=PLATFORMS, default="auv",
                         help="survey platform (auvgp_env.sim.navigation): auv = dead reckoning (the paper), vessel = "
                         "surface vessel with GNSS (~1 m, sails at its draft), auv_usbl = dead reckoning tied to USBL "
-                        "fixes every 120 s")
+                        "fixes every 10 s")
     parser.add_argument("--progress", action="store_true", help="show a progress bar")
     parser.add_argument("--max-memory", type=parse_size, default=None, metavar="SIZE",
                         help="memory limit such as 8G (default: $AUVGP_MAX_MEMORY or half the RAM)")
