@@ -105,3 +105,12 @@ def test_registered_platforms_get_their_own_maps_of_the_whole_survey(tiny_recipe
 def test_bad_recipe_values_are_clear_errors(bad, match):
     with pytest.raises(ValueError, match=match):
         DefaultMapsConfig(**bad)
+
+
+def test_the_platforms_navigation_settings_are_part_of_the_recipe(tiny_recipe, monkeypatch):
+    before = split_map_path("rolling_hills", 1, "ui", platform="auv_usbl")
+    real = split_maps.SurveyPlatform
+    # another default fix interval is another map: the cache must not hand back the old one
+    monkeypatch.setattr(split_maps, "SurveyPlatform", lambda name: real(name, fix_interval_s=30.0))
+    assert split_map_path("rolling_hills", 1, "ui", platform="auv_usbl") != before
+    assert split_map_path("rolling_hills", 1, "ui", platform="vessel") != before

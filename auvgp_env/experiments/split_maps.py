@@ -27,7 +27,7 @@ from pathlib import Path
 
 from auvgp_env.envs.assets import raster_cache_dir
 from auvgp_env.envs.default_maps import DefaultMapsConfig, build_default_maps
-from auvgp_env.sim.navigation import PLATFORMS
+from auvgp_env.sim.navigation import PLATFORMS, SurveyPlatform
 from auvgp_env.version import __version__
 
 __all__ = [
@@ -56,6 +56,9 @@ SPLIT_MAPS_CONFIG = DefaultMapsConfig()
 
 def _folder(terrain: str, terrain_seed: int, config: DefaultMapsConfig) -> Path:
     recipe = {k: v for k, v in asdict(config).items() if k != "terrain_seed"}
+    # The platform's navigation settings make the map too (a USBL fix interval, a GNSS error): a change
+    # of their defaults is another recipe, never a stale cached map.
+    recipe["navigation"] = SurveyPlatform(config.platform).to_dict()
     digest = hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:16]
     return Path(raster_cache_dir()) / "split-maps" / f"{terrain}-{int(terrain_seed)}-{digest}-v{__version__}"
 
