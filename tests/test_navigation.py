@@ -127,3 +127,13 @@ def test_simulate_cli_takes_a_platform_and_refuses_it_for_a_transect(tmp_path, c
     assert m.metadata["navigation"]["name"] == "vessel" and np.allclose(m.poses_gt[:, 2], -0.5)
     assert main(["simulate", "--platform", "vessel", "--transect", "--beams", "8", "--out", str(tmp_path / "t.npz")]) == 2
     assert "--platform vessel sets a survey's navigation" in capsys.readouterr().err
+
+
+def test_the_usbl_auvs_heading_is_its_gyrocompass_not_the_drifting_gyro(surveys):
+    m, a = surveys["auv_usbl"], surveys["auv"]
+    from auvgp_env.sim.geometry import wrap_angle
+
+    h_usbl = np.rad2deg(np.abs(wrap_angle(m.poses_dr[:, 5] - m.poses_gt[:, 5])))
+    h_dr = np.rad2deg(np.abs(wrap_angle(a.poses_dr[:, 5] - a.poses_gt[:, 5])))
+    assert np.quantile(h_usbl, 0.99) < 0.35  # N(0, 0.1°): 99 % within 2.6 σ
+    assert h_dr.max() > 1.0  # the integrated gyro drifts by degrees over the survey

@@ -8,7 +8,7 @@ practice localizes on a *prior* map from a separately navigated survey. Three pl
 | --- | --- | --- |
 | ``"auv"`` | dead reckoning: the integrated noisy DVL/IMU odometry (the paper, Tables I and II) | grows without bound |
 | ``"vessel"`` | a surface vessel: GNSS position with a first-order Gauss-Markov error (``gnss_std``, ``gnss_tau_s``) and GNSS heading (``heading_std_deg``); the echosounder at the surface (``draft``), so the footprint and the line spacing grow with the water depth | ~``gnss_std``, no drift |
-| ``"auv_usbl"`` | the AUV's dead reckoning tied to USBL fixes every ``fix_interval_s`` (and at the start and end), post-processed: each fix's residual is spread linearly over the dead reckoning between fixes | ~``fix_std`` at a fix, a fraction of the drift between fixes |
+| ``"auv_usbl"`` | an INS-grade AUV: its dead reckoning tied to USBL fixes every ``fix_interval_s`` (and at the start and end), post-processed (each fix's residual spread linearly over the dead reckoning between fixes), and a gyrocompass heading (``heading_std_deg``) | ~``fix_std``, no drift |
 
 :func:`navigate` makes the navigation poses of a platform from the true trajectory and the
 noisy odometry; :func:`navigation_state_covariance` gives their covariance on the Euler state
@@ -42,7 +42,10 @@ class SurveyPlatform:
         name: ``"auv"``, ``"vessel"`` or ``"auv_usbl"``.
         gnss_std: vessel: std of each horizontal GNSS position component (m).
         gnss_tau_s: vessel: correlation time of the GNSS error (s; first-order Gauss-Markov).
-        heading_std_deg: vessel: std of the GNSS heading (deg).
+        heading_std_deg: std of the vessel's GNSS heading and of the USBL-aided AUV's gyrocompass
+            heading (deg). Without it the AUV's heading would drift with the integrated gyro
+            (1e-3 rad/s noise: ~5° after two hours), which the position fixes do not correct, and the
+            rotated swaths would warp the map by metres on steep relief.
         draft: vessel: depth of the echosounder below the surface (m).
         fix_interval_s: auv_usbl: time between USBL fixes (s). A USBL ranges every few seconds;
             with fixes every 120 s instead (a surfacing AUV's GNSS), the drift between fixes
@@ -140,6 +143,7 @@ def navigate(platform: SurveyPlatform, poses_gt: NDArray[np.float64], odometry: 
     nav = dr.copy()
     for k in range(2):  # x and y: the residuals interpolated linearly in time between fixes
         nav[:, k] += np.interp(t, t[idx], resid[:, k])
+    nav[:, 5] = wrap_angle(poses_gt[:, 5] + np.deg2rad(platform.heading_std_deg) * rng.standard_normal(t.size))
     record["fix_indices"] = idx.tolist()
     return nav, record
 
@@ -166,7 +170,8 @@ def navigation_state_covariance(record: dict[str, Any] | None, t: NDArray[np.flo
       variance, the angles' as the EKF carried them), blended with that start covariance by the
       weight ``w = (t_b - t) / (t_b - t_a)`` as ``w P_EKF(t) + (1 - w) P_0``: the Brownian-bridge
       variance of a drift corrected at both ends (exact for a random walk), and a convex blend of
-      covariances, so positive semi-definite.
+      covariances, so positive semi-definite. The yaw is the gyrocompass's: variance
+      ``σ_heading²``, uncorrelated (still positive semi-definite).
     """
     if record is None or record.get("name", "auv") == "auv":
         return None
@@ -192,6 +197,9 @@ def navigation_state_covariance(record: dict[str, Any] | None, t: NDArray[np.flo
     if idx.size == 1:
         out[:] = 0.0
         out[:, 0, 0] = out[:, 1, 1] = p.fix_std ** 2
+    out[:, 5, :] = 0.0
+    out[:, :, 5] = 0.0
+    out[:, 5, 5] = np.deg2rad(p.heading_std_deg) ** 2
     return out
 
 
