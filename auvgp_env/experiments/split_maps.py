@@ -52,6 +52,9 @@ SPLIT_MAP_SETTINGS: dict[str, tuple[str, str]] = {
 }
 # The recipe: the bundled maps' (``terrain_seed`` is set per seabed, ``platform`` and ``train_on`` per setting).
 SPLIT_MAPS_CONFIG = DefaultMapsConfig()
+# Part of every cache folder's hash: raise it when a change of the code that makes the maps changes what
+# it makes within a package version (2: the USBL AUV's gyrocompass heading).
+RECIPE_REVISION = 2
 
 
 def _folder(terrain: str, terrain_seed: int, config: DefaultMapsConfig) -> Path:
@@ -59,6 +62,8 @@ def _folder(terrain: str, terrain_seed: int, config: DefaultMapsConfig) -> Path:
     # The platform's navigation settings make the map too (a USBL fix interval, a GNSS error): a change
     # of their defaults is another recipe, never a stale cached map.
     recipe["navigation"] = SurveyPlatform(config.platform).to_dict()
+    if config.platform == "auv_usbl":  # the only maps the revision changed: the others keep their folders
+        recipe["revision"] = RECIPE_REVISION
     digest = hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:16]
     return Path(raster_cache_dir()) / "split-maps" / f"{terrain}-{int(terrain_seed)}-{digest}-v{__version__}"
 
