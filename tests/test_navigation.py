@@ -43,7 +43,7 @@ def test_registered_platforms_stay_within_metres_where_dead_reckoning_drifts(sur
     # fixes every 120 s (a surfacing AUV's GNSS): the drift between them reaches several metres
     m = surveys["auv"]
     slow, _ = navigate(SurveyPlatform("auv_usbl", fix_interval_s=120.0), m.poses_gt, m.odometry, m.t,
-                       np.random.default_rng(0))
+                       np.random.default_rng(0), m.depth_attitude)
     # measured 99th percentiles over 3 seeds: 5.3-6.1 m every 120 s against 2.5-2.7 m every 10 s
     assert np.quantile(np.hypot(*(slow[:, :2] - m.poses_gt[:, :2]).T), 0.99) > 1.5 * np.quantile(e["auv_usbl"], 0.99)
 
@@ -137,3 +137,15 @@ def test_the_usbl_auvs_heading_is_its_gyrocompass_not_the_drifting_gyro(surveys)
     h_dr = np.rad2deg(np.abs(wrap_angle(a.poses_dr[:, 5] - a.poses_gt[:, 5])))
     assert np.quantile(h_usbl, 0.99) < 0.35  # N(0, 0.1°): 99 % within 2.6 σ
     assert h_dr.max() > 1.0  # the integrated gyro drifts by degrees over the survey
+
+
+def test_the_usbl_auv_navigates_with_its_measured_depth_and_attitude(surveys):
+    # The integrated odometry's depth drifts by metres with its pitch error; the pressure sensor does not.
+    m, a = surveys["auv_usbl"], surveys["auv"]
+    np.testing.assert_array_equal(m.poses_dr[:, 2:5], m.depth_attitude)  # copied through
+    assert np.abs(m.poses_dr[:, 2] - m.poses_gt[:, 2]).max() < 0.3  # 0.05 m pressure noise: < 6 sigma
+    # the beams' vertical georeferencing error stays at the centimetre level (the DR's reaches metres)
+    ez = np.abs(m.point_cloud("dr")[:, 2] - m.point_cloud("gt")[:, 2])
+    assert np.quantile(ez, 0.99) < 0.5
+    with pytest.raises(ValueError, match="pass depth_attitude"):
+        navigate(SurveyPlatform("auv_usbl"), a.poses_gt, a.odometry, a.t, np.random.default_rng(0))

@@ -53,8 +53,8 @@ SPLIT_MAP_SETTINGS: dict[str, tuple[str, str]] = {
 # The recipe: the bundled maps' (``terrain_seed`` is set per seabed, ``platform`` and ``train_on`` per setting).
 SPLIT_MAPS_CONFIG = DefaultMapsConfig()
 # Part of every cache folder's hash: raise it when a change of the code that makes the maps changes what
-# it makes within a package version (2: the USBL AUV's gyrocompass heading).
-RECIPE_REVISION = 2
+# it makes within a package version (2: the USBL AUV's gyrocompass heading; 3: its measured depth and attitude).
+RECIPE_REVISION = 3
 
 
 def _folder(terrain: str, terrain_seed: int, config: DefaultMapsConfig) -> Path:

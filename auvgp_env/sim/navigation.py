@@ -8,7 +8,7 @@ practice localizes on a *prior* map from a separately navigated survey. Three pl
 | --- | --- | --- |
 | ``"auv"`` | dead reckoning: the integrated noisy DVL/IMU odometry (the paper, Tables I and II) | grows without bound |
 | ``"vessel"`` | a surface vessel: GNSS position with a first-order Gauss-Markov error (``gnss_std``, ``gnss_tau_s``) and GNSS heading (``heading_std_deg``); the echosounder at the surface (``draft``), so the footprint and the line spacing grow with the water depth | ~``gnss_std``, no drift |
-| ``"auv_usbl"`` | an INS-grade AUV: its dead reckoning tied to USBL fixes every ``fix_interval_s`` (and at the start and end), post-processed (each fix's residual spread linearly over the dead reckoning between fixes), and a gyrocompass heading (``heading_std_deg``) | ~``fix_std``, no drift |
+| ``"auv_usbl"`` | an INS-grade AUV: its dead reckoning tied to USBL fixes every ``fix_interval_s`` (and at the start and end), post-processed (each fix's residual spread linearly over the dead reckoning between fixes), a gyrocompass heading (``heading_std_deg``), and depth, roll and pitch from its pressure sensor and IMU (the mission's ``depth_attitude``) | ~``fix_std``, no drift |
 
 :func:`navigate` makes the navigation poses of a platform from the true trajectory and the
 noisy odometry; :func:`navigation_state_covariance` gives their covariance on the Euler state
@@ -118,12 +118,15 @@ def _gauss_markov(t: NDArray[np.float64], std: float, tau: float, rng: np.random
 
 
 def navigate(platform: SurveyPlatform, poses_gt: NDArray[np.float64], odometry: NDArray[np.float64],
-             t: NDArray[np.float64], rng: np.random.Generator) -> tuple[NDArray[np.float64], dict[str, Any]]:
+             t: NDArray[np.float64], rng: np.random.Generator,
+             depth_attitude: NDArray[np.float64] | None = None) -> tuple[NDArray[np.float64], dict[str, Any]]:
     """Navigation poses ``(T, 6)`` (map frame) of ``platform`` and its ``metadata["navigation"]`` record.
 
     ``poses_gt`` the true poses, ``odometry`` the noisy body-frame odometry ``(T, 6)``, ``t`` the
     ping times (s). The AUV platforms start from the true first pose (the survey starts at a
-    known point); ``rng`` draws the GNSS or fix errors (unused for ``"auv"``).
+    known point); ``rng`` draws the GNSS or fix errors (unused for ``"auv"``). ``depth_attitude``
+    ``(T, 3)``: the measured depth, roll and pitch (m, rad), which the USBL-aided AUV navigates
+    with (the integrated odometry's depth drifts by metres with its pitch error); needed there.
     """
     dr = integrate_odometry(poses_gt[0], odometry, t)
     record: dict[str, Any] = platform.to_dict()
@@ -144,6 +147,9 @@ def navigate(platform: SurveyPlatform, poses_gt: NDArray[np.float64], odometry: 
     for k in range(2):  # x and y: the residuals interpolated linearly in time between fixes
         nav[:, k] += np.interp(t, t[idx], resid[:, k])
     nav[:, 5] = wrap_angle(poses_gt[:, 5] + np.deg2rad(platform.heading_std_deg) * rng.standard_normal(t.size))
+    if depth_attitude is None:
+        raise ValueError("the auv_usbl platform navigates with the measured depth and attitude: pass depth_attitude")
+    nav[:, 2:5] = depth_attitude
     record["fix_indices"] = idx.tolist()
     return nav, record
 
@@ -197,9 +203,13 @@ def navigation_state_covariance(record: dict[str, Any] | None, t: NDArray[np.flo
     if idx.size == 1:
         out[:] = 0.0
         out[:, 0, 0] = out[:, 1, 1] = p.fix_std ** 2
-    out[:, 5, :] = 0.0
-    out[:, :, 5] = 0.0
-    out[:, 5, 5] = np.deg2rad(p.heading_std_deg) ** 2
+    # Depth, roll, pitch and yaw are measured (pressure sensor, IMU, gyrocompass): their own variances,
+    # uncorrelated (zeroing a variable's correlations keeps a covariance positive semi-definite).
+    out[:, 2:, :] = 0.0
+    out[:, :, 2:] = 0.0
+    for k, var in zip(range(2, 6), (dn.depth_std ** 2, dn.attitude_std ** 2, dn.attitude_std ** 2,
+                                    np.deg2rad(p.heading_std_deg) ** 2)):
+        out[:, k, k] = var
     return out
 
 

@@ -108,9 +108,9 @@ def simulate_plan(
     rng_odom, rng_sensors, rng_sonar, rng_nav = (np.random.default_rng(s) for s in ss.spawn(4))
     traj = follow_plan(plan, vehicle, dt=sonar.ping_period, terrain=terrain)
     odom = corrupt_odometry(traj.odometry, rng_odom, dr_noise.yaw_rate_std, dr_noise.other_std)
-    poses_dr, navigation = navigate(SurveyPlatform() if platform is None else platform, traj.poses, odom, traj.t,
-                                    rng_nav)
     depth_att = measure_depth_attitude(traj.poses, rng_sensors, dr_noise)
+    poses_dr, navigation = navigate(SurveyPlatform() if platform is None else platform, traj.poses, odom, traj.t,
+                                    rng_nav, depth_att)
     pings = simulate_pings(terrain, traj.poses, sonar, rng_sonar, progress=progress)
     terrain_md: dict[str, Any] = {"name": terrain.name, "extent": list(terrain.extent)}
     try:
