@@ -46,6 +46,7 @@ from auvgp_env.sim.mission import SECTION_OUTER, Mission
 from auvgp_env.sim.navigation import SurveyPlatform
 from auvgp_env.sim.simulate import simulate_survey
 from auvgp_env.sim.sonar import SonarConfig
+from auvgp_env.sim.terrain import Terrain
 from auvgp_env.sim.terrain_gen import make_terrain
 from auvgp_env.uncertainty.inputs import UncertainInputs
 from auvgp_env.uncertainty.propagate import propagate_mission
@@ -58,6 +59,7 @@ __all__ = [
     "DefaultMapsConfig",
     "default_map_path",
     "build_default_maps",
+    "recipe_survey",
     "add_cli_arguments",
     "cli_main",
     "MAP_KINDS",
@@ -156,14 +158,8 @@ def build_default_maps(
     out = Path(out_dir) if out_dir is not None else _data_dir()
     out.mkdir(parents=True, exist_ok=True)
     seabed = make_terrain(terrain, seed=config.terrain_seed)
-    mission = simulate_survey(
-        seabed, seed=config.survey_seed, yaw_rate_std=config.yaw_rate_std,
-        sonar=SonarConfig(n_beams=config.n_beams), progress=progress,
-        platform=SurveyPlatform(config.platform),
-    )
+    mission = recipe_survey(config, seabed, progress)
     ui = propagate_mission(mission)
-    if config.train_on == "all":  # the whole survey is the training section (held-out lines from all of it)
-        mission = dataclasses.replace(mission, section=np.full(mission.n_pings, SECTION_OUTER, dtype=mission.section.dtype))
     rows, held_rows, holdout = _split_rows(mission, ui, config)
     paths: dict[str, Path] = {}
     provenance: dict[str, Any] = {
@@ -184,6 +180,19 @@ def build_default_maps(
     finally:
         torch.set_num_threads(threads)
     return paths
+
+
+def recipe_survey(config: DefaultMapsConfig, seabed: Terrain, progress: bool = False) -> Mission:
+    """The survey the maps of ``config`` are made from, over ``seabed``: its training section is the
+    outer loops, or every ping with ``train_on="all"`` (held-out lines are then taken from all of it)."""
+    mission = simulate_survey(
+        seabed, seed=config.survey_seed, yaw_rate_std=config.yaw_rate_std,
+        sonar=SonarConfig(n_beams=config.n_beams), progress=progress,
+        platform=SurveyPlatform(config.platform),
+    )
+    if config.train_on == "all":
+        mission = dataclasses.replace(mission, section=np.full(mission.n_pings, SECTION_OUTER, dtype=mission.section.dtype))
+    return mission
 
 
 def _split_rows(mission: Mission, ui: UncertainInputs, config: DefaultMapsConfig

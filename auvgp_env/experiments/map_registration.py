@@ -35,13 +35,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from auvgp_env.envs.assets import get_terrain_cached
+from auvgp_env.envs.default_maps import DefaultMapsConfig, recipe_survey
 from auvgp_env.experiments.report import markdown_table
-from auvgp_env.experiments.split_maps import PLATFORM_TRAIN_ON, SPLIT_MAPS_CONFIG, ensure_split_maps
+from auvgp_env.experiments.split_maps import ensure_split_maps
 from auvgp_env.experiments.splits import SPLITS, split_terrains
 from auvgp_env.fileio import ensure_output_dir, write_text
-from auvgp_env.sim.navigation import PLATFORMS, SurveyPlatform
-from auvgp_env.sim.simulate import simulate_survey
-from auvgp_env.sim.sonar import SonarConfig
+from auvgp_env.sim.navigation import PLATFORMS
 from auvgp_env.sim.terrain import Terrain
 from maps.displacement import map_displacement
 from maps.metrics import grid_points
@@ -112,15 +111,11 @@ def map_registration(predictor: MapPredictor, truth: Terrain, extent: Sequence[f
             "rms_after": float(r.rms_after), "n_points": int(r.n_points), "at_search_bound": bool(bound)}
 
 
-def _training_soundings(terrain: str, terrain_seed: int, platform: str) -> np.ndarray:
-    """x, y of the split map's training soundings as its navigation placed them (the recipe's survey)."""
-    cfg = SPLIT_MAPS_CONFIG
-    mission = simulate_survey(get_terrain_cached(terrain, terrain_seed), seed=cfg.survey_seed,
-                              yaw_rate_std=cfg.yaw_rate_std, sonar=SonarConfig(n_beams=cfg.n_beams),
-                              platform=SurveyPlatform(platform))
-    if PLATFORM_TRAIN_ON[platform] == "all":
-        return mission.point_cloud("dr")[:, :2]
-    return mission.point_cloud("dr", subset="train")[:, :2]
+def _training_soundings(m: SVGPMap, truth: Terrain) -> np.ndarray:
+    """x, y of a split map's training soundings as its navigation placed them: the survey of the
+    recipe the map records (``metadata["default_map"]``), simulated again."""
+    cfg = DefaultMapsConfig(**m.metadata["default_map"]["default_maps_config"])
+    return recipe_survey(cfg, truth).point_cloud("dr", subset="train")[:, :2]
 
 
 def _heldout(m: SVGPMap) -> tuple[float, float]:
@@ -130,24 +125,28 @@ def _heldout(m: SVGPMap) -> tuple[float, float]:
     return float(cv["within_1sigma"]), float(cv["within_2sigma"])
 
 
-def registration_of_split_map(terrain: str, terrain_seed: int, platform: str, kind: str,
-                              search_m: float = DEFAULT_SEARCH_M) -> Registration:
-    """The registration of one split map (built on first use)."""
-    path = ensure_split_maps(terrain, terrain_seed, platform=platform)[kind]
-    m = SVGPMap.load(path)
+def registration_of_split_maps(terrain: str, terrain_seed: int, platform: str, kinds: Sequence[str] = ("di", "ui"),
+                               search_m: float = DEFAULT_SEARCH_M) -> list[Registration]:
+    """The registration of a seabed's split maps of each of ``kinds`` (built on first use); both kinds
+    come from one survey, so its footprint is simulated once."""
+    paths = ensure_split_maps(terrain, terrain_seed, platform=platform)
     truth = get_terrain_cached(terrain, terrain_seed)
-    extent = m.extent
     shape = (80, 80)
-    mask = footprint_mask(_training_soundings(terrain, terrain_seed, platform), extent, shape)
-    r = map_registration(m.compiled(), truth, extent, mask, search_m=search_m, shape=shape)
-    h1, h2 = _heldout(m)
-    return Registration(terrain=terrain, terrain_seed=int(terrain_seed), platform=platform, kind=kind,
-                        heldout_1sigma=h1, heldout_2sigma=h2, **r)  # type: ignore[arg-type]
+    out, mask = [], None
+    for kind in kinds:
+        m = SVGPMap.load(paths[kind])
+        if mask is None:
+            mask = footprint_mask(_training_soundings(m, truth), m.extent, shape)
+        r = map_registration(m.compiled(), truth, m.extent, mask, search_m=search_m, shape=shape)
+        h1, h2 = _heldout(m)
+        out.append(Registration(terrain=terrain, terrain_seed=int(terrain_seed), platform=platform, kind=kind,
+                                heldout_1sigma=h1, heldout_2sigma=h2, **r))  # type: ignore[arg-type]
+    return out
 
 
 def registration_table(splits: Sequence[str], platforms: Sequence[str], kinds: Sequence[str] = ("di", "ui"),
                        search_m: float = DEFAULT_SEARCH_M, progress: bool = True) -> list[Registration]:
-    """:func:`registration_of_split_map` for every seabed of ``splits``, platform and map kind."""
+    """:func:`registration_of_split_maps` for every seabed of ``splits``, platform and map kind."""
     for p in platforms:
         if p not in PLATFORMS:
             raise ValueError(f"unknown survey platform {p!r}; valid: {', '.join(PLATFORMS)}")
@@ -156,8 +155,7 @@ def registration_table(splits: Sequence[str], platforms: Sequence[str], kinds: S
     for p in platforms:
         for terrain, seed in seabeds:
             t0 = time.perf_counter()
-            for k in kinds:
-                rows.append(registration_of_split_map(terrain, seed, p, k, search_m))
+            rows.extend(registration_of_split_maps(terrain, seed, p, kinds, search_m))
             if progress:
                 r = rows[-1]
                 print(f"[map-registration] {p} {terrain} {seed}: ui shift {r.shift_m:.1f} m, residual "

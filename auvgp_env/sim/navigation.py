@@ -108,8 +108,9 @@ def _gauss_markov(t: NDArray[np.float64], std: float, tau: float, rng: np.random
     e = rng.standard_normal((t.size, dims))
     if t.size == 0:
         return out
-    # The exact discretisation x_k = a x_{k-1} + sqrt(1 - a^2) std e_k: a linear recursion, solved
-    # in closed form over the whole series (scipy's lfilter needs a constant a; dt may vary).
+    # The exact discretisation x_k = a_k x_{k-1} + sqrt(1 - a_k^2) std e_k, stepped ping by ping: a_k
+    # varies with dt, so scipy's lfilter (one constant a) does not apply; a survey's few 10^4 pings
+    # take milliseconds.
     a = np.exp(-np.diff(t) / tau)
     out[0] = std * e[0]
     for k in range(1, t.size):  # the time series (one step per ping), not particles or beams
